@@ -1,0 +1,29 @@
+"""The re-timing core (VSTA): layouts, segmentation, re-timing, tempo normalization, statistics. numpy only."""
+
+from tempovla.retime.core import (
+    MODES,
+    Retimed,
+    additive_motion,
+    motion_error,
+    retime,
+    speed_fraction,
+    validate_actions,
+)
+from tempovla.retime.layout import ActionLayout, Part
+from tempovla.retime.segment import MODE_NAMES, motion_modes, segment, segment_modes
+
+__all__ = [
+    "MODES",
+    "MODE_NAMES",
+    "ActionLayout",
+    "Part",
+    "Retimed",
+    "additive_motion",
+    "motion_error",
+    "motion_modes",
+    "retime",
+    "segment",
+    "segment_modes",
+    "speed_fraction",
+    "validate_actions",
+]
