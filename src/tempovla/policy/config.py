@@ -1,0 +1,236 @@
+"""Frozen, validated configurations of the speed-conditioned policy and its training, with named presets.
+
+Nothing here imports torch: the CLI builds these before the heavy stack is loaded, and a bad value fails in
+``__post_init__`` with a one-line message naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+#: The three ways the speed enters the policy (TempoVLA Section 3.3).
+CONDITIONINGS = ("text", "modulation", "soft_prompt")
+#: What to do with a requested speed outside the soft-prompt anchors' range.
+OUT_OF_RANGE = ("error", "clamp")
+TIME_SAMPLINGS = ("beta", "uniform")
+#: Bumped whenever the checkpoint layout changes; a checkpoint of another version is refused.
+CHECKPOINT_VERSION = 1
+
+
+def did_you_mean(value: str, choices: tuple[str, ...] | list[str], what: str) -> ValueError:
+    """A one-line ``ValueError`` for an unknown name, with a difflib suggestion."""
+    close = difflib.get_close_matches(value, list(choices), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return ValueError(f"unknown {what} {value!r}{hint}; expected one of {', '.join(choices)}")
+
+
+def check_speed(speed: float, what: str = "speed") -> float:
+    """``speed`` as a float, or a ``ValueError`` for a speed that is not a finite number > 0."""
+    try:
+        s = float(speed)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number, got {speed!r}") from None
+    if not math.isfinite(s) or s <= 0:
+        raise ValueError(f"{what} must be a finite number > 0, got {speed!r}")
+    return s
+
+
+def parse_speeds(text: str | tuple[float, ...] | list[float]) -> tuple[float, ...]:
+    """``"0.5,0.75,1"`` (or a sequence) as a sorted tuple of distinct valid speeds."""
+    items = [t for t in text.split(",") if t.strip()] if isinstance(text, str) else list(text)
+    if not items:
+        raise ValueError(f"no speeds given in {text!r}")
+    speeds = tuple(sorted({check_speed(s.strip() if isinstance(s, str) else s, f"speed {s!r}") for s in items}))
+    return speeds
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The compact flow-matching VLA.
+
+    Args:
+        state_dim: width of the state vector (``obs/state`` or the simulator states); 0 = not yet known (filled in from
+            the data by ``train``).
+        action_dim: width of an action (7 for LIBERO).
+        horizon: H, actions per predicted chunk.
+        d_model: token width of the prefix encoder and the action expert.
+        num_heads: attention heads.
+        prefix_layers: transformer layers over the prefix (state, images, soft prompt, language).
+        expert_layers: adaRMSNorm transformer layers of the action expert.
+        mlp_ratio: hidden width of each MLP, as a multiple of ``d_model``.
+        state_tokens: tokens the state vector is projected to.
+        text_dim: width of the frozen text encoder's token features (384 for all-MiniLM-L6-v2).
+        max_text_tokens: language tokens kept (the prompt is truncated beyond, padding is masked).
+        image_keys: observation keys of uint8 ``(H, W, 3)`` camera images; empty = a state-only policy.
+        image_size: square side the CNN expects.
+        conditioning: one of :data:`CONDITIONINGS`.
+        speed_anchors: the training speeds; the soft-prompt bank has one anchor per speed.
+        soft_prompt_tokens: P, tokens per anchor (paper default 8).
+        out_of_range: soft prompt only: ``"error"`` or ``"clamp"`` (logged) for a speed outside the anchors.
+        mod_hidden: hidden width of phi_mod.
+        time_sampling: flow time distribution in training, ``"beta"`` (pi0's, emphasising noisy times) or ``"uniform"``.
+        num_inference_steps: default Euler steps of :meth:`sample_actions`.
+    """
+
+    state_dim: int = 0
+    action_dim: int = 7
+    horizon: int = 10
+    d_model: int = 128
+    num_heads: int = 4
+    prefix_layers: int = 2
+    expert_layers: int = 2
+    mlp_ratio: int = 4
+    state_tokens: int = 2
+    text_dim: int = 384
+    max_text_tokens: int = 32
+    image_keys: tuple[str, ...] = ()
+    image_size: int = 128
+    conditioning: str = "text"
+    speed_anchors: tuple[float, ...] = (1.0,)
+    soft_prompt_tokens: int = 8
+    out_of_range: str = "error"
+    mod_hidden: int = 128
+    time_sampling: str = "beta"
+    num_inference_steps: int = 10
+
+    def __post_init__(self) -> None:
+        if self.conditioning not in CONDITIONINGS:
+            raise did_you_mean(self.conditioning, CONDITIONINGS, "conditioning")
+        if self.out_of_range not in OUT_OF_RANGE:
+            raise did_you_mean(self.out_of_range, OUT_OF_RANGE, "out_of_range policy")
+        if self.time_sampling not in TIME_SAMPLINGS:
+            raise did_you_mean(self.time_sampling, TIME_SAMPLINGS, "time sampling")
+        for name in ("action_dim", "horizon", "d_model", "num_heads", "mlp_ratio", "state_tokens", "text_dim",
+                     "max_text_tokens", "soft_prompt_tokens", "mod_hidden", "num_inference_steps", "image_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("state_dim", "prefix_layers", "expert_layers"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.d_model % self.num_heads:
+            raise ValueError(f"d_model {self.d_model} is not divisible by num_heads {self.num_heads}")
+        object.__setattr__(self, "speed_anchors", parse_speeds(self.speed_anchors))
+        object.__setattr__(self, "image_keys", tuple(self.image_keys))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        return _from_dict(cls, d)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training with online VSTA (the paper's Table 4 recipe, scaled to a CPU).
+
+    Args:
+        data: an HDF5 file or a directory of them.
+        speeds: the training speed set; ``(1.0,)`` is the single-speed baseline.
+        steps: total optimizer steps (the LR schedule spans them).
+        batch_size: global batch (split evenly across DDP ranks).
+        lr: peak learning rate after warm-up.
+        min_lr: learning rate at the end of the cosine decay.
+        warmup_steps: linear warm-up from 0 to ``lr``.
+        weight_decay: AdamW weight decay (matrices only; norms, biases and embeddings are not decayed).
+        grad_clip: max global gradient norm.
+        seed: seeds the model's initialization and, with the sample index, every re-timing draw.
+        num_workers: DataLoader worker processes (results do not depend on it).
+        layout: action layout preset of the data.
+        retime_mode: ``"exact"`` or ``"paper"`` (Algorithm 1 as written).
+        state_key: observation key of the state vector; the simulator ``states`` are used when the key is absent.
+        instruction: used when an episode carries no ``language_instruction`` attribute.
+        holdout: the last ``holdout`` episodes are left out of training (for the held-out speed evaluation).
+        log_every: steps between log lines.
+        save_every: steps between checkpoints (0 = only at the end).
+    """
+
+    data: str = ""
+    speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
+    steps: int = 2000
+    batch_size: int = 64
+    lr: float = 1e-3
+    min_lr: float = 1e-5
+    warmup_steps: int = 100
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    seed: int = 0
+    num_workers: int = 0
+    layout: str = "libero"
+    retime_mode: str = "exact"
+    state_key: str = "state"
+    instruction: str = "perform the task"
+    holdout: int = 0
+    log_every: int = 10
+    save_every: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "speeds", parse_speeds(self.speeds))
+        for name in ("steps", "batch_size", "log_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("warmup_steps", "num_workers", "holdout", "save_every", "seed"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("lr", "grad_clip"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)!r}")
+        for name in ("min_lr", "weight_decay"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
+        if self.min_lr > self.lr:
+            raise ValueError(f"min_lr {self.min_lr} is above lr {self.lr}")
+        if self.retime_mode not in ("exact", "paper"):
+            raise did_you_mean(self.retime_mode, ("exact", "paper"), "re-timing mode")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        return _from_dict(cls, d)
+
+
+def _from_dict(cls: type, d: dict[str, Any]) -> Any:
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} field {unknown[0]!r}")
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return cls(**kwargs)
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named starting point: a model shape and a training recipe (overridden field by field from the CLI)."""
+
+    description: str
+    model: dict[str, Any] = field(default_factory=dict)
+    train: dict[str, Any] = field(default_factory=dict)
+
+
+PRESETS: dict[str, Preset] = {
+    # Seconds on a CPU: what the tests and the fast speed-evidence runs use.
+    "tiny": Preset("tests and quick checks", dict(d_model=64, num_heads=4, prefix_layers=1, expert_layers=2,
+                                                  mod_hidden=64), dict(steps=300, batch_size=32, lr=2e-3,
+                                                                       warmup_steps=20, min_lr=2e-5)),
+    # The default: minutes on 2 cores, >= 200 samples/s at batch 64.
+    "small": Preset("CPU training (the default)", {}, {}),
+    # The paper's LIBERO recipe (Table 4): batch 512, 30k iterations, 1k warm-up, lr 5e-5 -> 5e-7. Needs accelerators.
+    "paper": Preset("TempoVLA Table 4 recipe", dict(d_model=256, num_heads=8, prefix_layers=4, expert_layers=4),
+                    dict(steps=30_000, batch_size=512, lr=5e-5, min_lr=5e-7, warmup_steps=1000, save_every=1000)),
+}
+
+
+def preset(name: str) -> Preset:
+    """The named preset, or a ``ValueError`` with a "did you mean"."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise did_you_mean(name, tuple(PRESETS), "preset") from None

@@ -1,0 +1,195 @@
+"""Online VSTA training samples: every draw re-times a demonstration afresh (TempoVLA Section 3.2, online chunk-start
+sampling).
+
+Sample ``i`` is a pure function of ``(seed, i)``: its own ``numpy`` generator picks the demonstration (weighted by
+length), the speed (uniform over the training set), the re-timing offsets, a valid output step ``j``, and the flow
+noise and time. The observation is the source frame ``r.source[j]`` (observations exist only at valid steps); the target
+is ``r.actions[j : j + H]``, padded past the episode end and masked there. Because nothing depends on which worker or
+process computes a sample, results do not change with ``num_workers`` or the number of DDP ranks, and resuming at step
+k only needs k.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from tempovla.policy.flow import T_EPS
+from tempovla.retime import ActionLayout, retime, segment
+from tempovla.retime.core import validate_actions
+
+
+@dataclass(frozen=True)
+class Demo:
+    """One demonstration prepared for sampling: validated once, segmented once (segmentation is speed-independent)."""
+
+    name: str
+    actions: np.ndarray  # (T, D) float64
+    states: np.ndarray  # (T, S) float32
+    instruction: str
+    bounds: np.ndarray  # (K + 1,) int64
+    images: dict[str, np.ndarray]  # key -> (T, H, W, 3) uint8
+
+
+def prepare_demos(episodes: Sequence[Any], layout: ActionLayout, *, state_key: str = "state",
+                  image_keys: Sequence[str] = (), default_instruction: str = "perform the task") -> list[Demo]:
+    """Validate and segment episodes (``tempovla.data.Episode`` or anything with the same attributes).
+
+    The state is ``obs[state_key]`` when present, else the simulator ``states``; a missing state or image, a width
+    that does not match the layout, or a state width that differs between episodes raises a one-line ``ValueError``.
+    """
+    if not episodes:
+        raise ValueError("no episodes to train on")
+    demos = []
+    for ep in episodes:
+        actions = validate_actions(ep.actions, layout, f"episode {ep.name!r} actions")
+        obs = getattr(ep, "obs", {}) or {}
+        if state_key in obs:
+            states = np.asarray(obs[state_key], dtype=np.float32)
+        elif getattr(ep, "states", None) is not None:
+            states = np.asarray(ep.states, dtype=np.float32)
+        else:
+            raise ValueError(f"episode {ep.name!r} has neither obs/{state_key} nor states")
+        states = states.reshape(len(states), -1)
+        if len(states) != len(actions):
+            raise ValueError(f"episode {ep.name!r} has {len(actions)} actions but {len(states)} states")
+        if demos and states.shape[1] != demos[0].states.shape[1]:
+            raise ValueError(f"episode {ep.name!r} has state width {states.shape[1]}, "
+                             f"episode {demos[0].name!r} has {demos[0].states.shape[1]}")
+        images = {}
+        for key in image_keys:
+            if key not in obs:
+                raise ValueError(f"episode {ep.name!r} has no obs/{key}")
+            images[key] = np.asarray(obs[key], dtype=np.uint8)
+        attrs = getattr(ep, "attrs", {}) or {}
+        instruction = str(attrs.get("language_instruction") or default_instruction)
+        demos.append(Demo(ep.name, actions, states, instruction, segment(actions, layout), images))
+    return demos
+
+
+def split_holdout(demos: Sequence[Demo], holdout: int) -> tuple[list[Demo], list[Demo]]:
+    """The last ``holdout`` demonstrations of each instruction (task) are held out; the rest train."""
+    if holdout == 0:
+        return list(demos), []
+    by_task: dict[str, list[Demo]] = {}
+    for d in demos:
+        by_task.setdefault(d.instruction, []).append(d)
+    train, held = [], []
+    for task, group in by_task.items():
+        if len(group) <= holdout:
+            raise ValueError(f"task {task!r} has {len(group)} demonstrations, cannot hold out {holdout}")
+        train += group[:-holdout]
+        held += group[-holdout:]
+    return train, held
+
+
+def compute_stats(demos: Sequence[Demo]) -> dict[str, np.ndarray]:
+    """Mean and standard deviation of states and (source, 1x) actions, as float32 ``(width,)`` arrays."""
+    states = np.concatenate([d.states for d in demos]).astype(np.float64)
+    actions = np.concatenate([d.actions for d in demos])
+    return {"state.mean": states.mean(0), "state.std": states.std(0),
+            "action.mean": actions.mean(0), "action.std": actions.std(0)}
+
+
+def sample_time_np(rng: np.random.Generator, distribution: str) -> float:
+    """One training flow time with the distribution of :func:`tempovla.policy.flow.sample_time` (0 = noise)."""
+    u = rng.random() if distribution == "uniform" else 1.0 - rng.beta(1.5, 1.0)
+    return float(u * (1.0 - T_EPS))
+
+
+class VSTADataset(torch.utils.data.Dataset):
+    """Index ``i`` -> one freshly re-timed training sample (any ``i >= 0``; the sampler decides how many).
+
+    Args:
+        demos: from :func:`prepare_demos`.
+        speeds: the training speed set.
+        layout: the action layout.
+        horizon: H.
+        seed: with ``i``, seeds every random choice of sample ``i``.
+        retime_mode: ``"exact"`` or ``"paper"``.
+        time_sampling: flow time distribution (``"beta"`` or ``"uniform"``).
+
+    Each item: ``state (S,) float32``, ``actions (H, D) float32``, ``action_mask (H,) bool``, ``speed () float32``,
+    ``instruction str``, ``noise (H, D) float32``, ``time () float32``, ``images/<key> (H, W, 3) uint8``, and
+    ``demo () int64`` (which demonstration), ``source () int64`` (which frame).
+    """
+
+    def __init__(self, demos: Sequence[Demo], speeds: Sequence[float], layout: ActionLayout, horizon: int, *,
+                 seed: int = 0, retime_mode: str = "exact", time_sampling: str = "beta") -> None:
+        if not demos:
+            raise ValueError("no demonstrations to sample from")
+        self.demos = list(demos)
+        self.speeds = tuple(float(s) for s in speeds)
+        self.layout = layout
+        self.horizon = horizon
+        self.seed = seed
+        self.retime_mode = retime_mode
+        self.time_sampling = time_sampling
+        lengths = np.array([len(d.actions) for d in self.demos], dtype=np.float64)
+        self._weights = lengths / lengths.sum()
+
+    def __len__(self) -> int:
+        # One nominal epoch = one draw per source frame; the step sampler may index beyond it.
+        return int(sum(len(d.actions) for d in self.demos))
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        rng = np.random.default_rng([self.seed, int(index)])
+        e = int(rng.choice(len(self.demos), p=self._weights))
+        demo = self.demos[e]
+        speed = self.speeds[int(rng.integers(len(self.speeds)))]
+        r = retime(demo.actions, speed, self.layout, rng=rng, mode=self.retime_mode, boundaries=demo.bounds,
+                   validate=False)
+        valid = np.flatnonzero(r.valid)
+        j = int(valid[rng.integers(len(valid))])
+        chunk = r.actions[j:j + self.horizon]
+        n = len(chunk)
+        target = np.empty((self.horizon, chunk.shape[1]), dtype=np.float32)
+        target[:n] = chunk
+        target[n:] = chunk[-1]  # a harmless filler: these steps are masked out of the loss
+        mask = np.zeros(self.horizon, dtype=bool)
+        mask[:n] = True
+        src = int(r.source[j])
+        item: dict[str, Any] = {
+            "state": demo.states[src],
+            "actions": target,
+            "action_mask": mask,
+            "speed": np.float32(speed),
+            "instruction": demo.instruction,
+            "noise": rng.standard_normal(target.shape).astype(np.float32),
+            "time": np.float32(sample_time_np(rng, self.time_sampling)),
+            "demo": np.int64(e),
+            "source": np.int64(src),
+        }
+        for key, frames in demo.images.items():
+            item[f"images/{key}"] = frames[src]
+        return item
+
+
+class StepBatchSampler(torch.utils.data.Sampler[list[int]]):
+    """Batches of sample indices for steps ``start_step .. steps - 1``, split across DDP ranks.
+
+    Step k's global batch is indices ``k * G .. k * G + G - 1`` (G the global batch); rank r of W takes the r-th of W
+    equal slices. The data of a step therefore depends only on k: resuming is exact and 1 or N processes see the same
+    global batch.
+    """
+
+    def __init__(self, global_batch: int, steps: int, *, start_step: int = 0, rank: int = 0, world_size: int = 1):
+        if global_batch % world_size:
+            raise ValueError(f"batch size {global_batch} is not divisible by the {world_size} processes")
+        self.global_batch = global_batch
+        self.local = global_batch // world_size
+        self.steps = steps
+        self.start_step = start_step
+        self.rank = rank
+
+    def __len__(self) -> int:
+        return max(0, self.steps - self.start_step)
+
+    def __iter__(self) -> Iterator[list[int]]:
+        for k in range(self.start_step, self.steps):
+            first = k * self.global_batch + self.rank * self.local
+            yield list(range(first, first + self.local))

@@ -1,0 +1,375 @@
+"""Training with online VSTA: AdamW, linear warm-up, cosine decay to a minimum LR, gradient clipping, checkpoints that
+resume bit-exactly, and DistributedDataParallel.
+
+A run directory::
+
+    RUN/config.json                      format, version, model and training configs (written first, atomically)
+    RUN/log.jsonl                        one JSON object per logged step (the loss curve)
+    RUN/checkpoints/step_000400/         a directory renamed into place whole (never half-written):
+        model.safetensors                weights and the normalization statistics (buffers ``normalizer.*``)
+        optimizer.safetensors            AdamW moments and step counts, keyed by parameter name
+        meta.json                        step, version, the configs it was trained with
+
+Single process: ``tempovla train ...`` or ``python -m tempovla.policy.train ...``.
+Several: ``torchrun --nproc_per_node N -m tempovla.policy.train ...`` (gloo on CPU, nccl on CUDA); the global batch is
+split across ranks and the result equals the single-process run (see :class:`StepBatchSampler`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from tempovla.policy.config import CHECKPOINT_VERSION, ModelConfig, TrainConfig
+
+FORMAT = "tempovla.policy"
+
+
+# ------------------------------------------------------------------------------------------------------------ schedule
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Learning rate of optimizer step ``step`` (0-based): linear warm-up to ``lr``, cosine to ``min_lr`` at the end.
+
+    A pure function of the step, so a resumed run needs no scheduler state.
+    """
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    span = max(1, cfg.steps - cfg.warmup_steps)
+    progress = min(1.0, (step - cfg.warmup_steps) / span)
+    return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1.0 + math.cos(math.pi * progress))
+
+
+def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict[str, Any]]:
+    """AdamW groups: decay matrices and convolution kernels only (not norms, biases, embeddings or soft prompts)."""
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        if not p.requires_grad:
+            continue
+        is_kernel = p.dim() >= 2 and not name.endswith(("_pos", "tokens", "camera_embed"))
+        (decay if is_kernel else no_decay).append(p)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+# ---------------------------------------------------------------------------------------------------------- file I/O
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: not found") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: truncated or corrupt JSON ({exc.msg} at line {exc.lineno})") from None
+
+
+def _load_safetensors(path: Path) -> dict[str, torch.Tensor]:
+    from safetensors.torch import load_file
+
+    if not path.is_file():
+        raise ValueError(f"{path}: not found")
+    try:
+        return load_file(str(path))
+    except Exception as exc:  # safetensors raises its own error types for a short or garbled file
+        raise ValueError(f"{path}: truncated or corrupt checkpoint ({exc})") from None
+
+
+def run_config(run: Path) -> tuple[ModelConfig, TrainConfig]:
+    """The configs a run directory was created with."""
+    cfg = _read_json(run / "config.json")
+    if cfg.get("format") != FORMAT:
+        raise ValueError(f"{run / 'config.json'}: not a tempovla policy run (format {cfg.get('format')!r})")
+    if cfg.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{run / 'config.json'}: checkpoint version {cfg.get('version')!r}, this tempovla reads "
+                         f"version {CHECKPOINT_VERSION}")
+    return ModelConfig.from_dict(cfg["model"]), TrainConfig.from_dict(cfg["train"])
+
+
+def checkpoints(run: Path) -> list[Path]:
+    """Complete checkpoints of a run, oldest first (hidden temporary directories are ignored)."""
+    root = run / "checkpoints"
+    return sorted(p for p in root.glob("step_*") if p.is_dir()) if root.is_dir() else []
+
+
+def save_checkpoint(run: Path, step: int, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                    model_cfg: ModelConfig, train_cfg: TrainConfig) -> Path:
+    """Write ``RUN/checkpoints/step_<step>`` atomically (a temporary directory, then one rename)."""
+    from safetensors.torch import save_file
+
+    root = run / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{step:06d}"
+    tmp = root / f".tmp_step_{step:06d}_{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    save_file(state, str(tmp / "model.safetensors"), metadata={"format": FORMAT, "version": str(CHECKPOINT_VERSION)})
+    save_file(_optimizer_tensors(model, optimizer), str(tmp / "optimizer.safetensors"))
+    _write_json_atomic(tmp / "meta.json", {"format": FORMAT, "version": CHECKPOINT_VERSION, "step": step,
+                                           "model": model_cfg.to_dict(), "train": train_cfg.to_dict()})
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    return final
+
+
+def _optimizer_tensors(model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    names = {id(p): n for n, p in model.named_parameters()}
+    out = {}
+    for p, st in optimizer.state.items():
+        for key, value in st.items():
+            out[f"{names[id(p)]}::{key}"] = torch.as_tensor(value).detach().cpu().clone()
+    return out
+
+
+def _load_optimizer(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> None:
+    tensors = _load_safetensors(path)
+    params = dict(model.named_parameters())
+    for key, value in tensors.items():
+        name, _, field = key.partition("::")
+        if name not in params:
+            raise ValueError(f"{path}: optimizer state for unknown parameter {name!r} (a checkpoint of another config?)")
+        p = params[name]
+        if field in ("exp_avg", "exp_avg_sq") and value.shape != p.shape:
+            raise ValueError(f"{path}: optimizer state {key!r} has shape {tuple(value.shape)}, parameter has "
+                             f"{tuple(p.shape)}")
+        optimizer.state[p][field] = value.to(p.device) if field != "step" else value
+    missing = [n for n, p in params.items() if p.requires_grad and p not in optimizer.state]
+    if tensors and missing:
+        raise ValueError(f"{path}: no optimizer state for parameter {missing[0]!r}")
+
+
+def load_model_state(model: torch.nn.Module, path: Path) -> None:
+    """Load ``model.safetensors`` strictly: a missing, unexpected or mis-shaped key is a one-line error naming it."""
+    state = _load_safetensors(path)
+    own = model.state_dict()
+    missing = [k for k in own if k not in state]
+    if missing:
+        raise ValueError(f"{path}: missing key {missing[0]!r} (a checkpoint of another config?)")
+    unexpected = [k for k in state if k not in own]
+    if unexpected:
+        raise ValueError(f"{path}: unexpected key {unexpected[0]!r} (a checkpoint of another config?)")
+    for k, v in state.items():
+        if v.shape != own[k].shape:
+            raise ValueError(f"{path}: {k!r} has shape {tuple(v.shape)}, this config expects {tuple(own[k].shape)}")
+    model.load_state_dict(state, strict=True)
+    if not bool(model.normalizer.initialized):
+        raise ValueError(f"{path}: the normalization statistics were never set")
+
+
+def load_policy(run: str | os.PathLike, *, step: int | None = None, device: str = "cpu"):
+    """The trained :class:`~tempovla.policy.model.TempoPolicy` of a run (the latest checkpoint unless ``step``)."""
+    from tempovla.policy.model import TempoPolicy
+
+    run = Path(run)
+    model_cfg, _ = run_config(run)
+    ckpts = checkpoints(run)
+    if step is not None:
+        ckpts = [c for c in ckpts if c.name == f"step_{step:06d}"]
+    if not ckpts:
+        raise ValueError(f"{run}: no checkpoint{'' if step is None else f' at step {step}'}")
+    model = TempoPolicy(model_cfg).to(device)
+    load_model_state(model, ckpts[-1] / "model.safetensors")
+    return model.eval()
+
+
+# -------------------------------------------------------------------------------------------------------- training
+def _dist_info() -> tuple[int, int, int]:
+    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
+
+
+def prepare_data(train_cfg: TrainConfig, model_cfg: ModelConfig):
+    """Read, validate and split the demonstrations: ``(train demos, held-out demos, layout)``."""
+    from tempovla.data.episodes import read_episodes
+    from tempovla.policy.dataset import prepare_demos, split_holdout
+    from tempovla.retime import ActionLayout
+
+    if not train_cfg.data:
+        raise ValueError("no training data given (--data DIR)")
+    layout = ActionLayout.preset(train_cfg.layout)
+    if layout.dim != model_cfg.action_dim:
+        raise ValueError(f"layout {layout.name!r} has {layout.dim} action columns, model action_dim is "
+                         f"{model_cfg.action_dim}")
+    episodes = read_episodes(train_cfg.data)
+    demos = prepare_demos(episodes, layout, state_key=train_cfg.state_key, image_keys=model_cfg.image_keys,
+                          default_instruction=train_cfg.instruction)
+    train_demos, held = split_holdout(demos, train_cfg.holdout)
+    return train_demos, held, layout
+
+
+def train(train_cfg: TrainConfig, model_cfg: ModelConfig, out: str | os.PathLike, *, resume: bool = False,
+          stop_after: int | None = None, device: str = "cpu", progress: bool = True,
+          dump_grads: str | None = None) -> dict[str, Any]:
+    """Train (or continue) a run.
+
+    Args:
+        train_cfg: the recipe; ignored on ``resume`` except ``steps`` (the saved one is used).
+        model_cfg: the model; ``state_dim`` is filled in from the data.
+        out: the run directory.
+        resume: continue from the latest checkpoint in ``out``, bit-exactly.
+        stop_after: stop (and checkpoint) after this global step, for a run split in parts; the LR schedule still
+            spans ``train_cfg.steps``.
+        device: ``"cpu"`` or ``"cuda"``.
+        progress: show a tqdm bar (rank 0).
+        dump_grads: write the (synchronised) gradients of the first step of this call to this safetensors file,
+            before clipping (used by the DDP test).
+
+    Returns:
+        ``{"step", "loss", "samples_per_s", "run"}`` of the final step.
+    """
+    from safetensors.torch import save_file
+    from tqdm import tqdm
+
+    from tempovla.policy.dataset import StepBatchSampler, VSTADataset, compute_stats
+    from tempovla.policy.model import TempoPolicy
+
+    run = Path(out)
+    rank, world, local_rank = _dist_info()
+    distributed = world > 1
+    if distributed and not torch.distributed.is_initialized():
+        backend = "nccl" if device.startswith("cuda") else "gloo"
+        torch.distributed.init_process_group(backend)
+    if device.startswith("cuda"):
+        device = f"cuda:{local_rank}" if distributed else device
+        torch.cuda.set_device(device)
+
+    start_step = 0
+    ckpt = None
+    if resume:
+        saved_model, saved_train = run_config(run)
+        ckpts = checkpoints(run)
+        if not ckpts:
+            raise ValueError(f"{run}: nothing to resume (no checkpoint)")
+        ckpt = ckpts[-1]
+        meta = _read_json(ckpt / "meta.json")
+        start_step = int(meta["step"])
+        if saved_train.steps != train_cfg.steps:
+            saved_train = TrainConfig.from_dict({**saved_train.to_dict(), "steps": train_cfg.steps})
+        model_cfg, train_cfg = saved_model, saved_train
+    train_demos, _, layout = prepare_data(train_cfg, model_cfg)
+    state_dim = train_demos[0].states.shape[1]
+    if model_cfg.state_dim not in (0, state_dim):
+        raise ValueError(f"model state_dim is {model_cfg.state_dim}, data {train_cfg.data!r} has {state_dim}")
+    model_cfg = ModelConfig.from_dict({**model_cfg.to_dict(), "state_dim": state_dim,
+                                       "speed_anchors": train_cfg.speeds})
+    if rank == 0 and not resume:
+        run.mkdir(parents=True, exist_ok=True)
+        if (run / "config.json").exists():
+            raise ValueError(f"{run}: already holds a run; pass --resume {run} to continue it or pick another --out")
+        _write_json_atomic(run / "config.json", {"format": FORMAT, "version": CHECKPOINT_VERSION,
+                                                 "model": model_cfg.to_dict(), "train": train_cfg.to_dict()})
+        (run / "log.jsonl").write_text("")
+
+    torch.manual_seed(train_cfg.seed)
+    model = TempoPolicy(model_cfg).to(device)
+    model.normalizer.set_stats(compute_stats(train_demos))
+    optimizer = torch.optim.AdamW(param_groups(model, train_cfg.weight_decay), lr=train_cfg.lr, betas=(0.9, 0.95),
+                                  eps=1e-8)
+    if ckpt is not None:
+        load_model_state(model, ckpt / "model.safetensors")
+        _load_optimizer(ckpt / "optimizer.safetensors", model, optimizer)
+        if rank == 0:
+            _truncate_log(run / "log.jsonl", start_step)
+    net = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
+
+    end = train_cfg.steps if stop_after is None else min(train_cfg.steps, stop_after)
+    dataset = VSTADataset(train_demos, train_cfg.speeds, layout, model_cfg.horizon, seed=train_cfg.seed,
+                          retime_mode=train_cfg.retime_mode, time_sampling=model_cfg.time_sampling)
+    sampler = StepBatchSampler(train_cfg.batch_size, end, start_step=start_step, rank=rank, world_size=world)
+    loader = torch.utils.data.DataLoader(dataset, batch_sampler=sampler, num_workers=train_cfg.num_workers,
+                                         persistent_workers=False)
+    bar = tqdm(total=end, initial=start_step, disable=not progress or rank != 0, desc="train", unit="step",
+               dynamic_ncols=True)
+    log_file = (run / "log.jsonl").open("a") if rank == 0 else None
+    t0 = time.perf_counter()
+    last = {"step": start_step, "loss": float("nan"), "samples_per_s": 0.0, "run": str(run)}
+    window_t, window_n = time.perf_counter(), 0
+    step = start_step
+    try:
+        for step, batch in enumerate(loader, start=start_step):
+            lr = lr_at(step, train_cfg)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+            loss = net(batch).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if dump_grads is not None and step == start_step and rank == 0:
+                save_file({n: p.grad.detach().cpu().contiguous() for n, p in model.named_parameters()
+                           if p.grad is not None}, dump_grads)
+            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), train_cfg.grad_clip)
+            optimizer.step()
+            window_n += train_cfg.batch_size
+            done = step + 1
+            if done % train_cfg.log_every == 0 or done == end:
+                loss_value = loss.detach()
+                if distributed:
+                    torch.distributed.all_reduce(loss_value)
+                    loss_value /= world
+                now = time.perf_counter()
+                sps = window_n / max(now - window_t, 1e-9)
+                window_t, window_n = now, 0
+                last = {"step": done, "loss": float(loss_value), "lr": lr, "grad_norm": float(grad_norm),
+                        "samples_per_s": sps, "time_s": now - t0, "run": str(run)}
+                if log_file is not None:
+                    log_file.write(json.dumps({k: v for k, v in last.items() if k != "run"}) + "\n")
+                    log_file.flush()
+                bar.set_postfix(loss=f"{last['loss']:.4f}", samples_s=f"{sps:.0f}")
+            bar.update(1)
+            if rank == 0 and train_cfg.save_every and done % train_cfg.save_every == 0 and done != end:
+                save_checkpoint(run, done, model, optimizer, model_cfg, train_cfg)
+        if rank == 0 and end > start_step:
+            save_checkpoint(run, end, model, optimizer, model_cfg, train_cfg)
+    finally:
+        bar.close()
+        if log_file is not None:
+            log_file.close()
+    if distributed:
+        torch.distributed.barrier()
+    if rank == 0 and progress:
+        print(f"trained {run}: step {last['step']}/{train_cfg.steps}, loss {last['loss']:.4f}, "
+              f"{last['samples_per_s']:.0f} samples/s", file=sys.stderr)
+    return last
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log lines written after ``step`` (a run killed between its last checkpoint and its next log line)."""
+    if not path.exists():
+        return
+    kept = [line for line in path.read_text().splitlines() if line.strip() and json.loads(line)["step"] <= step]
+    path.write_text("".join(line + "\n" for line in kept))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m tempovla.policy.train`` / ``torchrun ... -m tempovla.policy.train``: the same options as
+    ``tempovla train``."""
+    import argparse
+
+    from tempovla.policy.cli import add_train_arguments, run_train
+
+    parser = argparse.ArgumentParser(prog="python -m tempovla.policy.train", description=__doc__.splitlines()[0])
+    add_train_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run_train(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
