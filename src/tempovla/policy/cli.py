@@ -10,8 +10,13 @@ from typing import Any
 # (CLI option, config, field, type): every training option maps onto one frozen-config field.
 _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
     ("--data", "train", "data", str, "HDF5 file or directory of demonstrations"),
-    ("--speeds", "train", "speeds", str, "training speeds, comma-separated (default 0.5,0.75,1,1.25,1.5; '1' = the "
-                                         "single-speed baseline)"),
+    (
+        "--speeds",
+        "train",
+        "speeds",
+        str,
+        "training speeds, comma-separated (default 0.5,0.75,1,1.25,1.5; '1' = the single-speed baseline)",
+    ),
     ("--steps", "train", "steps", int, "total optimizer steps (the LR schedule spans them)"),
     ("--batch-size", "train", "batch_size", int, "global batch size (default 64)"),
     ("--lr", "train", "lr", float, "peak learning rate"),
@@ -23,8 +28,13 @@ _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
     ("--num-workers", "train", "num_workers", int, "DataLoader workers (results do not depend on it)"),
     ("--layout", "train", "layout", str, "action layout preset (default libero)"),
     ("--retime-mode", "train", "retime_mode", str, "exact (default) or paper (Algorithm 1 as written)"),
-    ("--state-key", "train", "state_key", str, "observation key of the state vector (default state; falls back to "
-                                               "the simulator states)"),
+    (
+        "--state-key",
+        "train",
+        "state_key",
+        str,
+        "observation key of the state vector (default state; falls back to the simulator states)",
+    ),
     ("--holdout", "train", "holdout", int, "hold out the last N demonstrations of each task"),
     ("--log-every", "train", "log_every", int, "steps between log lines"),
     ("--save-every", "train", "save_every", int, "steps between checkpoints (0: only at the end)"),
@@ -85,25 +95,44 @@ def run_train(args: argparse.Namespace) -> int:
             if getattr(args, name) is None or name in _RESUMABLE:
                 continue
             if getattr(given[which], name) != getattr(saved[which], name):
-                raise ValueError(f"{flag} {getattr(args, name)} differs from the resumed run's "
-                                 f"{getattr(saved[which], name)!r}; only --steps may change on --resume")
+                raise ValueError(
+                    f"{flag} {getattr(args, name)} differs from the resumed run's "
+                    f"{getattr(saved[which], name)!r}; only --steps may change on --resume"
+                )
         steps = args.steps if args.steps is not None else saved_train.steps
         train_cfg = TrainConfig.from_dict({**saved_train.to_dict(), "steps": steps})
-        train(train_cfg, saved_model, run, resume=True, stop_after=args.stop_after, device=args.device,
-              progress=not args.no_progress, dump_grads=args.dump_grads)
+        train(
+            train_cfg,
+            saved_model,
+            run,
+            resume=True,
+            stop_after=args.stop_after,
+            device=args.device,
+            progress=not args.no_progress,
+            dump_grads=args.dump_grads,
+        )
         return 0
     if not args.out:
         raise ValueError("--out RUN is required (or --resume RUN)")
     model_cfg, train_cfg = build_configs(args)
-    train(train_cfg, model_cfg, args.out, stop_after=args.stop_after, device=args.device,
-          progress=not args.no_progress, dump_grads=args.dump_grads)
+    train(
+        train_cfg,
+        model_cfg,
+        args.out,
+        stop_after=args.stop_after,
+        device=args.device,
+        progress=not args.no_progress,
+        dump_grads=args.dump_grads,
+    )
     return 0
 
 
 def register(subparsers: Any) -> None:
     """Add ``train`` to the top-level ``tempovla`` command."""
-    p = subparsers.add_parser("train", help="train a speed-conditioned policy with online VSTA",
-                              description="Train a speed-conditioned flow-matching policy with online VSTA "
-                                          "(TempoVLA Sections 3.2-3.3).")
+    p = subparsers.add_parser(
+        "train",
+        help="train a speed-conditioned policy with online VSTA",
+        description="Train a speed-conditioned flow-matching policy with online VSTA (TempoVLA Sections 3.2-3.3).",
+    )
     add_train_arguments(p)
     p.set_defaults(func=run_train)

@@ -108,8 +108,15 @@ class SoftPromptBank(nn.Module):
         tolerance: relative slack at both ends, so a float round-off of an end anchor is not "outside".
     """
 
-    def __init__(self, anchors: Sequence[float], num_tokens: int = 8, dim: int = 128, *,
-                 out_of_range: str = "error", tolerance: float = 1e-6) -> None:
+    def __init__(
+        self,
+        anchors: Sequence[float],
+        num_tokens: int = 8,
+        dim: int = 128,
+        *,
+        out_of_range: str = "error",
+        tolerance: float = 1e-6,
+    ) -> None:
         super().__init__()
         if out_of_range not in OUT_OF_RANGE:
             raise did_you_mean(out_of_range, OUT_OF_RANGE, "out_of_range policy")
@@ -143,8 +150,9 @@ class SoftPromptBank(nn.Module):
         """``(B,)`` speeds -> ``(B, P, d)`` tokens of the nearest anchors."""
         return self.tokens[self.index(speed)]
 
-    def insert(self, prefix: torch.Tensor, mask: torch.Tensor, position: int,
-               speed: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
+    def insert(
+        self, prefix: torch.Tensor, mask: torch.Tensor, position: int, speed: torch.Tensor | float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The prefix hook: put the P tokens at ``position`` of a prefix-token sequence.
 
         Args:

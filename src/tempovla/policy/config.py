@@ -44,7 +44,13 @@ def parse_speeds(text: str | tuple[float, ...] | list[float]) -> tuple[float, ..
     items = [t for t in text.split(",") if t.strip()] if isinstance(text, str) else list(text)
     if not items:
         raise ValueError(f"no speeds given in {text!r}")
-    speeds = tuple(sorted({check_speed(s.strip() if isinstance(s, str) else s, f"speed {s!r}") for s in items}))
+    values = set()
+    for item in items:
+        try:
+            values.add(check_speed(item.strip() if isinstance(item, str) else item))
+        except ValueError:
+            raise ValueError(f"speed {item!r} in {text!r} is not a finite number > 0") from None
+    speeds = tuple(sorted(values))
     return speeds
 
 
@@ -104,8 +110,20 @@ class ModelConfig:
             raise did_you_mean(self.out_of_range, OUT_OF_RANGE, "out_of_range policy")
         if self.time_sampling not in TIME_SAMPLINGS:
             raise did_you_mean(self.time_sampling, TIME_SAMPLINGS, "time sampling")
-        for name in ("action_dim", "horizon", "d_model", "num_heads", "mlp_ratio", "state_tokens", "text_dim",
-                     "max_text_tokens", "soft_prompt_tokens", "mod_hidden", "num_inference_steps", "image_size"):
+        for name in (
+            "action_dim",
+            "horizon",
+            "d_model",
+            "num_heads",
+            "mlp_ratio",
+            "state_tokens",
+            "text_dim",
+            "max_text_tokens",
+            "soft_prompt_tokens",
+            "mod_hidden",
+            "num_inference_steps",
+            "image_size",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         for name in ("state_dim", "prefix_layers", "expert_layers"):
@@ -217,14 +235,19 @@ class Preset:
 
 PRESETS: dict[str, Preset] = {
     # Seconds on a CPU: what the tests and the fast speed-evidence runs use.
-    "tiny": Preset("tests and quick checks", dict(d_model=64, num_heads=4, prefix_layers=1, expert_layers=2,
-                                                  mod_hidden=64), dict(steps=300, batch_size=32, lr=2e-3,
-                                                                       warmup_steps=20, min_lr=2e-5)),
+    "tiny": Preset(
+        "tests and quick checks",
+        dict(d_model=64, num_heads=4, prefix_layers=1, expert_layers=2, mod_hidden=64),
+        dict(steps=300, batch_size=32, lr=2e-3, warmup_steps=20, min_lr=2e-5),
+    ),
     # The default: minutes on 2 cores, >= 200 samples/s at batch 64.
     "small": Preset("CPU training (the default)", {}, {}),
     # The paper's LIBERO recipe (Table 4): batch 512, 30k iterations, 1k warm-up, lr 5e-5 -> 5e-7. Needs accelerators.
-    "paper": Preset("TempoVLA Table 4 recipe", dict(d_model=256, num_heads=8, prefix_layers=4, expert_layers=4),
-                    dict(steps=30_000, batch_size=512, lr=5e-5, min_lr=5e-7, warmup_steps=1000, save_every=1000)),
+    "paper": Preset(
+        "TempoVLA Table 4 recipe",
+        dict(d_model=256, num_heads=8, prefix_layers=4, expert_layers=4),
+        dict(steps=30_000, batch_size=512, lr=5e-5, min_lr=5e-7, warmup_steps=1000, save_every=1000),
+    ),
 }
 
 

@@ -35,8 +35,14 @@ class Demo:
     images: dict[str, np.ndarray]  # key -> (T, H, W, 3) uint8
 
 
-def prepare_demos(episodes: Sequence[Any], layout: ActionLayout, *, state_key: str = "state",
-                  image_keys: Sequence[str] = (), default_instruction: str = "perform the task") -> list[Demo]:
+def prepare_demos(
+    episodes: Sequence[Any],
+    layout: ActionLayout,
+    *,
+    state_key: str = "state",
+    image_keys: Sequence[str] = (),
+    default_instruction: str = "perform the task",
+) -> list[Demo]:
     """Validate and segment episodes (``tempovla.data.Episode`` or anything with the same attributes).
 
     The state is ``obs[state_key]`` when present, else the simulator ``states``; a missing state or image, a width
@@ -58,8 +64,10 @@ def prepare_demos(episodes: Sequence[Any], layout: ActionLayout, *, state_key: s
         if len(states) != len(actions):
             raise ValueError(f"episode {ep.name!r} has {len(actions)} actions but {len(states)} states")
         if demos and states.shape[1] != demos[0].states.shape[1]:
-            raise ValueError(f"episode {ep.name!r} has state width {states.shape[1]}, "
-                             f"episode {demos[0].name!r} has {demos[0].states.shape[1]}")
+            raise ValueError(
+                f"episode {ep.name!r} has state width {states.shape[1]}, "
+                f"episode {demos[0].name!r} has {demos[0].states.shape[1]}"
+            )
         images = {}
         for key in image_keys:
             if key not in obs:
@@ -91,8 +99,12 @@ def compute_stats(demos: Sequence[Demo]) -> dict[str, np.ndarray]:
     """Mean and standard deviation of states and (source, 1x) actions, as float32 ``(width,)`` arrays."""
     states = np.concatenate([d.states for d in demos]).astype(np.float64)
     actions = np.concatenate([d.actions for d in demos])
-    return {"state.mean": states.mean(0), "state.std": states.std(0),
-            "action.mean": actions.mean(0), "action.std": actions.std(0)}
+    return {
+        "state.mean": states.mean(0),
+        "state.std": states.std(0),
+        "action.mean": actions.mean(0),
+        "action.std": actions.std(0),
+    }
 
 
 def sample_time_np(rng: np.random.Generator, distribution: str) -> float:
@@ -118,8 +130,17 @@ class VSTADataset(torch.utils.data.Dataset):
     ``demo () int64`` (which demonstration), ``source () int64`` (which frame).
     """
 
-    def __init__(self, demos: Sequence[Demo], speeds: Sequence[float], layout: ActionLayout, horizon: int, *,
-                 seed: int = 0, retime_mode: str = "exact", time_sampling: str = "beta") -> None:
+    def __init__(
+        self,
+        demos: Sequence[Demo],
+        speeds: Sequence[float],
+        layout: ActionLayout,
+        horizon: int,
+        *,
+        seed: int = 0,
+        retime_mode: str = "exact",
+        time_sampling: str = "beta",
+    ) -> None:
         if not demos:
             raise ValueError("no demonstrations to sample from")
         self.demos = list(demos)
@@ -141,11 +162,12 @@ class VSTADataset(torch.utils.data.Dataset):
         e = int(rng.choice(len(self.demos), p=self._weights))
         demo = self.demos[e]
         speed = self.speeds[int(rng.integers(len(self.speeds)))]
-        r = retime(demo.actions, speed, self.layout, rng=rng, mode=self.retime_mode, boundaries=demo.bounds,
-                   validate=False)
+        r = retime(
+            demo.actions, speed, self.layout, rng=rng, mode=self.retime_mode, boundaries=demo.bounds, validate=False
+        )
         valid = np.flatnonzero(r.valid)
         j = int(valid[rng.integers(len(valid))])
-        chunk = r.actions[j:j + self.horizon]
+        chunk = r.actions[j : j + self.horizon]
         n = len(chunk)
         target = np.empty((self.horizon, chunk.shape[1]), dtype=np.float32)
         target[:n] = chunk

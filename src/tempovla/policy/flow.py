@@ -51,8 +51,9 @@ def target_velocity(noise: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     return actions - noise
 
 
-def euler_integrate(velocity: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], noise: torch.Tensor,
-                    num_steps: int) -> torch.Tensor:
+def euler_integrate(
+    velocity: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], noise: torch.Tensor, num_steps: int
+) -> torch.Tensor:
     """Integrate ``dx/dt = velocity(x, t)`` from ``t = 0`` (``x = noise``) to ``t = 1`` with fixed Euler steps.
 
     Args:

@@ -24,7 +24,13 @@ import torch.nn.functional as F
 from torch import nn
 
 from tempovla.policy import flow
-from tempovla.policy.conditioning import SoftPromptBank, SpeedModulation, TextPrefix, _speed_tensor, sinusoidal_embedding
+from tempovla.policy.conditioning import (
+    SoftPromptBank,
+    SpeedModulation,
+    TextPrefix,
+    _speed_tensor,
+    sinusoidal_embedding,
+)
 from tempovla.policy.config import ModelConfig
 from tempovla.policy.text import TextEncoder
 
@@ -129,8 +135,9 @@ class ExpertBlock(nn.Module):
         k, v = self.prefix_kv(prefix).chunk(2, dim=-1)
         return self._split(k), self._split(v)
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor, prefix_kv: tuple[torch.Tensor, torch.Tensor],
-                attn_mask: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, cond: torch.Tensor, prefix_kv: tuple[torch.Tensor, torch.Tensor], attn_mask: torch.Tensor
+    ) -> torch.Tensor:
         h, gate = self.norm1(x, cond)
         q, k, v = (self._split(t) for t in self.qkv(h).chunk(3, dim=-1))
         k = torch.cat([prefix_kv[0], k], dim=2)
@@ -148,9 +155,12 @@ class ImageEncoder(nn.Module):
     def __init__(self, d: int) -> None:
         super().__init__()
         self.net = nn.Sequential(
-            nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.SiLU(),
-            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.SiLU(),
-            nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.SiLU(),
+            nn.Conv2d(3, 32, 5, stride=2, padding=2),
+            nn.SiLU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1),
+            nn.SiLU(),
+            nn.Conv2d(64, 64, 3, stride=2, padding=1),
+            nn.SiLU(),
             nn.Conv2d(64, d, 3, stride=2, padding=1),
             nn.AdaptiveAvgPool2d(4),
         )
@@ -176,8 +186,9 @@ class TempoPolicy(nn.Module):
         d = c.d_model
         self.text_encoder = text_encoder if text_encoder is not None else TextEncoder(c.max_text_tokens)
         if self.text_encoder.max_tokens != c.max_text_tokens:
-            raise ValueError(f"text encoder keeps {self.text_encoder.max_tokens} tokens, config wants "
-                             f"{c.max_text_tokens}")
+            raise ValueError(
+                f"text encoder keeps {self.text_encoder.max_tokens} tokens, config wants {c.max_text_tokens}"
+            )
         self.text_prefix = TextPrefix()
         self.normalizer = Normalizer(c.state_dim, c.action_dim)
 
@@ -187,12 +198,17 @@ class TempoPolicy(nn.Module):
         self.camera_embed = nn.Parameter(torch.randn(len(c.image_keys), 1, d) * 0.02) if c.image_keys else None
         self.text_proj = nn.Linear(c.text_dim, d)
         self.text_pos = nn.Parameter(torch.randn(c.max_text_tokens, d) * 0.02)
-        self.soft_prompt = (SoftPromptBank(c.speed_anchors, c.soft_prompt_tokens, d, out_of_range=c.out_of_range)
-                            if c.conditioning == "soft_prompt" else None)
-        layer = nn.TransformerEncoderLayer(d, c.num_heads, c.mlp_ratio * d, dropout=0.0, activation="gelu",
-                                           batch_first=True, norm_first=True)
-        self.prefix_encoder = (nn.TransformerEncoder(layer, c.prefix_layers, enable_nested_tensor=False)
-                               if c.prefix_layers else None)
+        self.soft_prompt = (
+            SoftPromptBank(c.speed_anchors, c.soft_prompt_tokens, d, out_of_range=c.out_of_range)
+            if c.conditioning == "soft_prompt"
+            else None
+        )
+        layer = nn.TransformerEncoderLayer(
+            d, c.num_heads, c.mlp_ratio * d, dropout=0.0, activation="gelu", batch_first=True, norm_first=True
+        )
+        self.prefix_encoder = (
+            nn.TransformerEncoder(layer, c.prefix_layers, enable_nested_tensor=False) if c.prefix_layers else None
+        )
         self.prefix_norm = nn.LayerNorm(d)
 
         self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d), nn.SiLU())
@@ -210,8 +226,13 @@ class TempoPolicy(nn.Module):
             return [self.text_prefix(ins, float(s)) for ins, s in zip(instructions, speed.tolist(), strict=True)]
         return list(instructions)
 
-    def embed_prefix(self, state: torch.Tensor, instructions: Sequence[str], speed: torch.Tensor,
-                     images: Mapping[str, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def embed_prefix(
+        self,
+        state: torch.Tensor,
+        instructions: Sequence[str],
+        speed: torch.Tensor,
+        images: Mapping[str, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Encode the prefix.
 
         Args:
@@ -237,8 +258,13 @@ class TempoPolicy(nn.Module):
         feats, text_mask = self.text_encoder.encode(self.prompts(instructions, speed))
         language = self.text_proj(feats.to(state.device)) + self.text_pos
         x = torch.cat([before_language, language], dim=1)
-        mask = torch.cat([torch.ones(b, before_language.shape[1], dtype=torch.bool, device=state.device),
-                          text_mask.to(state.device)], dim=1)
+        mask = torch.cat(
+            [
+                torch.ones(b, before_language.shape[1], dtype=torch.bool, device=state.device),
+                text_mask.to(state.device),
+            ],
+            dim=1,
+        )
         if self.soft_prompt is not None:
             # Between the image and language tokens, as in the paper.
             x, mask = self.soft_prompt.insert(x, mask, before_language.shape[1], speed)
@@ -254,8 +280,14 @@ class TempoPolicy(nn.Module):
             cond = self.speed_mod.condition(cond, speed)
         return cond
 
-    def velocity(self, x_t: torch.Tensor, t: torch.Tensor, speed: torch.Tensor,
-                 prefix_kv: list[tuple[torch.Tensor, torch.Tensor]], attn_mask: torch.Tensor) -> torch.Tensor:
+    def velocity(
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        speed: torch.Tensor,
+        prefix_kv: list[tuple[torch.Tensor, torch.Tensor]],
+        attn_mask: torch.Tensor,
+    ) -> torch.Tensor:
         """``(B, H, D)`` noisy normalized actions at time ``t (B,)`` -> ``(B, H, D)`` velocity."""
         cond = self.condition(t, speed)
         h = self.action_in(x_t) + self.action_pos
@@ -288,25 +320,31 @@ class TempoPolicy(nn.Module):
         state = self.normalizer.state(batch["state"].float())
         actions = self.normalizer.action(batch["actions"].float())
         if actions.shape[1:] != (c.horizon, c.action_dim):
-            raise ValueError(f"target actions have shape {tuple(actions.shape[1:])}, model predicts "
-                             f"({c.horizon}, {c.action_dim})")
+            raise ValueError(
+                f"target actions have shape {tuple(actions.shape[1:])}, model predicts ({c.horizon}, {c.action_dim})"
+            )
         speed = _speed_tensor(batch["speed"], state.shape[0]).to(state.device)
         mask = batch["action_mask"].bool()
         noise = batch.get("noise")
-        noise = (torch.randn(actions.shape, generator=generator).to(actions) if noise is None
-                 else noise.to(actions))
+        noise = torch.randn(actions.shape, generator=generator).to(actions) if noise is None else noise.to(actions)
         t = batch.get("time")
         t = flow.sample_time(actions.shape[0], c.time_sampling, generator=generator) if t is None else t
         t = t.to(actions)
-        images = {k: batch[f"images/{k}"] for k in c.image_keys}
+        images = {k: batch[f"images/{k}"] for k in c.image_keys if f"images/{k}" in batch}
         prefix, pmask = self.embed_prefix(state, batch["instruction"], speed, images)
         kv, attn_mask = self._expert_inputs(prefix, pmask)
         pred = self.velocity(flow.interpolate(noise, actions, t), t, speed, kv, attn_mask)
         return flow.masked_mse(pred, flow.target_velocity(noise, actions), mask)
 
     @torch.inference_mode()
-    def sample_actions(self, obs: Mapping[str, Any], *, speed: float | Sequence[float] | torch.Tensor,
-                       num_steps: int | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+    def sample_actions(
+        self,
+        obs: Mapping[str, Any],
+        *,
+        speed: float | Sequence[float] | torch.Tensor,
+        num_steps: int | None = None,
+        noise: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Predict a chunk of H actions at a commanded speed.
 
         Args:
@@ -335,6 +373,7 @@ class TempoPolicy(nn.Module):
         prefix, pmask = self.embed_prefix(self.normalizer.state(state), instructions, s, images)
         kv, attn_mask = self._expert_inputs(prefix, pmask)
         x0 = torch.randn(b, c.horizon, c.action_dim, device=device) if noise is None else noise.to(device).float()
-        out = flow.euler_integrate(lambda x, t: self.velocity(x, t, s, kv, attn_mask), x0,
-                                   num_steps or c.num_inference_steps)
+        out = flow.euler_integrate(
+            lambda x, t: self.velocity(x, t, s, kv, attn_mask), x0, num_steps or c.num_inference_steps
+        )
         return self.normalizer.unaction(out)

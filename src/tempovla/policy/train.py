@@ -91,8 +91,10 @@ def run_config(run: Path) -> tuple[ModelConfig, TrainConfig]:
     if cfg.get("format") != FORMAT:
         raise ValueError(f"{run / 'config.json'}: not a tempovla policy run (format {cfg.get('format')!r})")
     if cfg.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{run / 'config.json'}: checkpoint version {cfg.get('version')!r}, this tempovla reads "
-                         f"version {CHECKPOINT_VERSION}")
+        raise ValueError(
+            f"{run / 'config.json'}: checkpoint version {cfg.get('version')!r}, this tempovla reads "
+            f"version {CHECKPOINT_VERSION}"
+        )
     return ModelConfig.from_dict(cfg["model"]), TrainConfig.from_dict(cfg["train"])
 
 
@@ -102,8 +104,14 @@ def checkpoints(run: Path) -> list[Path]:
     return sorted(p for p in root.glob("step_*") if p.is_dir()) if root.is_dir() else []
 
 
-def save_checkpoint(run: Path, step: int, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
-                    model_cfg: ModelConfig, train_cfg: TrainConfig) -> Path:
+def save_checkpoint(
+    run: Path,
+    step: int,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+) -> Path:
     """Write ``RUN/checkpoints/step_<step>`` atomically (a temporary directory, then one rename)."""
     from safetensors.torch import save_file
 
@@ -116,8 +124,16 @@ def save_checkpoint(run: Path, step: int, model: torch.nn.Module, optimizer: tor
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     save_file(state, str(tmp / "model.safetensors"), metadata={"format": FORMAT, "version": str(CHECKPOINT_VERSION)})
     save_file(_optimizer_tensors(model, optimizer), str(tmp / "optimizer.safetensors"))
-    _write_json_atomic(tmp / "meta.json", {"format": FORMAT, "version": CHECKPOINT_VERSION, "step": step,
-                                           "model": model_cfg.to_dict(), "train": train_cfg.to_dict()})
+    _write_json_atomic(
+        tmp / "meta.json",
+        {
+            "format": FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "step": step,
+            "model": model_cfg.to_dict(),
+            "train": train_cfg.to_dict(),
+        },
+    )
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
@@ -139,11 +155,12 @@ def _load_optimizer(path: Path, model: torch.nn.Module, optimizer: torch.optim.O
     for key, value in tensors.items():
         name, _, field = key.partition("::")
         if name not in params:
-            raise ValueError(f"{path}: optimizer state for unknown parameter {name!r} (a checkpoint of another config?)")
+            raise ValueError(f"{path}: optimizer state of unknown parameter {name!r} (another config?)")
         p = params[name]
         if field in ("exp_avg", "exp_avg_sq") and value.shape != p.shape:
-            raise ValueError(f"{path}: optimizer state {key!r} has shape {tuple(value.shape)}, parameter has "
-                             f"{tuple(p.shape)}")
+            raise ValueError(
+                f"{path}: optimizer state {key!r} has shape {tuple(value.shape)}, parameter has {tuple(p.shape)}"
+            )
         optimizer.state[p][field] = value.to(p.device) if field != "step" else value
     missing = [n for n, p in params.items() if p.requires_grad and p not in optimizer.state]
     if tensors and missing:
@@ -199,18 +216,32 @@ def prepare_data(train_cfg: TrainConfig, model_cfg: ModelConfig):
         raise ValueError("no training data given (--data DIR)")
     layout = ActionLayout.preset(train_cfg.layout)
     if layout.dim != model_cfg.action_dim:
-        raise ValueError(f"layout {layout.name!r} has {layout.dim} action columns, model action_dim is "
-                         f"{model_cfg.action_dim}")
+        raise ValueError(
+            f"layout {layout.name!r} has {layout.dim} action columns, model action_dim is {model_cfg.action_dim}"
+        )
     episodes = read_episodes(train_cfg.data)
-    demos = prepare_demos(episodes, layout, state_key=train_cfg.state_key, image_keys=model_cfg.image_keys,
-                          default_instruction=train_cfg.instruction)
+    demos = prepare_demos(
+        episodes,
+        layout,
+        state_key=train_cfg.state_key,
+        image_keys=model_cfg.image_keys,
+        default_instruction=train_cfg.instruction,
+    )
     train_demos, held = split_holdout(demos, train_cfg.holdout)
     return train_demos, held, layout
 
 
-def train(train_cfg: TrainConfig, model_cfg: ModelConfig, out: str | os.PathLike, *, resume: bool = False,
-          stop_after: int | None = None, device: str = "cpu", progress: bool = True,
-          dump_grads: str | None = None) -> dict[str, Any]:
+def train(
+    train_cfg: TrainConfig,
+    model_cfg: ModelConfig,
+    out: str | os.PathLike,
+    *,
+    resume: bool = False,
+    stop_after: int | None = None,
+    device: str = "cpu",
+    progress: bool = True,
+    dump_grads: str | None = None,
+) -> dict[str, Any]:
     """Train (or continue) a run.
 
     Args:
@@ -261,21 +292,30 @@ def train(train_cfg: TrainConfig, model_cfg: ModelConfig, out: str | os.PathLike
     state_dim = train_demos[0].states.shape[1]
     if model_cfg.state_dim not in (0, state_dim):
         raise ValueError(f"model state_dim is {model_cfg.state_dim}, data {train_cfg.data!r} has {state_dim}")
-    model_cfg = ModelConfig.from_dict({**model_cfg.to_dict(), "state_dim": state_dim,
-                                       "speed_anchors": train_cfg.speeds})
+    model_cfg = ModelConfig.from_dict(
+        {**model_cfg.to_dict(), "state_dim": state_dim, "speed_anchors": train_cfg.speeds}
+    )
     if rank == 0 and not resume:
         run.mkdir(parents=True, exist_ok=True)
         if (run / "config.json").exists():
             raise ValueError(f"{run}: already holds a run; pass --resume {run} to continue it or pick another --out")
-        _write_json_atomic(run / "config.json", {"format": FORMAT, "version": CHECKPOINT_VERSION,
-                                                 "model": model_cfg.to_dict(), "train": train_cfg.to_dict()})
+        _write_json_atomic(
+            run / "config.json",
+            {
+                "format": FORMAT,
+                "version": CHECKPOINT_VERSION,
+                "model": model_cfg.to_dict(),
+                "train": train_cfg.to_dict(),
+            },
+        )
         (run / "log.jsonl").write_text("")
 
     torch.manual_seed(train_cfg.seed)
     model = TempoPolicy(model_cfg).to(device)
     model.normalizer.set_stats(compute_stats(train_demos))
-    optimizer = torch.optim.AdamW(param_groups(model, train_cfg.weight_decay), lr=train_cfg.lr, betas=(0.9, 0.95),
-                                  eps=1e-8)
+    optimizer = torch.optim.AdamW(
+        param_groups(model, train_cfg.weight_decay), lr=train_cfg.lr, betas=(0.9, 0.95), eps=1e-8
+    )
     if ckpt is not None:
         load_model_state(model, ckpt / "model.safetensors")
         _load_optimizer(ckpt / "optimizer.safetensors", model, optimizer)
@@ -284,13 +324,22 @@ def train(train_cfg: TrainConfig, model_cfg: ModelConfig, out: str | os.PathLike
     net = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
 
     end = train_cfg.steps if stop_after is None else min(train_cfg.steps, stop_after)
-    dataset = VSTADataset(train_demos, train_cfg.speeds, layout, model_cfg.horizon, seed=train_cfg.seed,
-                          retime_mode=train_cfg.retime_mode, time_sampling=model_cfg.time_sampling)
+    dataset = VSTADataset(
+        train_demos,
+        train_cfg.speeds,
+        layout,
+        model_cfg.horizon,
+        seed=train_cfg.seed,
+        retime_mode=train_cfg.retime_mode,
+        time_sampling=model_cfg.time_sampling,
+    )
     sampler = StepBatchSampler(train_cfg.batch_size, end, start_step=start_step, rank=rank, world_size=world)
-    loader = torch.utils.data.DataLoader(dataset, batch_sampler=sampler, num_workers=train_cfg.num_workers,
-                                         persistent_workers=False)
-    bar = tqdm(total=end, initial=start_step, disable=not progress or rank != 0, desc="train", unit="step",
-               dynamic_ncols=True)
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_sampler=sampler, num_workers=train_cfg.num_workers, persistent_workers=False
+    )
+    bar = tqdm(
+        total=end, initial=start_step, disable=not progress or rank != 0, desc="train", unit="step", dynamic_ncols=True
+    )
     log_file = (run / "log.jsonl").open("a") if rank == 0 else None
     t0 = time.perf_counter()
     last = {"step": start_step, "loss": float("nan"), "samples_per_s": 0.0, "run": str(run)}
@@ -306,8 +355,10 @@ def train(train_cfg: TrainConfig, model_cfg: ModelConfig, out: str | os.PathLike
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if dump_grads is not None and step == start_step and rank == 0:
-                save_file({n: p.grad.detach().cpu().contiguous() for n, p in model.named_parameters()
-                           if p.grad is not None}, dump_grads)
+                save_file(
+                    {n: p.grad.detach().cpu().contiguous() for n, p in model.named_parameters() if p.grad is not None},
+                    dump_grads,
+                )
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), train_cfg.grad_clip)
             optimizer.step()
             window_n += train_cfg.batch_size
@@ -320,8 +371,15 @@ def train(train_cfg: TrainConfig, model_cfg: ModelConfig, out: str | os.PathLike
                 now = time.perf_counter()
                 sps = window_n / max(now - window_t, 1e-9)
                 window_t, window_n = now, 0
-                last = {"step": done, "loss": float(loss_value), "lr": lr, "grad_norm": float(grad_norm),
-                        "samples_per_s": sps, "time_s": now - t0, "run": str(run)}
+                last = {
+                    "step": done,
+                    "loss": float(loss_value),
+                    "lr": lr,
+                    "grad_norm": float(grad_norm),
+                    "samples_per_s": sps,
+                    "time_s": now - t0,
+                    "run": str(run),
+                }
                 if log_file is not None:
                     log_file.write(json.dumps({k: v for k, v in last.items() if k != "run"}) + "\n")
                     log_file.flush()
@@ -338,8 +396,11 @@ def train(train_cfg: TrainConfig, model_cfg: ModelConfig, out: str | os.PathLike
     if distributed:
         torch.distributed.barrier()
     if rank == 0 and progress:
-        print(f"trained {run}: step {last['step']}/{train_cfg.steps}, loss {last['loss']:.4f}, "
-              f"{last['samples_per_s']:.0f} samples/s", file=sys.stderr)
+        print(
+            f"trained {run}: step {last['step']}/{train_cfg.steps}, loss {last['loss']:.4f}, "
+            f"{last['samples_per_s']:.0f} samples/s",
+            file=sys.stderr,
+        )
     return last
 
 
