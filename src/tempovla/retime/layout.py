@@ -55,7 +55,9 @@ class Part:
         if self.kind in ("rotation", "abs_rotation"):
             rep = self.rotation or "axis_angle"
             if rep not in ROTATION_WIDTHS:
-                raise ValueError(f"unknown rotation representation {rep!r}; expected one of {', '.join(ROTATION_WIDTHS)}")
+                raise ValueError(
+                    f"unknown rotation representation {rep!r}; expected one of {', '.join(ROTATION_WIDTHS)}"
+                )
             if self.width != ROTATION_WIDTHS[rep]:
                 raise ValueError(f"a {rep} rotation needs {ROTATION_WIDTHS[rep]} columns, part has {self.width}")
             object.__setattr__(self, "rotation", rep)
@@ -94,13 +96,17 @@ class ActionLayout:
         cursor = 0
         for part in ordered:
             if part.start != cursor:
-                what = "overlaps the previous part" if part.start < cursor else f"leaves columns {cursor}..{part.start - 1} undescribed"
+                what = (
+                    "overlaps the previous part"
+                    if part.start < cursor
+                    else f"leaves columns {cursor}..{part.start - 1} undescribed"
+                )
                 raise ValueError(f"layout {self.name!r}: part {part.kind!r} at column {part.start} {what}")
             cursor = part.stop
         object.__setattr__(self, "parts", tuple(ordered))
         object.__setattr__(self, "dim", cursor)
 
-    # ----------------------------------------------------------------------------------------------------------- queries
+    # ------------------------------------------------------------------------------------------------------- queries
     @property
     def arms(self) -> tuple[int, ...]:
         return tuple(sorted({p.arm for p in self.parts}))
@@ -112,7 +118,7 @@ class ActionLayout:
     def gripper_columns(self) -> tuple[int, ...]:
         return tuple(c for p in self.parts_of("gripper") for c in range(p.start, p.stop))
 
-    # ----------------------------------------------------------------------------------------------------------- presets
+    # ------------------------------------------------------------------------------------------------------- presets
     @staticmethod
     def preset(name: str) -> ActionLayout:
         """Return a named layout; a typo gets a "did you mean" suggestion."""

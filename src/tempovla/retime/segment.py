@@ -13,8 +13,8 @@ mode  name                   condition
 
 A segment boundary is placed at every mode change, at every direction reversal (the cosine between consecutive
 translation or rotation directions of a moving frame falls below ``cos(direction_threshold_deg)``), and at every gripper
-event (``|change| > 0.5``). Gripper events are hard anchors: nothing ever merges across them. Each arm is segmented on its
-own motion and the boundaries of all arms are merged, so the arms stay in step after re-timing.
+event (``|change| > 0.5``). Gripper events are hard anchors: nothing ever merges across them. Each arm is segmented on
+its own motion and the boundaries of all arms are merged, so the arms stay in step after re-timing.
 
 Real teleoperation is noisy: a single jittery frame would otherwise cut a segment of one frame and, at high speed,
 such a segment cannot shrink below one output step. ``min_length`` therefore merges segments shorter than that into a
@@ -187,14 +187,15 @@ def _merge_short(bounds: np.ndarray, is_anchor: np.ndarray, min_length: int) -> 
     return np.asarray(b, dtype=np.int64)
 
 
-def segment_modes(actions: np.ndarray, layout: ActionLayout, bounds: np.ndarray,
-                  motion_eps: tuple[float, float] = DEFAULT_MOTION_EPS) -> np.ndarray:
+def segment_modes(
+    actions: np.ndarray, layout: ActionLayout, bounds: np.ndarray, motion_eps: tuple[float, float] = DEFAULT_MOTION_EPS
+) -> np.ndarray:
     """Majority motion mode of each segment (of arm 0 for single-arm layouts; the max over arms otherwise), ``(K,)``."""
     per_arm = np.stack([motion_modes(actions, layout, arm, motion_eps) for arm in layout.arms])
     frame_mode = per_arm.max(axis=0)
     out = np.empty(len(bounds) - 1, np.int64)
     for k in range(len(bounds) - 1):
-        out[k] = np.bincount(frame_mode[bounds[k]:bounds[k + 1]], minlength=4).argmax()
+        out[k] = np.bincount(frame_mode[bounds[k] : bounds[k + 1]], minlength=4).argmax()
     return out
 
 
@@ -206,9 +207,11 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
     return np.stack(
-        [aw * bx + ax * bw + ay * bz - az * by,
-         aw * by - ax * bz + ay * bw + az * bx,
-         aw * bz + ax * by - ay * bx + az * bw,
-         aw * bw - ax * bx - ay * by - az * bz],
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
         axis=-1,
     )
