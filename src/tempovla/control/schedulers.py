@@ -1,0 +1,225 @@
+"""Speed schedulers: who picks the speed of the next action chunk.
+
+A scheduler is asked once per chunk boundary, ``speed(ctx) -> float``. It must never raise into the rollout loop: the
+rollout wraps every call and falls back to the scheduler's ``fallback`` speed, counting the fault (a robot must not
+stop because a planner failed).
+
+Specs accepted by :func:`make_scheduler` (and ``--scheduler`` on the command line):
+
+==========================  ========================================================================================
+``fixed:1.25``              one speed for the whole episode
+``piecewise:0-40:1.5,40-:0.75``  by environment step: ``start-end:speed``, the last range open-ended
+``phase``                   rule-based phase awareness from the state: fast in free space, slow near contact
+``vlm``                     a vision-language model over an OpenAI-compatible API (:mod:`tempovla.control.vlm`)
+==========================  ========================================================================================
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+SCHEDULER_KINDS = ("fixed", "piecewise", "phase", "vlm")
+
+
+@dataclass(frozen=True)
+class ChunkContext:
+    """What a scheduler sees at a chunk boundary.
+
+    Attributes:
+        step: environment steps executed so far in the episode.
+        chunk: index of the chunk about to be predicted.
+        obs: the current observation (``state``, raw keys, camera images when rendered).
+        instruction: the task's language instruction.
+        history: the speeds of the chunks executed so far.
+    """
+
+    step: int
+    chunk: int
+    obs: Mapping[str, np.ndarray]
+    instruction: str
+    history: tuple[float, ...] = ()
+
+
+class Scheduler(Protocol):
+    name: str
+    fallback: float
+
+    def speed(self, ctx: ChunkContext) -> float: ...
+
+    def min_speed(self) -> float:
+        """The slowest speed this scheduler can choose (the rollout sizes its step budget by it)."""
+        ...
+
+    def reset(self) -> None: ...
+
+    def stats(self) -> dict: ...
+
+
+def _check_speed(value: float, what: str) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{what} must be a positive finite speed, got {value!r}")
+    return value
+
+
+@dataclass
+class FixedScheduler:
+    """The same speed for every chunk."""
+
+    value: float
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.value = _check_speed(self.value, "fixed scheduler speed")
+        self.name = self.name or f"fixed:{self.value:g}"
+        self.fallback = self.value
+
+    def speed(self, ctx: ChunkContext) -> float:
+        return self.value
+
+    def min_speed(self) -> float:
+        return self.value
+
+    def reset(self) -> None:
+        pass
+
+    def stats(self) -> dict:
+        return {}
+
+
+@dataclass
+class PiecewiseScheduler:
+    """Speed by environment step: ``pieces`` are ``(start, end or None, speed)`` covering ``[0, inf)`` in order."""
+
+    pieces: tuple[tuple[int, int | None, float], ...]
+    name: str = "piecewise"
+
+    def __post_init__(self) -> None:
+        if not self.pieces:
+            raise ValueError("a piecewise schedule needs at least one range")
+        expect = 0
+        for i, (start, end, value) in enumerate(self.pieces):
+            if start != expect:
+                raise ValueError(f"piecewise range {i} starts at step {start}, expected {expect} (ranges must tile)")
+            if end is None and i != len(self.pieces) - 1:
+                raise ValueError(f"only the last piecewise range may be open-ended, range {i} is")
+            if end is not None and end <= start:
+                raise ValueError(f"piecewise range {start}-{end} is empty")
+            _check_speed(value, f"speed of range {start}-{end if end is not None else ''}")
+            expect = end if end is not None else -1
+        if self.pieces[-1][1] is not None:
+            raise ValueError("the last piecewise range must be open-ended, e.g. '40-:0.75'")
+        self.fallback = self.pieces[-1][2]
+
+    def speed(self, ctx: ChunkContext) -> float:
+        for start, end, value in self.pieces:
+            if end is None or start <= ctx.step < end:
+                return value
+        return self.fallback
+
+    def min_speed(self) -> float:
+        return min(v for _, _, v in self.pieces)
+
+    def reset(self) -> None:
+        pass
+
+    def stats(self) -> dict:
+        return {}
+
+
+@dataclass
+class PhaseScheduler:
+    """Fast in free-space transit, slow near contact, from the state vector alone.
+
+    The end-effector's distance to the nearest object of interest decides the tier: beyond ``far`` metres ``fast``,
+    within ``near`` metres ``slow``, in between ``medium``. A gripper that is opening or closing (its finger width
+    changed by more than ``grip_eps`` since the last chunk) always gets ``slow``: that is the moment of contact.
+
+    Args:
+        object_keys: observation keys of the positions to watch (e.g. ``["alphabet_soup_1_pos", "basket_1_pos"]``);
+            empty means every ``*_pos`` key except the robot's.
+    """
+
+    fast: float = 1.5
+    medium: float = 1.0
+    slow: float = 0.75
+    far: float = 0.15
+    near: float = 0.07
+    grip_eps: float = 0.002
+    object_keys: tuple[str, ...] = ()
+    name: str = "phase"
+    _last_grip: float | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for what in ("fast", "medium", "slow"):
+            _check_speed(getattr(self, what), f"phase scheduler {what} speed")
+        if not 0 < self.near < self.far:
+            raise ValueError(f"phase scheduler needs 0 < near < far, got near={self.near}, far={self.far}")
+        self.fallback = self.medium
+
+    def speed(self, ctx: ChunkContext) -> float:
+        obs = ctx.obs
+        eef = np.asarray(obs["robot0_eef_pos"], dtype=np.float64)
+        grip = float(np.sum(np.abs(obs["robot0_gripper_qpos"])))
+        moving_grip = self._last_grip is not None and abs(grip - self._last_grip) > self.grip_eps
+        self._last_grip = grip
+        keys = self.object_keys or tuple(k for k in obs if k.endswith("_pos") and not k.startswith("robot"))
+        if not keys:
+            return self.medium
+        dist = min(float(np.linalg.norm(np.asarray(obs[k], dtype=np.float64) - eef)) for k in keys)
+        if moving_grip or dist <= self.near:
+            return self.slow
+        return self.fast if dist > self.far else self.medium
+
+    def min_speed(self) -> float:
+        return min(self.fast, self.medium, self.slow)
+
+    def reset(self) -> None:
+        self._last_grip = None
+
+    def stats(self) -> dict:
+        return {}
+
+
+def parse_piecewise(text: str) -> PiecewiseScheduler:
+    """``"0-40:1.5,40-:0.75"`` -> a :class:`PiecewiseScheduler`."""
+    pieces = []
+    for token in text.split(","):
+        try:
+            span, value = token.strip().split(":")
+            start_text, end_text = span.split("-")
+            pieces.append((int(start_text), int(end_text) if end_text else None, float(value)))
+        except ValueError:
+            raise ValueError(
+                f"bad piecewise range {token!r} in {text!r}: expected 'start-end:speed' or 'start-:speed'"
+            ) from None
+    return PiecewiseScheduler(tuple(pieces), name=f"piecewise:{text}")
+
+
+def make_scheduler(spec: str, *, object_keys: Sequence[str] = (), **vlm_options) -> Scheduler:
+    """Build a scheduler from its spec string (see the module docstring)."""
+    kind, _, arg = spec.partition(":")
+    if kind == "fixed":
+        try:
+            value = float(arg)
+        except ValueError:
+            raise ValueError(f"bad fixed speed {arg!r} in scheduler {spec!r}: expected e.g. 'fixed:1.25'") from None
+        return FixedScheduler(value)
+    if kind == "piecewise":
+        return parse_piecewise(arg)
+    if kind == "phase":
+        if arg:
+            raise ValueError(f"scheduler 'phase' takes no argument, got {spec!r}")
+        return PhaseScheduler(object_keys=tuple(object_keys))
+    if kind == "vlm":
+        from tempovla.control.vlm import VLMScheduler
+
+        return VLMScheduler(**vlm_options)
+    close = difflib.get_close_matches(kind, SCHEDULER_KINDS, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise ValueError(f"unknown scheduler {spec!r}{hint}; expected one of fixed:S, piecewise:RANGES, phase, vlm")

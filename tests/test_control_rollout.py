@@ -1,0 +1,75 @@
+"""Chunked rollouts in the real LIBERO simulator."""
+
+import numpy as np
+import pytest
+
+from tempovla.control.rollout import RolloutConfig, budget, rollout, step_gap
+from tempovla.control.schedulers import FixedScheduler, PiecewiseScheduler
+from tempovla.retime.rotations import rotvec_to_quat
+
+
+def test_step_gap_is_zero_for_a_realised_request_and_measures_the_shortfall():
+    q0 = rotvec_to_quat(np.zeros(3))
+    q1 = rotvec_to_quat(np.array([0.0, 0.0, 0.05]))
+    action = np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.1, -1.0])
+    pos, rot = step_gap(action, np.zeros(3), q0, np.array([0.01, 0.0, 0.0]), q1)
+    assert pos == pytest.approx(0.0, abs=1e-12) and rot == pytest.approx(0.0, abs=1e-12)
+    pos, rot = step_gap(action, np.zeros(3), q0, np.zeros(3), q0)
+    assert pos == pytest.approx(0.01) and rot == pytest.approx(0.05)
+    # requests beyond the controller's input range are clipped first
+    pos, _ = step_gap(np.array([3.0, 0, 0, 0, 0, 0, -1]), np.zeros(3), q0, np.array([0.05, 0, 0]), q0)
+    assert pos == pytest.approx(0.0, abs=1e-12)
+
+
+def test_budget_scales_with_the_slowest_speed():
+    cfg = RolloutConfig(max_steps=100)
+    assert budget(cfg, FixedScheduler(0.5)) == 200
+    assert budget(cfg, FixedScheduler(1.5)) == 100
+    assert budget(cfg, PiecewiseScheduler(((0, 10, 1.5), (10, None, 0.25)))) == 400
+
+
+class DownPolicy:
+    """Moves the gripper straight down at a speed-scaled pace (a real, if simple, chunk policy)."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, obs, instruction, speed):
+        self.calls.append(speed)
+        return np.tile([0.0, 0.0, -0.3 * speed, 0.0, 0.0, 0.0, -1.0], (10, 1))
+
+
+class BrokenScheduler(FixedScheduler):
+    def speed(self, ctx):
+        raise RuntimeError("planner down")
+
+
+@pytest.fixture(scope="module")
+def env():
+    pytest.importorskip("libero")
+    from tempovla.sim.env import init_states, make_env
+
+    e = make_env("libero_object", 0)
+    yield e, init_states("libero_object", 0)[0]
+    e.close()
+
+
+@pytest.mark.sim
+def test_rollout_executes_k_steps_per_chunk_and_measures_the_gap(env):
+    e, init = env
+    policy = DownPolicy()
+    out = rollout(e, policy, init, scheduler=FixedScheduler(1.0), config=RolloutConfig(execute_steps=4, max_steps=12))
+    assert out["success"] is False and out["error"] is None
+    assert out["steps"] == 12 and len(policy.calls) == 3 and out["chunk_speeds"] == [1.0, 1.0, 1.0]
+    assert len(out["path"]) == 13
+    z = np.array(out["path"])[:, 2]
+    assert z[-1] < z[0] - 0.01  # it really moved down
+    assert 0 <= out["controller_gap_pos"] < 0.015
+
+
+@pytest.mark.sim
+def test_a_failing_scheduler_never_stops_the_loop(env):
+    e, init = env
+    out = rollout(e, DownPolicy(), init, scheduler=BrokenScheduler(0.75), config=RolloutConfig(max_steps=10))
+    assert out["scheduler_errors"] == 3 and out["error"] is None
+    assert out["chunk_speeds"] == [0.75, 0.75, 0.75] and out["steps"] == 14  # budget 10 / 0.75

@@ -1,0 +1,46 @@
+import numpy as np
+import pytest
+
+from tempovla.control.schedulers import ChunkContext, PhaseScheduler, make_scheduler
+
+
+def at(step=0, chunk=0, eef=(0.0, 0.0, 0.5), grip=0.04, obj=(0.0, 0.0, 0.0)):
+    obs = {
+        "robot0_eef_pos": np.array(eef),
+        "robot0_gripper_qpos": np.array([grip / 2, -grip / 2]),
+        "soup_1_pos": np.array(obj),
+    }
+    return ChunkContext(step=step, chunk=chunk, obs=obs, instruction="x")
+
+
+def test_fixed_and_piecewise():
+    assert make_scheduler("fixed:1.25").speed(at()) == 1.25
+    pw = make_scheduler("piecewise:0-40:1.5,40-:0.75")
+    assert [pw.speed(at(step=s)) for s in (0, 39, 40, 500)] == [1.5, 1.5, 0.75, 0.75]
+    assert pw.min_speed() == 0.75
+
+
+def test_phase_is_fast_far_slow_near_and_slow_while_the_gripper_moves():
+    ph = PhaseScheduler(object_keys=("soup_1_pos",))
+    assert ph.speed(at(eef=(0, 0, 0.5))) == ph.fast
+    assert ph.speed(at(eef=(0, 0, 0.10))) == ph.medium
+    assert ph.speed(at(eef=(0, 0, 0.03))) == ph.slow
+    assert ph.speed(at(eef=(0, 0, 0.5), grip=0.02)) == ph.slow  # closing: contact, whatever the distance
+    assert ph.speed(at(eef=(0, 0, 0.5), grip=0.02)) == ph.fast  # closed and still: transit again
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("fixd:1", "did you mean 'fixed'"),
+        ("fixed:fast", "bad fixed speed 'fast'"),
+        ("fixed:-1", "positive finite speed"),
+        ("piecewise:0-40:1.5", "must be open-ended"),
+        ("piecewise:0-40:1.5,50-:1", "starts at step 50, expected 40"),
+        ("piecewise:0-40", "bad piecewise range '0-40'"),
+        ("phase:2", "takes no argument"),
+    ],
+)
+def test_bad_specs_are_named(spec, message):
+    with pytest.raises(ValueError, match=message):
+        make_scheduler(spec)
