@@ -1,0 +1,1 @@
+"""Evaluation: metrics across speeds and schedulers, tables, plots."""

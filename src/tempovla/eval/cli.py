@@ -1,0 +1,149 @@
+"""``tempovla eval``: evaluate trained policies across speeds and schedulers. Standard-library imports only here."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _policies(runs: list[str]) -> dict[str, str]:
+    """``--run PATH`` or ``--run NAME=PATH`` -> {name: path}; names default to the run folder's name."""
+    out: dict[str, str] = {}
+    for spec in runs:
+        name, sep, path = spec.partition("=")
+        if not sep:
+            name, path = Path(spec).name, spec
+        if name in out:
+            raise ValueError(f"two runs are named {name!r}; name them with --run NAME=PATH")
+        out[name] = path
+    return out
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from tempovla.cli import parse_speeds
+    from tempovla.eval.evaluate import EvalConfig, evaluate
+    from tempovla.eval.report import (
+        markdown_table,
+        plot_dynamic_speeds,
+        plot_motion_trails,
+        plot_speed_curves,
+        write_json_atomic,
+    )
+
+    tasks = tuple(int(t) for t in args.tasks.split(",")) if args.tasks else None
+    config = EvalConfig(
+        suite=args.suite,
+        speeds=tuple(parse_speeds(args.speeds)) if args.speeds else (),
+        schedulers=tuple(args.scheduler or ()),
+        episodes_per_task=args.episodes_per_task,
+        tasks=tasks,
+        execute_steps=args.execute_steps,
+        max_steps=args.max_steps,
+        workers=args.workers,
+        seed=args.seed,
+        vlm_options=_vlm_options(args),
+    )
+    results = evaluate(_policies(args.run), config)
+    out = Path(args.json)
+    slim = {
+        **results,
+        "per_episode": [
+            {k: v for k, v in e.items() if k not in ("path", "step_speeds")} for e in results["per_episode"]
+        ],
+    }
+    write_json_atomic(out, slim)
+    table = markdown_table(results)
+    out.with_suffix(".md").write_text(table + "\n")
+    print(table)
+    try:
+        plot_speed_curves(results, out.with_name(out.stem + "_speed.png"))
+        plot_dynamic_speeds(results["per_episode"], out.with_name(out.stem + "_dynamic.png"))
+        if args.videos:
+            plot_motion_trails(results["per_episode"], Path(args.videos) / "motion_trails.png")
+    except ImportError:
+        print("plots skipped: matplotlib is not installed (pip install 'tempovla[plot]')")
+    print(f"wrote {out}, {out.with_suffix('.md')}")
+    return 0
+
+
+def _vlm_options(args: argparse.Namespace) -> dict:
+    opts = {}
+    for key in ("vlm_base_url", "vlm_model", "vlm_every", "vlm_timeout", "vlm_prompt"):
+        value = getattr(args, key, None)
+        if value is not None:
+            opts[
+                {
+                    "vlm_base_url": "base_url",
+                    "vlm_model": "model",
+                    "vlm_every": "every",
+                    "vlm_timeout": "timeout",
+                    "vlm_prompt": "prompt_file",
+                }[key]
+            ] = value
+    if getattr(args, "vlm_async", False):
+        opts["asynchronous"] = True
+    if getattr(args, "vlm_grammar", False):
+        opts["constrain"] = "grammar"
+    return opts
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from tempovla.eval.demo import DemoConfig, run_demo
+
+    cfg = DemoConfig(out=args.out, workers=args.workers, seed=args.seed)
+    run_demo(cfg.quick() if args.quick else cfg)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    d = sub.add_parser(
+        "demo",
+        help="the method end to end: generate, train tempo + baseline, evaluate, report",
+        description="Generate a small libero_object dataset with the scripted experts, train a "
+        "speed-conditioned policy and a single-speed baseline, evaluate both across speeds "
+        "and with the phase scheduler, and write results, table, plots and SUMMARY.md.",
+    )
+    d.add_argument("--out", default="runs/demo", help="output folder (default %(default)s)")
+    d.add_argument("--quick", action="store_true", help="a smaller budget (a few minutes)")
+    d.add_argument("--workers", type=int, default=2, help="processes for generation and evaluation (default 2)")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser(
+        "eval",
+        help="evaluate policies across commanded speeds and schedulers (paper Tables 2, 3, 6)",
+        description="Roll out each policy on the suite's fixed initial states at every speed and with "
+        "every scheduler; write the results JSON, a markdown table and plots.",
+    )
+    p.add_argument(
+        "--run",
+        action="append",
+        required=True,
+        metavar="[NAME=]RUN",
+        help="a `tempovla train` output folder (repeat for several policies)",
+    )
+    p.add_argument("--suite", default="libero_object", help="LIBERO suite (default %(default)s)")
+    p.add_argument("--speeds", default="0.5,0.75,1,1.25,1.5", help="commanded speeds (default %(default)s)")
+    p.add_argument(
+        "--scheduler",
+        action="append",
+        metavar="SPEC",
+        help="also evaluate a dynamic scheduler: phase, piecewise:0-40:1.5,40-:0.75, vlm (repeatable)",
+    )
+    p.add_argument("--episodes-per-task", type=int, default=10, help="episodes per task (default %(default)s)")
+    p.add_argument("--tasks", help="comma-separated task indices (default: all)")
+    p.add_argument("--execute-steps", type=int, default=5, help="actions executed per chunk, k (default %(default)s)")
+    p.add_argument("--max-steps", type=int, help="step budget at 1x (default: the suite's LIBERO budget)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", default="runs/eval.json", help="results JSON path (default %(default)s)")
+    p.add_argument("--videos", help="folder for the motion-trail figure")
+    g = p.add_argument_group("vlm scheduler")
+    g.add_argument("--vlm-base-url", help="OpenAI-compatible API root (default $TEMPOVLA_VLM_BASE_URL)")
+    g.add_argument("--vlm-model", help="model name (default $TEMPOVLA_VLM_MODEL or gpt-4o)")
+    g.add_argument("--vlm-every", type=int, help="ask every M chunks (default 2)")
+    g.add_argument("--vlm-timeout", type=float, help="seconds before a request counts as a timeout")
+    g.add_argument("--vlm-prompt", help="an edited copy of the shipped prompt file")
+    g.add_argument("--vlm-async", action="store_true", help="never block the rollout on the VLM")
+    g.add_argument("--vlm-grammar", action="store_true", help="constrain answers with a llama.cpp grammar")
+    p.set_defaults(func=_cmd_eval)

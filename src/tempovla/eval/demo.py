@@ -1,0 +1,212 @@
+"""``tempovla demo``: the whole method end to end on this machine, in one command.
+
+1. generate a small libero_object dataset with the human-paced scripted experts (``tempovla generate``);
+2. train a speed-conditioned policy on {0.5, 0.75, 1, 1.25, 1.5} and a single-speed baseline, side by side in two
+   processes (``tempovla train``);
+3. evaluate both across the speeds and with the ``phase`` scheduler ("dynamic") (``tempovla eval``'s engine);
+4. write the results JSON, the markdown table, the plots and a README-ready ``SUMMARY.md`` into ``--out``.
+
+Every stage is resumable: a finished dataset or run is reused when the command is run again with the same settings.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Budgets of the demo; ``quick`` shrinks every stage (<= 5 minutes on 2 cores)."""
+
+    out: str = "runs/demo"
+    suite: str = "libero_object"
+    tasks: tuple[int, ...] = (0, 1, 2, 3, 4)
+    demos_per_task: int = 10
+    train_steps: int = 1500
+    batch_size: int = 64
+    speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
+    eval_episodes_per_task: int = 4
+    workers: int = 2
+    seed: int = 0
+
+    def quick(self) -> DemoConfig:
+        return replace(
+            self, tasks=(0, 1), demos_per_task=6, train_steps=300, eval_episodes_per_task=2, speeds=(0.5, 1.0, 1.5)
+        )
+
+
+def _run_cli(args: list[str], log: Path) -> subprocess.Popen:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
+    log.parent.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "tempovla.cli", *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env
+    )
+
+
+def _wait(procs: dict[str, subprocess.Popen], logs: dict[str, Path]) -> None:
+    for name, proc in procs.items():
+        if proc.wait() != 0:
+            tail = logs[name].read_text().strip().splitlines()[-5:]
+            raise RuntimeError(f"demo stage {name!r} failed (log {logs[name]}):\n" + "\n".join(tail))
+
+
+def run_demo(cfg: DemoConfig) -> dict:
+    from tempovla.eval.evaluate import EvalConfig, evaluate
+    from tempovla.eval.report import (
+        markdown_table,
+        plot_dynamic_speeds,
+        plot_motion_trails,
+        plot_speed_curves,
+        write_json_atomic,
+    )
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    data = out / "data"
+    tasks = ",".join(map(str, cfg.tasks))
+    print(f"[1/3] generating {cfg.demos_per_task} demos x {len(cfg.tasks)} tasks of {cfg.suite} into {data}")
+    logs = {"generate": out / "logs" / "generate.log"}
+    _wait(
+        {
+            "generate": _run_cli(
+                [
+                    "generate",
+                    "--suite",
+                    cfg.suite,
+                    "--episodes-per-task",
+                    str(cfg.demos_per_task),
+                    "--tasks",
+                    tasks,
+                    "--out",
+                    str(data),
+                    "--workers",
+                    str(cfg.workers),
+                    "--seed",
+                    str(cfg.seed),
+                ],
+                logs["generate"],
+            )
+        },
+        logs,
+    )
+    timings["generate_s"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    runs = {"tempo": out / "tempo", "baseline": out / "baseline"}
+    speed_sets = {"tempo": ",".join(f"{s:g}" for s in cfg.speeds), "baseline": "1"}
+    print(
+        f"[2/3] training 'tempo' on speeds {speed_sets['tempo']} and the single-speed 'baseline' "
+        f"({cfg.train_steps} steps each, in parallel)"
+    )
+    procs, logs = {}, {}
+    for name, run in runs.items():
+        if (run / "config.json").is_file() and any((run / "checkpoints").glob(f"step_{cfg.train_steps:06d}")):
+            print(f"      {name}: reusing {run}")
+            continue
+        logs[name] = out / "logs" / f"train_{name}.log"
+        procs[name] = _run_cli(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--speeds",
+                speed_sets[name],
+                "--conditioning",
+                "text",
+                "--steps",
+                str(cfg.train_steps),
+                "--batch-size",
+                str(cfg.batch_size),
+                "--seed",
+                str(cfg.seed),
+                "--out",
+                str(run),
+            ],
+            logs[name],
+        )
+    _wait(procs, logs)
+    timings["train_s"] = time.perf_counter() - t1
+
+    t2 = time.perf_counter()
+    print(f"[3/3] evaluating both policies at {', '.join(f'{s:g}x' for s in cfg.speeds)} and with the phase scheduler")
+    ecfg = EvalConfig(
+        suite=cfg.suite,
+        speeds=cfg.speeds,
+        schedulers=("phase",),
+        episodes_per_task=cfg.eval_episodes_per_task,
+        tasks=cfg.tasks,
+        workers=cfg.workers,
+        seed=cfg.seed,
+    )
+    results = evaluate({k: str(v) for k, v in runs.items()}, ecfg)
+    timings["eval_s"] = time.perf_counter() - t2
+    timings["total_s"] = time.perf_counter() - t0
+    results["demo"] = {"config": asdict(cfg), "timings": timings}
+    slim = {
+        **results,
+        "per_episode": [
+            {k: v for k, v in e.items() if k not in ("path", "step_speeds")} for e in results["per_episode"]
+        ],
+    }
+    write_json_atomic(out / "eval.json", slim)
+    table = markdown_table(results)
+    (out / "eval.md").write_text(table + "\n")
+    plots = []
+    try:
+        plots.append(plot_speed_curves(results, out / "eval_speed.png"))
+        plots.append(plot_dynamic_speeds(results["per_episode"], out / "eval_dynamic.png"))
+        plots.append(plot_motion_trails(results["per_episode"], out / "motion_trails.png"))
+    except ImportError:
+        print("plots skipped: matplotlib is not installed (pip install 'tempovla[plot]')")
+    summary = summary_markdown(results, cfg, timings)
+    (out / "SUMMARY.md").write_text(summary)
+    print()
+    print(table)
+    print()
+    print(f"wrote {out / 'eval.json'}, {out / 'eval.md'}, {out / 'SUMMARY.md'} and plots in {timings['total_s']:.0f} s")
+    return results
+
+
+def summary_markdown(results: dict, cfg: DemoConfig, timings: dict) -> str:
+    from tempovla.eval.report import markdown_table
+
+    rows = {(r["policy"], r["speed"]): r for r in results["results"]}
+    tempo_1x = rows.get(("tempo", 1.0))
+    lines = [
+        "# tempovla demo",
+        "",
+        f"Suite {cfg.suite}, tasks {list(cfg.tasks)}, {cfg.demos_per_task} generated demos per task, "
+        f"{cfg.train_steps} training steps per policy, {cfg.eval_episodes_per_task} evaluation episodes per task and "
+        f"condition. Wall time {timings['total_s']:.0f} s (generate {timings['generate_s']:.0f} s, train "
+        f"{timings['train_s']:.0f} s, eval {timings['eval_s']:.0f} s). Command: `tempovla demo"
+        f"{' --quick' if cfg.train_steps < DemoConfig().train_steps else ''}`.",
+        "",
+        markdown_table(results),
+        "",
+    ]
+    if tempo_1x:
+        checks = [f"- success at 1x: {100 * tempo_1x['success_rate']:.0f}% (target >= 60%)"]
+        for s in cfg.speeds:
+            r = rows.get(("tempo", s))
+            if r and r["model_ratio"] is not None and s != 1.0:
+                checks.append(
+                    f"- {s:g}x: realised Model Ratio {r['model_ratio']:.2f}, "
+                    f"{100 * (r['model_ratio'] / s - 1):+.0f}% from the command (target within 15%)"
+                )
+        lines += ["Targets of the speed-conditioned policy:", "", *checks, ""]
+    lines += [
+        "![success and Model Ratio](eval_speed.png)",
+        "",
+        "![dynamic schedule](eval_dynamic.png)",
+        "",
+        "![motion trails](motion_trails.png)",
+        "",
+    ]
+    return "\n".join(lines)

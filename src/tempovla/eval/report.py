@@ -1,0 +1,167 @@
+"""Render evaluation results: a markdown table like the paper's Table 3, and plots (matplotlib, extra ``[plot]``)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def _fmt(value, spec: str = ".2f", none: str = "-") -> str:
+    return none if value is None else format(value, spec)
+
+
+def markdown_table(results: dict) -> str:
+    """One row per (policy, condition): success, steps, Model Ratio (with its gap to the Data Ratio), Data Ratio,
+    controller gap; dynamic rows show the realised speed-up and the scheduler's faults."""
+    lines = [
+        "| policy | speed | success (%) | episodes | steps | Model Ratio | Data Ratio | gap pos (m) | gap rot (rad) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results["results"]:
+        speed = "dynamic (" + r["condition"] + ")" if r["speed"] == "dynamic" else f"{r['speed']:g}x"
+        mr = r["model_ratio"]
+        dr = r["data_ratio"]
+        mr_text = _fmt(mr)
+        if mr is not None and dr is not None and r["speed"] != 1.0:
+            mr_text += f" ({mr - dr:+.2f})"
+        lines.append(
+            f"| {r['policy']} | {speed} | {100 * r['success_rate']:.1f} | {r['episodes']} | {_fmt(r['steps'], '.0f')} "
+            f"| {mr_text} | {_fmt(dr)} | {_fmt(r['controller_gap_pos'], '.4f')} "
+            f"| {_fmt(r['controller_gap_rot'], '.4f')} |"
+        )
+    notes = [r for r in results["results"] if r["speed"] == "dynamic"]
+    for r in notes:
+        lines.append("")
+        lines.append(
+            f"{r['policy']} with {r['condition']}: realised speed-up {_fmt(r.get('realised_speedup'))}x over "
+            f"its 1x row, mean commanded speed {_fmt(r['mean_commanded_speed'])}, "
+            f"scheduler faults {r.get('scheduler_faults', 0)}."
+        )
+    return "\n".join(lines)
+
+
+def write_json_atomic(path: str | os.PathLike, obj) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=_json_default))
+    os.replace(tmp, path)
+    return path
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def plot_speed_curves(results: dict, path: str | os.PathLike) -> Path:
+    """Success rate and Model Ratio against the commanded speed, one line per policy, with the ideal diagonal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_sr, ax_mr) = plt.subplots(1, 2, figsize=(10, 4))
+    for name in dict.fromkeys(r["policy"] for r in results["results"]):
+        rows = [r for r in results["results"] if r["policy"] == name and r["speed"] != "dynamic"]
+        s = [r["speed"] for r in rows]
+        ax_sr.plot(s, [100 * r["success_rate"] for r in rows], "o-", label=name)
+        mr = [(r["speed"], r["model_ratio"]) for r in rows if r["model_ratio"] is not None]
+        if mr:
+            ax_mr.plot(*zip(*mr, strict=True), "o-", label=f"{name} (Model Ratio)")
+        dr = [(r["speed"], r["data_ratio"]) for r in rows if r["data_ratio"] is not None]
+        if dr:
+            ax_mr.plot(*zip(*dr, strict=True), "x:", alpha=0.6, label=f"{name} (Data Ratio)")
+        for r in results["results"]:
+            if r["policy"] == name and r["speed"] == "dynamic" and r.get("realised_speedup"):
+                ax_sr.axhline(100 * r["success_rate"], ls="--", lw=1, color="gray")
+                ax_sr.annotate(
+                    f"{name} {r['condition']}", (min(s) if s else 1, 100 * r["success_rate"]), fontsize=8, va="bottom"
+                )
+    lim = [0, max([r["speed"] for r in results["results"] if r["speed"] != "dynamic"] + [1.5]) * 1.1]
+    ax_mr.plot(lim, lim, "k--", lw=1, label="ideal (ratio = speed)")
+    ax_sr.set(xlabel="commanded speed", ylabel="success rate (%)", ylim=(0, 102), title="Success rate")
+    ax_mr.set(xlabel="commanded speed", ylabel="realised speed ratio", xlim=lim, ylim=lim, title="Model Ratio")
+    ax_sr.legend(fontsize=8)
+    ax_mr.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_dynamic_speeds(per_episode: list[dict], path: str | os.PathLike, max_episodes: int = 6) -> Path | None:
+    """Commanded speed over time for dynamic-scheduler episodes (first successes, then others)."""
+    eps = [e for e in per_episode if not e["condition"].startswith("fixed:") and e.get("step_speeds")]
+    if not eps:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    eps = sorted(eps, key=lambda e: not e["success"])[:max_episodes]
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for e in eps:
+        ax.step(
+            np.arange(len(e["step_speeds"])),
+            e["step_speeds"],
+            where="post",
+            alpha=0.8,
+            label=f"{e['policy']} task {e['task']} ep {e['episode']} ({'ok' if e['success'] else 'fail'})",
+        )
+    ax.set(xlabel="environment step", ylabel="commanded speed", title="Dynamic speed schedule")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_motion_trails(per_episode: list[dict], path: str | os.PathLike, *, task: int | None = None) -> Path | None:
+    """End-effector paths of one task's first episode at every condition, coloured by commanded speed (the paper's
+    Figure 1c)."""
+    eps = [e for e in per_episode if e.get("path") and (task is None or e["task"] == task)]
+    if not eps:
+        return None
+    task = eps[0]["task"] if task is None else task
+    chosen = {}
+    for e in eps:
+        if e["task"] == task and e["episode"] == eps[0]["episode"]:
+            chosen.setdefault((e["policy"], e["condition"]), e)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    fig, axes = plt.subplots(1, len(chosen), figsize=(3 * len(chosen), 3.2), squeeze=False)
+    speeds = [s for e in chosen.values() for s in e["step_speeds"]]
+    norm = plt.Normalize(min(speeds, default=0.5), max(speeds, default=1.5))
+    for ax, ((policy, cond), e) in zip(axes[0], chosen.items(), strict=True):
+        xyz = np.asarray(e["path"])
+        seg = np.stack([xyz[:-1, [0, 2]], xyz[1:, [0, 2]]], axis=1)
+        lc = LineCollection(seg, cmap="coolwarm", norm=norm)
+        lc.set_array(np.asarray(e["step_speeds"][: len(seg)]))
+        ax.add_collection(lc)
+        ax.plot(xyz[::5, 0], xyz[::5, 2], ".", ms=2, color="k")  # one dot every 5 steps: spacing shows the pace
+        ax.autoscale()
+        ax.set_title(f"{policy}\n{cond} ({'ok' if e['success'] else 'fail'}, {e['steps']} steps)", fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.colorbar(lc, ax=axes[0].tolist(), label="commanded speed", shrink=0.8)
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,49 @@
+import pytest
+
+from tempovla.eval.evaluate import aggregate
+from tempovla.eval.report import markdown_table
+
+
+def ep(policy, cond, success, steps, task=0, gap=0.01, speed=1.0, faults=0):
+    return {
+        "policy": policy,
+        "condition": cond,
+        "success": success,
+        "steps": steps,
+        "suite": "libero_object",
+        "task": task,
+        "episode": 0,
+        "controller_gap_pos": gap,
+        "controller_gap_rot": 2 * gap,
+        "clipped_fraction": 0.0,
+        "mean_speed": speed,
+        "error": None,
+        "scheduler_errors": 0,
+        "scheduler": {"fault_count": faults, "blocked_s": 0.5},
+    }
+
+
+def test_model_ratio_is_steps_at_1x_over_steps_at_s_on_successes():
+    eps = [
+        ep("a", "fixed:1", True, 150),
+        ep("a", "fixed:1", True, 170),
+        ep("a", "fixed:1", False, 280),
+        ep("a", "fixed:1.5", True, 100),
+        ep("a", "fixed:1.5", False, 280),
+        ep("a", "phase", True, 120, speed=1.3, faults=2),
+    ]
+    rows = aggregate(eps, ["a"], [1.0, 1.5], ["phase"], {"a": {1.5: 1.49}})
+    one, fast, dyn = rows
+    assert one["success_rate"] == pytest.approx(2 / 3) and one["steps"] == 160 and one["model_ratio"] == 1.0
+    assert fast["success_rate"] == 0.5 and fast["model_ratio"] == pytest.approx(1.6) and fast["data_ratio"] == 1.49
+    assert dyn["speed"] == "dynamic" and dyn["realised_speedup"] == pytest.approx(160 / 120)
+    assert dyn["scheduler_faults"] == 2
+    assert one["per_suite"]["libero_object"]["episodes"] == 3
+    table = markdown_table({"results": rows})
+    assert "| a | 1.5x | 50.0 | 2 | 100 | 1.60 (+0.11) | 1.49 |" in table
+    assert "realised speed-up 1.33x" in table
+
+
+def test_no_success_at_1x_leaves_the_ratio_undefined():
+    rows = aggregate([ep("a", "fixed:1", False, 280), ep("a", "fixed:2", True, 90)], ["a"], [1.0, 2.0], [])
+    assert rows[0]["steps"] is None and rows[1]["model_ratio"] is None
