@@ -1,0 +1,444 @@
+"""Scripted experts for LIBERO built from the scene's own geometry, paced like a human (see :mod:`tempovla.sim.pace`).
+
+An expert reads the task's goal predicates from the parsed BDDL problem and runs one skill per predicate:
+
+=================================  ==================================================================================
+predicate                          skill
+=================================  ==================================================================================
+``in obj region`` / ``on obj x``   pick-and-place: above the object, descend, close, lift, carry above the target,
+                                   lower, open, retreat. Grasp pose from the object's collision-geometry box: boxes
+                                   are grasped across their short side, bowls by the rim.
+``open`` / ``close`` drawer        (not covered yet: the episode runs the generic skill list and usually fails)
+``turnon`` / ``turnoff``           (not covered yet)
+=================================  ==================================================================================
+
+Every movement is closed-loop on the live end-effector pose (the OSC controller realizes only part of each request),
+so the expert keeps working under the pace's noise, overshoots and pauses. A failed grasp (object not lifted) is
+retried once, like a human operator would.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tempovla.sim.env import ACTION_POS_SCALE, LiberoEnv
+from tempovla.sim.pace import HUMAN_PACE, EpisodePace, PaceConfig
+
+#: The default top-down gripper orientation (world frame): gripper x-axis (the finger closing axis) along world +y,
+#: z-axis pointing down. LIBERO's robot starts in (almost) this orientation.
+R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotvec_of(r: np.ndarray) -> np.ndarray:
+    """Axis-angle vector of a rotation matrix (log map), robust near 0 and pi."""
+    cos = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos))
+    if angle < 1e-8:
+        return np.zeros(3)
+    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    if angle > np.pi - 1e-4:
+        # near pi the antisymmetric part vanishes; take the axis from the symmetric part instead
+        axis = np.sqrt(np.clip((np.diag(r) + 1.0) / 2.0, 0.0, None))
+        axis *= np.sign(w + (w == 0))
+        return axis / np.linalg.norm(axis) * angle
+    return w / (2.0 * np.sin(angle)) * angle
+
+
+@dataclass
+class Recorder:
+    """Collects what an episode needs to be written: actions, observations and MuJoCo states before each action."""
+
+    actions: list[np.ndarray] = field(default_factory=list)
+    obs: list[dict[str, np.ndarray]] = field(default_factory=list)
+    states: list[np.ndarray] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+
+
+class OutOfSteps(Exception):
+    """The episode's step budget is spent."""
+
+
+class Scene:
+    """Geometry queries on the live simulation: world boxes of bodies, site positions, gripper opening."""
+
+    def __init__(self, env: LiberoEnv) -> None:
+        self.env = env
+        self.m = env.sim.model._model
+        self.d = env.sim.data._data
+
+    def _descendants(self, root: int) -> set[int]:
+        out = {root}
+        for b in range(self.m.nbody):
+            p = b
+            while p > 0:
+                if p == root:
+                    out.add(b)
+                    break
+                p = int(self.m.body_parentid[p])
+        return out
+
+    def body_id(self, name: str) -> int:
+        ids = self.env.raw.obj_body_id
+        if name in ids:
+            return int(ids[name])
+        return int(self.env.sim.model.body_name2id(name))
+
+    def box(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World axis-aligned box ``(lo, hi)`` of a body's collision geoms (children included)."""
+        bodies = self._descendants(self.body_id(name))
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+        for g in range(self.m.ngeom):
+            if int(self.m.geom_bodyid[g]) not in bodies:
+                continue
+            if self.m.geom_contype[g] == 0 and self.m.geom_conaffinity[g] == 0:
+                continue  # visual-only mesh
+            c, h = self.m.geom_aabb[g, :3], self.m.geom_aabb[g, 3:]
+            w = (corners * h + c) @ self.d.geom_xmat[g].reshape(3, 3).T + self.d.geom_xpos[g]
+            lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
+        if not np.isfinite(lo).all():
+            p = self.d.xpos[self.body_id(name)]
+            return p - 0.02, p + 0.02
+        return lo, hi
+
+    def local_extent(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Horizontal half extents of a body's collision geoms along its own x and y axes, and those axes in world."""
+        bid = self.body_id(name)
+        rb = self.d.xmat[bid].reshape(3, 3)
+        pb = self.d.xpos[bid]
+        bodies = self._descendants(bid)
+        pts = []
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+        for g in range(self.m.ngeom):
+            if int(self.m.geom_bodyid[g]) in bodies and (self.m.geom_contype[g] or self.m.geom_conaffinity[g]):
+                c, h = self.m.geom_aabb[g, :3], self.m.geom_aabb[g, 3:]
+                w = (corners * h + c) @ self.d.geom_xmat[g].reshape(3, 3).T + self.d.geom_xpos[g]
+                pts.append((w - pb) @ rb)
+        if not pts:
+            return np.array([0.02, 0.02]), np.eye(3)[:, :2]
+        local = np.concatenate(pts)
+        half = (local.max(0) - local.min(0)) / 2.0
+        # object meshes are often modelled lying down (body y = world up): keep the two most horizontal body axes
+        horizontal = np.argsort(np.abs(rb[2, :]))[:2]
+        return half[horizontal], rb[:, horizontal]
+
+    def site_pos(self, name: str) -> np.ndarray:
+        return np.array(self.env.sim.data.get_site_xpos(name))
+
+    def pos(self, name: str) -> np.ndarray:
+        return np.array(self.d.xpos[self.body_id(name)])
+
+    def gripper_width(self) -> float:
+        q = self.env.sim.data.qpos[self.env.raw.robots[0]._ref_gripper_joint_pos_indexes]
+        return float(abs(q[0]) + abs(q[1]))
+
+
+class Expert:
+    """Runs the skills of one task on a :class:`LiberoEnv`, recording a human-paced demonstration.
+
+    Args:
+        env: the environment, already reset to the episode's initial state.
+        rng: the episode's random generator (pace, noise and discrete decisions).
+        pace: pacing distribution.
+        max_steps: hard cap on the episode length.
+    """
+
+    def __init__(self, env: LiberoEnv, rng: np.random.Generator, pace: PaceConfig = HUMAN_PACE,
+                 max_steps: int = 600) -> None:
+        self.env, self.rng, self.max_steps = env, rng, max_steps
+        self.pace: EpisodePace = pace.sample(rng)
+        self.scene = Scene(env)
+        self.rec = Recorder()
+        self.gripper = GRIP_OPEN
+        self.obs: dict[str, np.ndarray] | None = None
+        self.yaw = 0.0
+
+    # ------------------------------------------------------------------------------------------------ low level
+    def _act(self, action: np.ndarray) -> None:
+        if len(self.rec.actions) >= self.max_steps:
+            raise OutOfSteps
+        action = np.clip(action, -1.0, 1.0)
+        self.rec.states.append(self.env.get_sim_state())
+        self.rec.obs.append(self.obs)  # type: ignore[arg-type]
+        self.obs, reward, _, _ = self.env.step(action)
+        self.rec.actions.append(action)
+        self.rec.rewards.append(reward)
+
+    def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
+        _, r = self.env.eef_pose()
+        return self.pace.rotation(rotvec_of(target_r @ r.T))
+
+    def move(self, target: np.ndarray | Callable[[], np.ndarray], *, tol: float = 0.01, scale: float = 1.0,
+             max_steps: int = 120, overshoot: bool = False, precise: bool = False) -> None:
+        """Move the gripper to ``target`` (a point or a callable returning one), keeping the current yaw target."""
+        get = target if callable(target) else (lambda: np.asarray(target, dtype=np.float64))
+        extra = self.pace.overshoot() if overshoot else 0.0
+        hesitant = self.pace.hesitant()
+        start, _ = self.env.eef_pose()
+        aim_over = None
+        if extra > 0:
+            d = get() - start
+            n = np.linalg.norm(d)
+            if n > 0.08:  # only long free-space moves overshoot; short precise ones do not
+                aim_over = get() + d / n * extra
+        target_r = rot_z(self.yaw) @ R_DOWN
+        best, since_best = np.inf, 0
+        for k in range(max_steps):
+            pos, _ = self.env.eef_pose()
+            goal = aim_over if aim_over is not None else get()
+            err = goal - pos
+            dist = float(np.linalg.norm(err))
+            # blocked by contact (a wall, the table): a person stops pushing after a moment
+            if dist < best - 0.002:
+                best, since_best = dist, 0
+            else:
+                since_best += 1
+                if since_best > 12 and aim_over is None:
+                    break
+            if aim_over is not None and dist < 0.012:
+                aim_over = None  # overshoot reached: now correct back to the real target
+                continue
+            if aim_over is None and dist < tol:
+                break
+            mag = self.pace.speed(k, dist, scale=scale * (0.6 if precise else 1.0), hesitant=hesitant and k < 15)
+            direction = err / max(dist, 1e-9)
+            noise = self.pace.trans_noise(mag) * (0.4 if precise else 1.0)
+            rot = self._rot_cmd(target_r) + self.pace.rot_noise(mag)
+            self._act(np.concatenate([direction * mag + noise, rot, [self.gripper]]))
+
+    def hold(self, steps: int, *, gripper: float | None = None) -> None:
+        """Stay (almost) still for ``steps`` steps, optionally switching the gripper."""
+        if gripper is not None:
+            self.gripper = gripper
+        for _ in range(steps):
+            # a resting hand on a teleop device drifts below the idle threshold, it is not exactly zero
+            jitter = self.rng.normal(0.0, 0.004, 3)
+            rot = self.rng.normal(0.0, 0.002, 3)
+            self._act(np.concatenate([jitter, rot, [self.gripper]]))
+
+    def pause(self) -> None:
+        n = self.pace.pause_length()
+        if n:
+            self.hold(n)
+
+    # ----------------------------------------------------------------------------------------------- geometry
+    def grasp_plan(self, obj: str) -> tuple[np.ndarray, float, float]:
+        """Grasp point (world), gripper yaw and approach height above it, from the object's geometry."""
+        lo, hi = self.scene.box(obj)
+        center = (lo + hi) / 2.0
+        half, axes = self.scene.local_extent(obj)
+        height = hi[2] - lo[2]
+        name = obj.lower()
+        if "bowl" in name or "ramekin" in name or "plate" in name:
+            # bowls: grip the rim on the side nearest the robot's default hand position, fingers across the wall
+            radius = float(min(half.max(), (hi[0] - lo[0]) / 2.0))
+            rim_dir = np.array([-1.0, 0.0])  # toward the robot base (world -x)
+            pt = np.array([center[0] + rim_dir[0] * (radius - 0.018), center[1], hi[2] - 0.025])
+            yaw = _yaw_for_axis(rim_dir)
+            return pt, yaw, 0.08
+        # boxes and bottles: close across the short horizontal side
+        short_axis = axes[:, int(np.argmin(half))]
+        short_axis = short_axis[:2] / max(np.linalg.norm(short_axis[:2]), 1e-9)
+        yaw = _yaw_for_axis(short_axis) if abs(half[0] - half[1]) > 0.004 else 0.0
+        if height > 0.1:
+            z = hi[2] - 0.045  # tall bottles: grip near the top, where the neck is graspable and tipping is unlikely
+        else:
+            z = max(center[2], lo[2] + 0.012, hi[2] - 0.03)
+        return np.array([center[0], center[1], z]), yaw, 0.08
+
+    def place_point(self, target: str, obj: str) -> tuple[np.ndarray, float, float, float]:
+        """Release point of the gripper for the held ``obj`` over ``target`` (an object body or a region site).
+
+        Returns:
+            The gripper's release point, the height of the surface the object goes onto, the lowest height the
+            gripper may take (the hand must stay above a container's walls) and the height to carry the object at.
+        """
+        sites = self.env.raw.object_sites_dict
+        olo, ohi = self.scene.box(obj)
+        pos, _ = self.env.eef_pose()
+        hang = max(pos[2] - olo[2], 0.0)  # the object hangs below the gripper by (grip point - object bottom)
+        # aim the object's centre, not the gripper's, at the target: grasps are rarely perfectly centred
+        offset = pos[:2] - (olo[:2] + ohi[:2]) / 2.0
+        clearance = -np.inf
+        top = -np.inf
+        if target in sites:
+            site = sites[target]
+            p = self.scene.site_pos(target)
+            size = np.asarray(getattr(site, "size", [0.0, 0.0, 0.0]), dtype=np.float64)
+            parent = getattr(site, "parent_name", None)
+            if target.endswith("contain_region") and parent:
+                # into a container: the bottom of the region, but the hand must stay above the walls
+                surface = p[2] - size[2] + 0.01 if len(size) > 2 else p[2]
+                top = self.scene.box(parent)[1][2]
+                clearance = top - 0.045 + 0.025
+            else:
+                surface = p[2]
+            xy = p[:2]
+        else:
+            lo, hi = self.scene.box(target)
+            surface, xy = hi[2], (lo[:2] + hi[:2]) / 2.0
+        z = max(surface + hang + 0.015, clearance)
+        # carry high enough that the hanging object clears the target's rim (a basket wall, a plate's edge)
+        carry = max(z + 0.06, max(top, surface) + hang + 0.035)
+        return np.array([xy[0] + offset[0], xy[1] + offset[1], z]), float(surface), float(clearance), float(carry)
+
+    # ------------------------------------------------------------------------------------------------- skills
+    def pick(self, obj: str) -> bool:
+        """Grasp and lift ``obj``; True when it came up with the gripper."""
+        pt, yaw, above = self.grasp_plan(obj)
+        self.yaw = yaw
+        # line up precisely above the object before going down: the open fingers clear a can by under a centimetre.
+        # The target is re-read every step: objects settle during the first steps of an episode.
+        self.move(lambda: self.grasp_plan(obj)[0] + np.array([0.0, 0.0, 0.05]), tol=0.005, overshoot=True)
+        self.pause()
+        pt, yaw, above = self.grasp_plan(obj)
+        self.yaw = yaw
+        self.move(pt, tol=0.006, precise=True, max_steps=60)
+        z0 = self.scene.box(obj)[0][2]
+        self.hold(int(self.rng.integers(8, 14)), gripper=GRIP_CLOSE)
+        self.move(pt + np.array([0.0, 0.0, 0.12]), tol=0.015, scale=0.8, max_steps=60)
+        lifted = self.scene.box(obj)[0][2] > z0 + 0.04 and self.scene.gripper_width() > 0.004
+        return bool(lifted)
+
+    def place(self, obj: str, target: str) -> None:
+        """Carry the held ``obj`` above ``target``, lower it and release."""
+        release, surface, clearance, carry = self.place_point(target, obj)
+        pos, _ = self.env.eef_pose()
+        carry_z = max(carry, pos[2])
+        self.move(lambda: np.array([release[0], release[1], carry_z]), tol=0.012, overshoot=True, max_steps=150)
+        self.pause()
+
+        def lower() -> np.ndarray:
+            # lower until the object's own bottom is just above the surface: pressing a held object into a thin
+            # container bottom can push it through, and a slipped grasp makes the gripper height a poor guide
+            p, _ = self.env.eef_pose()
+            bottom = self.scene.box(obj)[0][2]
+            return np.array([release[0], release[1], max(p[2] + surface + 0.012 - bottom, clearance)])
+
+        self.move(lower, tol=0.008, precise=True, max_steps=60)
+        self.hold(int(self.rng.integers(6, 12)), gripper=GRIP_OPEN)
+        pos, _ = self.env.eef_pose()
+        self.move(pos + np.array([0.0, 0.0, 0.08]), tol=0.015, max_steps=40)
+
+    def pick_place(self, obj: str, target: str) -> None:
+        for attempt in range(2):
+            if self.pick(obj):
+                break
+            # a human lets go, backs off and tries again
+            self.hold(6, gripper=GRIP_OPEN)
+            pos, _ = self.env.eef_pose()
+            self.move(pos + np.array([0.0, 0.0, 0.06]), tol=0.015, max_steps=30)
+            if attempt == 1:
+                return
+        self.place(obj, target)
+
+    def run(self, goal: list[list[str]]) -> None:
+        """Execute the skills for a goal (list of BDDL predicates), stopping early on success."""
+        for pred in goal:
+            if self.env.check_success():
+                break
+            kind = pred[0].lower()
+            if kind in ("in", "on") and len(pred) == 3:
+                self.pick_place(pred[1], pred[2])
+            else:
+                raise NotImplementedError(f"no expert skill for predicate {pred!r} yet")
+        # the operator lets the scene settle and stops recording a moment after success
+        for _ in range(60):
+            if self.env.check_success():
+                break
+            self.hold(1)
+        self.hold(int(self.rng.integers(3, 8)))
+
+
+def _yaw_for_axis(axis_xy: np.ndarray) -> float:
+    """Gripper yaw (about world z, relative to :data:`R_DOWN`) that aligns the finger axis with ``axis_xy``."""
+    # R_DOWN's finger axis is world +y: yaw rotates it to (-sin, cos)
+    yaw = float(np.arctan2(-axis_xy[0], axis_xy[1]))
+    # the grip is symmetric under a half turn: pick the smaller rotation
+    if yaw > np.pi / 2:
+        yaw -= np.pi
+    elif yaw < -np.pi / 2:
+        yaw += np.pi
+    return yaw
+
+
+def _site_names(model: Any) -> set[str]:
+    m = model._model
+    return {model.site_id2name(i) for i in range(m.nsite)}
+
+
+def _is_body(model: Any, name: str) -> bool:
+    try:
+        model.body_name2id(name)
+        return True
+    except Exception:  # noqa: BLE001 - mujoco raises ValueError, robosuite bindings KeyError
+        return False
+
+
+def goal_predicates(env: LiberoEnv) -> list[list[str]]:
+    """The task's goal as a list of predicates, e.g. ``[["in", "alphabet_soup_1", "basket_1_contain_region"]]``."""
+    return [list(map(str, p)) for p in env.raw.parsed_problem["goal_state"]]
+
+
+def supported(goal: list[list[str]]) -> bool:
+    """Whether every predicate of a goal has an expert skill."""
+    return all(p[0].lower() in ("in", "on") and len(p) == 3 for p in goal)
+
+
+@dataclass(frozen=True)
+class ExpertResult:
+    """One expert episode: ``actions (T, 7)``, per-step observations, MuJoCo ``states (T, S)``, success."""
+
+    actions: np.ndarray
+    obs: list[dict[str, np.ndarray]]
+    states: np.ndarray
+    rewards: np.ndarray
+    success: bool
+    reason: str = ""
+
+
+def run_expert(env: LiberoEnv, init_state: np.ndarray, rng: np.random.Generator, *, pace: PaceConfig = HUMAN_PACE,
+               max_steps: int = 600) -> ExpertResult:
+    """Reset ``env`` to ``init_state`` and record one human-paced expert demonstration.
+
+    Args:
+        env: the task's environment.
+        init_state: MuJoCo state to start from (one of the task's fixed initial states).
+        rng: the episode's generator; the demonstration is a pure function of it and ``init_state``.
+        pace: pacing distribution.
+        max_steps: hard cap on the episode length.
+
+    Returns:
+        The recorded episode; ``success`` tells whether the task's goal held at the end.
+    """
+    obs = env.reset(init_state)
+    expert = Expert(env, rng, pace=pace, max_steps=max_steps)
+    expert.obs = obs
+    reason = ""
+    try:
+        expert.run(goal_predicates(env))
+    except OutOfSteps:
+        reason = "step budget"
+    except NotImplementedError as exc:
+        reason = str(exc)
+    success = env.check_success()
+    rec = expert.rec
+    n = len(rec.actions)
+    return ExpertResult(
+        actions=np.asarray(rec.actions, dtype=np.float64).reshape(n, 7),
+        obs=rec.obs,
+        states=np.asarray(rec.states, dtype=np.float64),
+        rewards=np.asarray(rec.rewards, dtype=np.float64),
+        success=bool(success),
+        reason=reason if not success else "",
+    )
