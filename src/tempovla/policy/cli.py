@@ -59,6 +59,12 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
         parser.add_argument(flag, type=typ, default=None, help=text)
     parser.add_argument("--stop-after", type=int, default=None, help="stop (and checkpoint) after this step")
     parser.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch CPU threads (default: torch's choice; 1 is faster on a machine busy with other work)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--dump-grads", default=None, help=argparse.SUPPRESS)
 
@@ -81,8 +87,15 @@ def build_configs(args: argparse.Namespace):
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``tempovla train`` from parsed arguments; returns the exit code."""
+    import torch
+
     from tempovla.policy.config import TrainConfig
     from tempovla.policy.train import run_config, train
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
 
     if args.resume:
         run = Path(args.resume)

@@ -81,12 +81,13 @@ def _load_safetensors(path: Path) -> dict[str, torch.Tensor]:
         raise ValueError(f"{path}: not found")
     try:
         return load_file(str(path))
-    except Exception as exc:  # safetensors raises its own error types for a short or garbled file
+    except Exception as exc:  # noqa: BLE001 - safetensors raises its own error types for a short or garbled file
         raise ValueError(f"{path}: truncated or corrupt checkpoint ({exc})") from None
 
 
-def run_config(run: Path) -> tuple[ModelConfig, TrainConfig]:
+def run_config(run: str | os.PathLike) -> tuple[ModelConfig, TrainConfig]:
     """The configs a run directory was created with."""
+    run = Path(run)
     cfg = _read_json(run / "config.json")
     if cfg.get("format") != FORMAT:
         raise ValueError(f"{run / 'config.json'}: not a tempovla policy run (format {cfg.get('format')!r})")
