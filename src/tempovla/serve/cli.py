@@ -53,8 +53,8 @@ def run_serve(args: argparse.Namespace) -> int:
         level=logging.WARNING if args.quiet else logging.INFO,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-    # websockets logs every failed handshake with its request line; keep our own one-line records instead.
-    logging.getLogger("websockets").setLevel(logging.ERROR)
+    # websockets logs every failed handshake with a traceback; our own one-line records say what happened.
+    logging.getLogger("tempovla.serve.websockets").setLevel(logging.ERROR)
     if args.threads:
         import torch
 
@@ -65,7 +65,12 @@ def run_serve(args: argparse.Namespace) -> int:
     from tempovla.serve.server import load_server
 
     server = load_server(
-        args.run, step=args.step, device=args.device, host=args.host, port=args.port, token=token,
+        args.run,
+        step=args.step,
+        device=args.device,
+        host=args.host,
+        port=args.port,
+        token=token,
         max_batch=args.max_batch,
     )
 
@@ -79,8 +84,10 @@ def run_serve(args: argparse.Namespace) -> int:
             await asyncio.sleep(0.01)
         if not task.done():
             # One machine-readable line on stdout (scripts and tests read the bound port from it).
-            print(f"tempovla serve: listening on {server.url} (health: http://{server.host}:{server.port}/healthz)",
-                  flush=True)
+            print(
+                f"tempovla serve: listening on {server.url} (health: http://{server.host}:{server.port}/healthz)",
+                flush=True,
+            )
         await task
 
     asyncio.run(main())

@@ -27,7 +27,15 @@ from typing import Any
 
 import numpy as np
 
-from tempovla.serve.protocol import MAX_FRAME_BYTES, ProtocolError, RemoteError, infer_request, pack, unpack
+from tempovla.serve.protocol import (
+    MAX_FRAME_BYTES,
+    ProtocolError,
+    RemoteError,
+    infer_request,
+    pack,
+    unpack,
+    wire_logger,
+)
 
 DEFAULT_URL = "ws://127.0.0.1:8765"
 
@@ -88,7 +96,7 @@ class PolicyClient:
         if self._ws is not None:
             try:
                 self._ws.close()
-            except Exception:  # noqa: BLE001, S110 - closing a broken socket may fail; it is gone either way
+            except Exception:  # noqa: BLE001 - closing a broken socket may fail; it is gone either way
                 pass
             self._ws = None
 
@@ -105,6 +113,8 @@ class PolicyClient:
                 max_size=MAX_FRAME_BYTES,
                 compression=None,
                 proxy=None,  # a robot talks to its policy server directly, never through an HTTP proxy
+                logger=wire_logger("tempovla.serve.client.websockets"),
+                legacy=True,  # a plain connection object whose lifetime this class manages
             )
         except InvalidStatus as exc:
             if exc.response.status_code == 401:
@@ -200,9 +210,7 @@ class PolicyClient:
         """The whole ``actions`` answer: ``actions`` (H, D) float32, ``speed``, ``timing``."""
         if not self.metadata:
             self.connect()
-        msg = infer_request(
-            next(self._ids), self.wire_obs(obs), instruction, speed, num_steps=num_steps, seed=seed
-        )
+        msg = infer_request(next(self._ids), self.wire_obs(obs), instruction, speed, num_steps=num_steps, seed=seed)
         return self._roundtrip(msg)
 
     def infer(
@@ -335,7 +343,7 @@ class ChunkBroker:
                 chunk = pending.future.result(timeout=timeout if block else 0)
             except FutureTimeout:
                 raise TimeoutError(f"no chunk within {timeout} s") from None
-            except Exception as exc:  # noqa: BLE001 - a failed request is retried; a blocking caller sees it
+            except Exception as exc:
                 self._pending = None
                 self.counts["errors"] += 1
                 self.last_error = f"{exc.__class__.__name__}: {exc}"
@@ -377,7 +385,7 @@ class ChunkBroker:
         if self._pending is not None:
             try:
                 self._pending.future.result(timeout=timeout)
-            except Exception:  # noqa: BLE001, S110 - the next act() reports and counts it
+            except Exception:  # noqa: BLE001 - the next act() reports and counts it
                 pass
 
     def reset(self) -> None:
@@ -394,7 +402,11 @@ class ChunkBroker:
         """Counters plus request latency (ms) p50 / p99 / max over the recent window."""
         lat = np.asarray(self._latencies, dtype=np.float64) * 1000
         summary = (
-            {"p50_ms": float(np.percentile(lat, 50)), "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max())}
+            {
+                "p50_ms": float(np.percentile(lat, 50)),
+                "p99_ms": float(np.percentile(lat, 99)),
+                "max_ms": float(lat.max()),
+            }
             if lat.size
             else {}
         )

@@ -32,6 +32,7 @@ changes meaning.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from typing import Any
 
@@ -65,6 +66,28 @@ class RemoteError(RuntimeError):
         self.remote_message = message
 
 
+class _RedactAuthorization(logging.Filter):
+    """Blanks the value of an ``Authorization`` header in websockets' DEBUG records (it logs every header line)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        try:
+            text = record.getMessage()
+        except Exception:  # noqa: BLE001 - a malformed record is not ours to fix; let it through unchanged
+            return True
+        if "authorization" in text.lower():
+            head = text[: text.lower().index("authorization") + len("authorization")]
+            record.msg, record.args = f"{head}: [redacted]", None
+        return True
+
+
+def wire_logger(name: str) -> logging.Logger:
+    """The logger handed to websockets: the bearer token never reaches a log, even at DEBUG level."""
+    logger = logging.getLogger(name)
+    if not any(isinstance(f, _RedactAuthorization) for f in logger.filters):
+        logger.addFilter(_RedactAuthorization())
+    return logger
+
+
 def _encode_default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         if obj.dtype.kind not in _ALLOWED_KINDS:
@@ -93,13 +116,15 @@ def _decode_hook(obj: dict) -> Any:
         raise ProtocolError("bad_frame", "array data must be bytes and its shape non-negative")
     expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     if expected != len(data):
-        raise ProtocolError("bad_frame", f"array of shape {list(shape)} {dtype.str} needs {expected} bytes, got {len(data)}")
+        raise ProtocolError(
+            "bad_frame", f"array of shape {list(shape)} {dtype.str} needs {expected} bytes, got {len(data)}"
+        )
     # frombuffer shares the frame's memory and is read-only; copy so callers may modify what they receive.
     return np.frombuffer(data, dtype=dtype).reshape(shape).copy()
 
 
 def pack(message: Mapping[str, Any]) -> bytes:
-    """Encode one message (adds ``"v"``); numpy arrays and scalars are converted, anything else unknown is a TypeError."""
+    """Encode one message (adds ``"v"``); numpy arrays and scalars are converted, anything unknown is a TypeError."""
     return msgpack.packb({"v": PROTOCOL_VERSION, **message}, default=_encode_default, use_bin_type=True)
 
 

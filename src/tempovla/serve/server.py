@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from tempovla.serve.protocol import MAX_FRAME_BYTES, ProtocolError, error_message, pack, unpack
+from tempovla.serve.protocol import MAX_FRAME_BYTES, ProtocolError, error_message, pack, unpack, wire_logger
 
 log = logging.getLogger("tempovla.serve")
 
@@ -230,7 +230,9 @@ def validate_infer(msg: Mapping[str, Any], meta: Mapping[str, Any]) -> _Job:
     if not isinstance(instruction, str) or not instruction.strip():
         raise ProtocolError("bad_request", "'instruction' must be a non-empty string")
     if len(instruction) > MAX_INSTRUCTION_CHARS:
-        raise ProtocolError("bad_request", f"'instruction' is {len(instruction)} characters, at most {MAX_INSTRUCTION_CHARS}")
+        raise ProtocolError(
+            "bad_request", f"'instruction' is {len(instruction)} characters, at most {MAX_INSTRUCTION_CHARS}"
+        )
     speed = _check_number(msg.get("speed"), "'speed'")
     if speed <= 0:
         raise ProtocolError("bad_request", f"'speed' must be > 0, got {speed!r}")
@@ -309,7 +311,9 @@ class PolicyServer:
             self.stats["rejected"] += 1
             # Log the peer, never the header: the token (right or wrong) must not reach a log file.
             log.warning("rejected a connection from %s: missing or wrong bearer token", _peer(connection))
-            return self._json_response(connection, http.HTTPStatus.UNAUTHORIZED, error_message("unauthorized", "missing or wrong bearer token"))
+            return self._json_response(
+                connection, http.HTTPStatus.UNAUTHORIZED, error_message("unauthorized", "missing or wrong bearer token")
+            )
         if request.path.split("?")[0] == "/healthz":
             return self._json_response(connection, http.HTTPStatus.OK, self.health())
         return None  # go on with the websocket handshake
@@ -384,10 +388,16 @@ class PolicyServer:
                 compression=None,  # numpy payloads barely compress; deflate would only add latency
                 ping_interval=20,
                 ping_timeout=20,
+                logger=wire_logger("tempovla.serve.websockets"),
             ) as server:
                 self.port = server.sockets[0].getsockname()[1]
-                log.info("serving %s on ws://%s:%d (auth: %s)", self.metadata.get("run"), self.host, self.port,
-                         "bearer token" if self._token else "none")
+                log.info(
+                    "serving %s on ws://%s:%d (auth: %s)",
+                    self.metadata.get("run"),
+                    self.host,
+                    self.port,
+                    "bearer token" if self._token else "none",
+                )
                 self._ready.set()
                 await self._stop.wait()
         finally:
@@ -446,7 +456,7 @@ def load_server(run: str | Path, *, step: int | None = None, device: str = "cpu"
     run = Path(run)
     if not run.is_dir():
         raise ValueError(f"run directory {str(run)!r} does not exist")
-    model_cfg, train_cfg = run_config(run)
+    _, train_cfg = run_config(run)
     model = load_policy(run, step=step, device=device)
     server = PolicyServer(model, model_metadata(model.config, train_cfg, run), **kwargs)
     _warm_up(server)
@@ -462,4 +472,3 @@ def _warm_up(server: PolicyServer) -> None:
     job = _Job(np.zeros(m["state_dim"], np.float32), "warm up", float(m["training_speeds"][0]), 1, 0, images)
     with torch.inference_mode():
         server.worker._forward([job])
-
