@@ -87,22 +87,23 @@ def build_configs(args: argparse.Namespace):
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``tempovla train`` from parsed arguments; returns the exit code."""
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    # Validate the options before torch is imported, so a typo fails in a fraction of a second.
+    model_cfg, train_cfg = build_configs(args)
     import torch
 
     from tempovla.policy.config import TrainConfig
     from tempovla.policy.train import run_config, train
 
     if args.threads is not None:
-        if args.threads < 1:
-            raise ValueError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
-
     if args.resume:
         run = Path(args.resume)
         if args.out and Path(args.out) != run:
             raise ValueError(f"--out {args.out} differs from --resume {args.resume}; a resumed run stays in place")
         saved_model, saved_train = run_config(run)
-        given = dict(zip(("model", "train"), build_configs(args), strict=True))
+        given = {"model": model_cfg, "train": train_cfg}
         saved = {"model": saved_model, "train": saved_train}
         for flag, which, name, _, _ in _OPTIONS:
             if getattr(args, name) is None or name in _RESUMABLE:
@@ -127,7 +128,6 @@ def run_train(args: argparse.Namespace) -> int:
         return 0
     if not args.out:
         raise ValueError("--out RUN is required (or --resume RUN)")
-    model_cfg, train_cfg = build_configs(args)
     train(
         train_cfg,
         model_cfg,
