@@ -186,7 +186,13 @@ class LiberoEnv:
     def reset(self, init_state: np.ndarray) -> dict[str, np.ndarray]:
         """Reset to a stored MuJoCo state (one row of :func:`init_states` or ``states[0]`` of a demo)."""
         self._env.reset()
+        # robosuite's Panda gripper integrates its command in ``current_action``, which only a hard reset (a model
+        # rebuild) clears; without this the previous episode's last gripper command leaks into the next episode.
+        robot = self.raw.robots[0]
+        robot.gripper.current_action = np.zeros(robot.gripper.dof)
         obs = self._env.set_init_state(np.asarray(init_state, dtype=np.float64))
+        if hasattr(robot.controller, "reset_goal"):
+            robot.controller.reset_goal()
         # LIBERO's own evaluation waits for objects to settle with a few no-op steps; we keep the state exactly as
         # stored so a demo's states[0] replays the episode bit for bit.
         return self._obs(obs)

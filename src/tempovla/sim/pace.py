@@ -33,7 +33,7 @@ import numpy as np
 #: statistics drop such frames; we do the same before comparing magnitudes.
 IDLE_EPS = (0.02, 0.01)
 
-#: Pause lengths (steps) seen in the real teleop demos: runs of 3 or more idle frames inside the handover and wipe demos
+#: Pause lengths (steps) seen in the real teleop demos: runs of 3 or more idle frames inside the handover, lift and wipe demos
 #: (:func:`pause_lengths`), keeping those up to 25 steps; longer ones are one arm of the bimanual task waiting for the
 #: other, not hesitation. Experts draw their pauses from this empirical distribution.
 TELEOP_PAUSES = (3,) * 12 + (4, 5, 5, 6, 7, 7, 7, 7, 8, 8, 9, 10, 10, 10, 10, 11, 12, 13, 13, 13, 14, 15, 15, 15, 15) + (

@@ -1,0 +1,307 @@
+"""Generate LIBERO demonstration datasets with the human-paced scripted experts (``tempovla generate``).
+
+Output: one robomimic / LIBERO-format HDF5 file per task, ``<out>/<suite>_task<k>_<task name>_demo.hdf5``::
+
+    data/                       attrs: env_args (JSON), tempovla_format=1, suite, task_index, task_name,
+                                       language_instruction, layout="libero", seed, num_demos, total, state_keys (JSON)
+    data/demo_i/actions         (T, 7) float64
+    data/demo_i/obs/<key>       (T, ...) state (float32 flat vector), robot0_eef_pos, ..., <object>_pos / _quat, and
+                                agentview_rgb / eye_in_hand_rgb (uint8) with --images
+    data/demo_i/states          (T, S) float64 MuJoCo states before each action (states[0] = the initial state)
+    data/demo_i/rewards, dones  (T,)
+
+Only successful episodes are kept. Episode ``a`` of task ``k`` (its *attempt* index) starts from fixed initial state
+``a mod 50`` and draws its pace from ``default_rng([seed, k, a])``, so every episode is a pure function of
+``(seed, task, attempt)`` and the dataset does not depend on ``--workers`` or on interruptions.
+
+Atomic and resumable: each finished attempt is written to ``<out>/.partial/task<k>/attempt_<a>.npz`` (temporary name,
+then rename); when a task has its episodes, the task file is assembled from those shards into a temporary name and
+renamed, then the shards are removed. A re-run skips complete task files and finished attempts.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import re
+import shutil
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """Arguments of ``tempovla generate``.
+
+    Args:
+        suite: LIBERO suite name.
+        episodes_per_task: successful episodes to keep per task.
+        out: output folder.
+        tasks: task indices (None = all tasks of the suite).
+        images: also render and store the two 128x128 cameras.
+        workers: worker processes (tasks are spread over them).
+        seed: base seed.
+        max_attempts: attempts per task before giving up (None = ``3 * episodes_per_task + 10``).
+        max_steps: step cap of one expert episode.
+    """
+
+    suite: str
+    episodes_per_task: int
+    out: str
+    tasks: tuple[int, ...] | None = None
+    images: bool = False
+    workers: int = 1
+    seed: int = 0
+    max_attempts: int | None = None
+    max_steps: int = 600
+
+    def __post_init__(self) -> None:
+        from tempovla.sim.env import check_suite
+
+        check_suite(self.suite)
+        if self.episodes_per_task < 1:
+            raise ValueError(f"--episodes-per-task must be >= 1, got {self.episodes_per_task}")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.max_attempts is not None and self.max_attempts < self.episodes_per_task:
+            raise ValueError(f"max_attempts ({self.max_attempts}) must be >= episodes_per_task")
+
+    @property
+    def attempts(self) -> int:
+        return self.max_attempts if self.max_attempts is not None else 3 * self.episodes_per_task + 10
+
+
+def task_filename(suite: str, index: int, name: str) -> str:
+    """File name of a task's dataset."""
+    safe = re.sub(r"[^A-Za-z0-9_]+", "_", name)[:120]
+    return f"{suite}_task{index}_{safe}_demo.hdf5"
+
+
+def episode_rng(seed: int, task: int, attempt: int) -> np.random.Generator:
+    """The generator of one episode: a pure function of (seed, task, attempt)."""
+    return np.random.default_rng([seed, task, attempt])
+
+
+# ------------------------------------------------------------------------------------------------------------ shards
+def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    os.replace(tmp, path)
+
+
+def _shard_arrays(result: Any, attempt: int, init_index: int) -> dict[str, np.ndarray]:
+    arrays: dict[str, np.ndarray] = {
+        "success": np.array(result.success),
+        "reason": np.array(result.reason),
+        "attempt": np.array(attempt),
+        "init_index": np.array(init_index),
+    }
+    if result.success:
+        arrays["actions"] = result.actions
+        arrays["states"] = result.states
+        arrays["rewards"] = result.rewards
+        for key in result.obs[0]:
+            arrays[f"obs__{key}"] = np.stack([o[key] for o in result.obs])
+    return arrays
+
+
+def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
+    """Worker: generate the missing attempts of one task, then assemble its file. Returns the task's summary."""
+    from tempovla.sim.env import init_states, make_env, state_keys_json, task_info
+    from tempovla.sim.experts import run_expert
+
+    info = task_info(cfg.suite, task)
+    out = Path(cfg.out)
+    final = out / task_filename(cfg.suite, task, info.name)
+    summary_path = out / ".summary" / f"task{task}.json"
+    if final.exists() and summary_path.exists():
+        summary = json.loads(summary_path.read_text())
+        if progress is not None:
+            progress.put(("done", task, summary["kept"]))
+        return summary
+    shard_dir = out / ".partial" / f"task{task}"
+    shard_dir.mkdir(parents=True, exist_ok=True)
+    starts = init_states(cfg.suite, task)
+    env = None
+    kept: list[int] = []
+    attempts = 0
+    reasons: dict[str, int] = {}
+    t0 = time.time()
+    try:
+        for attempt in range(cfg.attempts):
+            shard = shard_dir / f"attempt_{attempt:05d}.npz"
+            if shard.exists():
+                with np.load(shard) as z:
+                    ok, reason = bool(z["success"]), str(z["reason"])
+            else:
+                if env is None:
+                    env = make_env(cfg.suite, task, images=cfg.images)
+                init_index = attempt % len(starts)
+                try:
+                    result = run_expert(env, starts[init_index], episode_rng(cfg.seed, task, attempt),
+                                        max_steps=cfg.max_steps)
+                except Exception as exc:  # noqa: BLE001 - a simulator fault costs one attempt, not the run
+                    env.close()
+                    env = None
+                    ok, reason = False, f"{type(exc).__name__}: {exc}"
+                    _atomic_savez(shard, {"success": np.array(False), "reason": np.array(reason),
+                                          "attempt": np.array(attempt), "init_index": np.array(init_index)})
+                else:
+                    ok, reason = result.success, result.reason or "goal not reached"
+                    _atomic_savez(shard, _shard_arrays(result, attempt, init_index))
+            attempts += 1
+            if ok:
+                kept.append(attempt)
+                if progress is not None:
+                    progress.put(("episode", task, 1))
+            else:
+                reasons[reason] = reasons.get(reason, 0) + 1
+            if len(kept) >= cfg.episodes_per_task:
+                break
+        if env is None:
+            env = make_env(cfg.suite, task, images=False)
+        _assemble(cfg, task, info, env.env_args(), state_keys_json(env), shard_dir, kept, final)
+    finally:
+        if env is not None:
+            env.close()
+    summary = {
+        "task": task,
+        "name": info.name,
+        "kept": len(kept),
+        "attempts": attempts,
+        "success_rate": len(kept) / max(attempts, 1),
+        "failures": reasons,
+        "file": final.name,
+        "seconds": round(time.time() - t0, 1),
+    }
+    summary_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = summary_path.with_name(summary_path.name + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=1, sort_keys=True))
+    os.replace(tmp, summary_path)
+    shutil.rmtree(shard_dir, ignore_errors=True)
+    if progress is not None:
+        progress.put(("done", task, len(kept)))
+    return summary
+
+
+def _assemble(cfg: GenerateConfig, task: int, info: Any, env_args: dict[str, Any], state_keys: str, shard_dir: Path,
+              kept: Sequence[int], final: Path) -> None:
+    """Write the task file from its successful shards, in attempt order, atomically and deterministically."""
+    import h5py
+
+    tmp = final.with_name(final.name + ".tmp")
+    total = 0
+    # track_times=False everywhere: HDF5 would otherwise stamp creation times and break bit-identical outputs
+    with h5py.File(tmp, "w", track_order=True) as f:
+        data = f.create_group("data", track_order=True)
+        for i, attempt in enumerate(kept):
+            with np.load(shard_dir / f"attempt_{attempt:05d}.npz") as z:
+                g = data.create_group(f"demo_{i}", track_order=True)
+                actions = z["actions"]
+                n = len(actions)
+                total += n
+                g.create_dataset("actions", data=actions, track_times=False)
+                g.create_dataset("states", data=z["states"], track_times=False)
+                g.create_dataset("rewards", data=z["rewards"], track_times=False)
+                dones = np.zeros(n, np.int64)
+                dones[-1] = 1
+                g.create_dataset("dones", data=dones, track_times=False)
+                obs = g.create_group("obs", track_order=True)
+                for key in sorted(k for k in z.files if k.startswith("obs__")):
+                    obs.create_dataset(key[5:], data=z[key], track_times=False)
+                g.attrs["num_samples"] = n
+                g.attrs["attempt"] = int(attempt)
+                g.attrs["init_state_index"] = int(z["init_index"])
+        data.attrs["env_args"] = json.dumps(env_args, sort_keys=True)
+        data.attrs["tempovla_format"] = FORMAT_VERSION
+        data.attrs["suite"] = cfg.suite
+        data.attrs["task_index"] = task
+        data.attrs["task_name"] = info.name
+        data.attrs["language_instruction"] = info.language
+        data.attrs["layout"] = "libero"
+        data.attrs["seed"] = cfg.seed
+        data.attrs["num_demos"] = len(kept)
+        data.attrs["total"] = total
+        data.attrs["state_keys"] = state_keys
+        data.attrs["generator"] = json.dumps({k: v for k, v in asdict(cfg).items() if k not in ("out", "workers")},
+                                             sort_keys=True)
+    os.replace(tmp, final)
+
+
+# -------------------------------------------------------------------------------------------------------------- main
+def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[str, Any]]:
+    """Generate (or finish) a dataset; returns one summary dict per task and prints a per-task success summary.
+
+    Args:
+        cfg: what to generate.
+        show_progress: draw a tqdm progress bar on stderr.
+    """
+    from tempovla.sim.env import n_tasks, task_info
+
+    total_tasks = n_tasks(cfg.suite)
+    tasks = list(cfg.tasks) if cfg.tasks is not None else list(range(total_tasks))
+    for t in tasks:
+        task_info(cfg.suite, t)  # raises a one-line error for an out-of-range index
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    summaries: dict[int, dict[str, Any]] = {}
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tasks) * cfg.episodes_per_task, desc=f"generate {cfg.suite}", unit="ep",
+               disable=not show_progress, dynamic_ncols=True)
+    per_task = dict.fromkeys(tasks, 0)
+
+    def on_event(event: tuple[str, int, int]) -> None:
+        kind, task, n = event
+        if kind == "episode":
+            per_task[task] += n
+            bar.update(n)
+        elif kind == "done":  # a resumed task reports its count at once
+            bar.update(max(0, n - per_task[task]))
+            per_task[task] = max(per_task[task], n)
+
+    try:
+        if cfg.workers == 1 or len(tasks) == 1:
+            q: Any = queue_mod.SimpleQueue()
+            for t in tasks:
+                summaries[t] = _run_task(cfg, t, q)
+                while not q.empty():
+                    on_event(q.get())
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Manager() as manager:
+                q = manager.Queue()
+                with ProcessPoolExecutor(max_workers=min(cfg.workers, len(tasks)), mp_context=ctx) as pool:
+                    futures = {pool.submit(_run_task, cfg, t, q): t for t in tasks}
+                    pending = set(futures)
+                    while pending:
+                        try:
+                            on_event(q.get(timeout=0.2))
+                        except queue_mod.Empty:
+                            pass
+                        for fut in [f for f in pending if f.done()]:
+                            pending.discard(fut)
+                            summaries[futures[fut]] = fut.result()
+                    while not q.empty():
+                        on_event(q.get())
+    finally:
+        bar.close()
+    ordered = [summaries[t] for t in tasks]
+    for s in ordered:
+        print(f"task {s['task']:2d}  {s['kept']:3d}/{cfg.episodes_per_task} kept  expert success "
+              f"{100 * s['success_rate']:5.1f}% ({s['kept']}/{s['attempts']} attempts)  {s['name']}")
+    kept = sum(s["kept"] for s in ordered)
+    att = sum(s["attempts"] for s in ordered)
+    print(f"{cfg.suite}: {kept} episodes in {len(ordered)} files, expert success {100 * kept / max(att, 1):.1f}% "
+          f"over {att} attempts -> {cfg.out}")
+    return ordered

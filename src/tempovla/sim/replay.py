@@ -1,0 +1,274 @@
+"""Open-loop replay of re-timed demonstrations (``tempovla replay``; paper Table 1 and the controller gap of Table 6).
+
+For every demonstration and every speed s: re-time the actions with the core (:func:`tempovla.retime.retime`), reset
+the simulator to the stored initial state (``states[0]``), execute the re-timed actions open-loop, then hold still
+until the task succeeds or the step budget ``ceil(MAX_STEPS[suite] / s)`` is spent. Reported per speed:
+
+* ``data_ratio``: source steps / re-timed steps, summed over episodes (the paper's Data Ratio);
+* ``successes``, ``episodes``, ``success_rate`` (in [0, 1]);
+* ``motion_error``: mean over episodes of the largest per-segment difference of integrated motion (paper's Motion Err.);
+* ``controller_gap_pos`` / ``controller_gap_rot``: mean over executed steps of the distance between the end-effector
+  motion requested by the action (translation x 0.05 m, rotation x 0.5 rad, robosuite's OSC_POSE scaling) and the
+  motion realized in that step (m, rad), the paper's Table 6;
+* ``clipped_fraction``: fraction of re-timed translation / rotation components outside the controller's [-1, 1].
+
+A simulator exception in one episode counts as a failure with its reason (``per_episode[i].reason``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Extra still steps after the last action, at most, for a released object to settle (scaled by 1/s too).
+SETTLE_STEPS = 30
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Arguments of ``tempovla replay``.
+
+    Args:
+        dataset: an HDF5 file or a folder of them (written by ``tempovla generate`` or in LIBERO's format with
+            ``suite`` / ``task_index`` attributes).
+        speeds: speeds to replay at.
+        mode: re-timing mode, ``"exact"`` or ``"paper"``.
+        episodes: replay at most this many demonstrations per file (None = all).
+        seed: seed of the re-timing offsets.
+        workers: processes (files are spread over them).
+    """
+
+    dataset: str
+    speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0)
+    mode: str = "exact"
+    episodes: int | None = None
+    seed: int = 0
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        from tempovla.retime import MODES
+
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")
+        if not self.speeds or any(not (s > 0 and math.isfinite(s)) for s in self.speeds):
+            raise ValueError(f"speeds must be positive numbers, got {self.speeds}")
+        if self.episodes is not None and self.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {self.workers}")
+
+
+def dataset_files(path: str | Path) -> list[Path]:
+    """The HDF5 files of a dataset (one file, or every ``*.hdf5`` / ``*.h5`` in a folder, sorted)."""
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    if p.is_dir():
+        files = sorted([*p.glob("*.hdf5"), *p.glob("*.h5")])
+        if files:
+            return files
+        raise ValueError(f"no .hdf5 files in {p}")
+    raise ValueError(f"dataset not found: {p}")
+
+
+def _file_task(path: Path, attrs: dict[str, Any]) -> tuple[str, int]:
+    suite, index = attrs.get("suite"), attrs.get("task_index")
+    if suite is None or index is None:
+        env_args = attrs.get("env_args")
+        if isinstance(env_args, str):
+            kw = json.loads(env_args).get("env_kwargs", {})
+            suite, index = kw.get("suite", suite), kw.get("task_index", index)
+    if suite is None or index is None:
+        raise ValueError(f"{path}: no suite / task_index attributes; cannot tell which LIBERO task to replay in")
+    return str(suite), int(index)
+
+
+def load_file(path: Path, episodes: int | None = None) -> tuple[str, int, list[Any]]:
+    """Read and validate one file: returns (suite, task index, episodes). Raises ``ValueError`` naming the file."""
+    from tempovla.data import read_episodes
+    from tempovla.retime import ActionLayout
+
+    eps = read_episodes(path, load_obs=False)
+    if not eps:
+        raise ValueError(f"{path}: no demonstrations")
+    layout = ActionLayout.preset("libero")
+    for ep in eps:
+        if ep.actions.ndim != 2 or ep.actions.shape[1] != layout.dim:
+            raise ValueError(f"{path}: {ep.name} has actions of width {ep.actions.shape[-1]}, the libero layout "
+                             f"needs {layout.dim}")
+        if ep.states is None or len(ep.states) == 0:
+            raise ValueError(f"{path}: {ep.name} has no stored simulator states; replay needs states[0]")
+    suite, index = _file_task(path, eps[0].attrs)
+    return suite, index, eps[:episodes] if episodes else eps
+
+
+def _rotvec(r: np.ndarray) -> np.ndarray:
+    from tempovla.sim.experts import rotvec_of
+
+    return rotvec_of(r)
+
+
+def replay_actions(env: Any, init_state: np.ndarray, actions: np.ndarray, budget: int) -> dict[str, Any]:
+    """Execute ``actions`` open-loop from ``init_state``, then hold still until success or ``budget`` steps.
+
+    Returns:
+        ``success``, ``steps`` (executed), ``gap_pos`` / ``gap_rot`` (sums over the action steps) and ``n_gap``.
+    """
+    from tempovla.sim.env import ACTION_POS_SCALE, ACTION_ROT_SCALE
+
+    env.reset(init_state)
+    gap_pos = gap_rot = 0.0
+    success = False
+    steps = 0
+    pos, rot = env.eef_pose()
+    for a in actions[:budget]:
+        a = np.clip(a, -1.0, 1.0)
+        env.step(a)
+        steps += 1
+        new_pos, new_rot = env.eef_pose()
+        gap_pos += float(np.linalg.norm(a[:3] * ACTION_POS_SCALE - (new_pos - pos)))
+        gap_rot += float(np.linalg.norm(a[3:6] * ACTION_ROT_SCALE - _rotvec(new_rot @ rot.T)))
+        pos, rot = new_pos, new_rot
+        if env.check_success():
+            success = True
+            break
+    n_gap = steps
+    if not success:
+        still = np.zeros(7)
+        still[6] = actions[-1, 6] if len(actions) else -1.0
+        settle = min(budget - steps, SETTLE_STEPS)
+        for _ in range(max(settle, 0)):
+            env.step(still)
+            steps += 1
+            if env.check_success():
+                success = True
+                break
+    return {"success": success, "steps": steps, "gap_pos": gap_pos, "gap_rot": gap_rot, "n_gap": n_gap}
+
+
+def _replay_file(cfg: ReplayConfig, file_index: int, path: str) -> list[dict[str, Any]]:
+    """Worker: replay every selected demonstration of one file at every speed."""
+    from tempovla.retime import ActionLayout, motion_error, retime, segment
+    from tempovla.sim.env import MAX_STEPS, make_env
+
+    suite, task, eps = load_file(Path(path), cfg.episodes)
+    layout = ActionLayout.preset("libero")
+    env = make_env(suite, task)
+    rows: list[dict[str, Any]] = []
+    try:
+        for ep_index, ep in enumerate(eps):
+            bounds = segment(ep.actions, layout)
+            for speed_index, speed in enumerate(cfg.speeds):
+                rng = np.random.default_rng([cfg.seed, file_index, ep_index, speed_index])
+                r = retime(ep.actions, speed, layout, rng=rng, mode=cfg.mode, boundaries=bounds)
+                moved = r.actions[:, :6]
+                row: dict[str, Any] = {
+                    "file": Path(path).name,
+                    "episode": ep.name,
+                    "speed": float(speed),
+                    "source_steps": len(ep.actions),
+                    "retimed_steps": len(r.actions),
+                    "motion_error": float(motion_error(ep.actions, r, layout)),
+                    "clipped": int((np.abs(moved) > 1.0).sum()),
+                    "components": int(moved.size),
+                }
+                budget = math.ceil(MAX_STEPS[suite] / speed)
+                # the demo itself may be longer than the suite's budget; never cut a replay short of its own length
+                budget = max(budget, len(r.actions) + math.ceil(SETTLE_STEPS / speed))
+                try:
+                    res = replay_actions(env, ep.states[0], r.actions, budget)
+                    row.update(res)
+                    row["reason"] = "" if res["success"] else "goal not reached"
+                except Exception as exc:  # noqa: BLE001 - one broken episode must not end the run
+                    row.update({"success": False, "steps": 0, "gap_pos": 0.0, "gap_rot": 0.0, "n_gap": 0,
+                                "reason": f"simulator error: {type(exc).__name__}: {exc}"})
+                    env.close()
+                    env = make_env(suite, task)
+                rows.append(row)
+    finally:
+        env.close()
+    return rows
+
+
+def aggregate(rows: Sequence[dict[str, Any]], speeds: Sequence[float]) -> list[dict[str, Any]]:
+    """Per-speed summary of per-episode rows (the JSON ``speeds`` list)."""
+    out = []
+    for s in speeds:
+        sel = [r for r in rows if r["speed"] == float(s)]
+        n = len(sel)
+        succ = sum(bool(r["success"]) for r in sel)
+        n_gap = sum(r["n_gap"] for r in sel)
+        comps = sum(r["components"] for r in sel)
+        out.append({
+            "speed": float(s),
+            "data_ratio": sum(r["source_steps"] for r in sel) / max(sum(r["retimed_steps"] for r in sel), 1),
+            "successes": succ,
+            "episodes": n,
+            "success_rate": succ / n if n else 0.0,
+            "motion_error": float(np.mean([r["motion_error"] for r in sel])) if sel else 0.0,
+            "controller_gap_pos": sum(r["gap_pos"] for r in sel) / max(n_gap, 1),
+            "controller_gap_rot": sum(r["gap_rot"] for r in sel) / max(n_gap, 1),
+            "clipped_fraction": sum(r["clipped"] for r in sel) / max(comps, 1),
+        })
+    return out
+
+
+def replay(cfg: ReplayConfig, *, show_progress: bool = True) -> dict[str, Any]:
+    """Replay a dataset at every speed; returns ``{"speeds": [...], "per_episode": [...], "mode", ...}``."""
+    files = dataset_files(cfg.dataset)
+    for f in files:
+        load_file(f, cfg.episodes)  # fail fast, before any simulation, on a bad file
+    from tqdm import tqdm
+
+    rows: list[dict[str, Any]] = []
+    with tqdm(total=len(files), desc=f"replay {cfg.mode}", unit="file", disable=not show_progress,
+              dynamic_ncols=True) as bar:
+        if cfg.workers == 1 or len(files) == 1:
+            for i, f in enumerate(files):
+                rows += _replay_file(cfg, i, str(f))
+                bar.update(1)
+        else:
+            ctx = mp.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=min(cfg.workers, len(files)), mp_context=ctx) as pool:
+                futures = [pool.submit(_replay_file, cfg, i, str(f)) for i, f in enumerate(files)]
+                results: list[list[dict[str, Any]]] = []
+                for fut in futures:
+                    results.append(fut.result())
+                    bar.update(1)
+                for r in results:
+                    rows += r
+    return {
+        "mode": cfg.mode,
+        "dataset": str(cfg.dataset),
+        "seed": cfg.seed,
+        "speeds": aggregate(rows, cfg.speeds),
+        "per_episode": rows,
+    }
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A markdown table like the paper's Table 1 (plus the controller gap and clipping)."""
+    lines = [
+        f"Replay of re-timed demonstrations ({result['mode']} mode)",
+        "",
+        "| Target s | Data Ratio | Succ. (#) | SR (%) | Motion Err. | Gap pos (m) | Gap rot (rad) | Clipped (%) |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for s in result["speeds"]:
+        lines.append(
+            f"| {s['speed']:g} | {s['data_ratio']:.2f} | {s['successes']}/{s['episodes']} | "
+            f"{100 * s['success_rate']:.1f} | {s['motion_error']:.1e} | {s['controller_gap_pos']:.4f} | "
+            f"{s['controller_gap_rot']:.4f} | {100 * s['clipped_fraction']:.2f} |"
+        )
+    fails = [r for r in result["per_episode"] if r["reason"].startswith("simulator error")]
+    if fails:
+        lines += ["", f"{len(fails)} episode(s) failed with a simulator error, e.g. {fails[0]['reason']}"]
+    return "\n".join(lines)

@@ -1,0 +1,83 @@
+"""Fast checks of the generate / replay command line (no simulator needed)."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from tempovla.sim import cli
+from tempovla.sim.env import SUITES, cache_dir, check_suite
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tempovla")
+    cli.register(parser.add_subparsers(dest="command", required=True))
+    return parser
+
+
+def test_generate_arguments_parse() -> None:
+    args = _parser().parse_args(
+        ["generate", "--suite", "libero_object", "--episodes-per-task", "2", "--out", "D", "--tasks", "0,3",
+         "--workers", "2", "--seed", "7", "--images"]
+    )
+    assert args.func is cli.run_generate
+    assert args.tasks == (0, 3) and args.workers == 2 and args.seed == 7 and args.images
+
+
+def test_replay_arguments_parse() -> None:
+    args = _parser().parse_args(["replay", "D", "--speeds", "0.75,1,1.25", "--mode", "paper", "--json"])
+    assert args.func is cli.run_replay
+    assert args.speeds == (0.75, 1.0, 1.25) and args.mode == "paper" and args.json
+
+
+def test_unknown_suite_lists_valid_names() -> None:
+    with pytest.raises(ValueError) as err:
+        check_suite("libero_objects")
+    msg = str(err.value)
+    assert "libero_objects" in msg and all(s in msg for s in SUITES) and "did you mean 'libero_object'" in msg
+    assert "\n" not in msg
+
+
+def test_unknown_suite_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["generate", "--suite", "nope", "--episodes-per-task", "1", "--out", "D"]) == 2
+    assert "error: unknown suite 'nope'" in capsys.readouterr().err
+
+
+def test_bad_mode_and_speeds_rejected(tmp_path) -> None:
+    from tempovla.sim.replay import ReplayConfig
+
+    with pytest.raises(ValueError, match="unknown mode 'fast'"):
+        ReplayConfig(str(tmp_path), mode="fast")
+    with pytest.raises(ValueError, match="speeds must be positive"):
+        ReplayConfig(str(tmp_path), speeds=(1.0, -2.0))
+
+
+def test_missing_dataset_is_a_clear_error(tmp_path) -> None:
+    from tempovla.sim.replay import dataset_files
+
+    with pytest.raises(ValueError, match="dataset not found"):
+        dataset_files(tmp_path / "missing")
+    with pytest.raises(ValueError, match="no .hdf5 files"):
+        dataset_files(tmp_path)
+
+
+def test_cache_dir_follows_env(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
+    monkeypatch.setenv("TEMPOVLA_CACHE", str(tmp_path / "c"))
+    assert cache_dir() == tmp_path / "c"
+    from tempovla.sim.env import configure_libero
+
+    assert configure_libero() == tmp_path / "c" / "libero"
+    import os
+
+    assert os.environ["LIBERO_CONFIG_PATH"] == str(tmp_path / "c" / "libero")
+
+
+def test_cli_module_imports_only_stdlib() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, tempovla.sim.cli; bad=[m for m in ('numpy','h5py','libero','robosuite','mujoco','torch') if m in sys.modules]; print(bad)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    # numpy may come in through tempovla/__init__; the simulator and torch never do
+    assert "libero" not in out and "mujoco" not in out and "torch" not in out

@@ -1,0 +1,78 @@
+"""``replay`` on the real simulator: 1x reproduces the demo, JSON schema, bad files, a crash is a failure."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
+h5py = pytest.importorskip("h5py")
+
+from tempovla.sim import replay as replay_mod  # noqa: E402
+from tempovla.sim.generate import GenerateConfig, generate  # noqa: E402
+from tempovla.sim.replay import ReplayConfig, format_table, replay  # noqa: E402
+
+pytestmark = pytest.mark.sim
+KEYS = {"speed", "data_ratio", "successes", "episodes", "success_rate", "motion_error", "controller_gap_pos",
+        "controller_gap_rot", "clipped_fraction"}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("replay")
+    generate(GenerateConfig("libero_object", 1, str(out), tasks=(0,), seed=7, max_attempts=3), show_progress=False)
+    return out
+
+
+def test_replay_at_1x_reproduces_the_demo(dataset: Path) -> None:
+    res = replay(ReplayConfig(str(dataset), speeds=(1.0,)), show_progress=False)
+    (s,) = res["speeds"]
+    assert set(s) == KEYS
+    assert s["success_rate"] == 1.0 and s["data_ratio"] == 1.0 and s["motion_error"] == 0.0
+    assert 0.0 < s["controller_gap_pos"] < 0.05 and 0.0 <= s["clipped_fraction"] <= 1.0
+    assert "| 1 | 1.00 | 1/1 | 100.0 |" in format_table(res)
+
+
+def test_a_simulator_crash_is_a_failure_with_its_reason(dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def boom(*args, **kwargs):
+        raise RuntimeError("mujoco exploded")
+
+    monkeypatch.setattr(replay_mod, "replay_actions", boom)
+    res = replay(ReplayConfig(str(dataset), speeds=(1.0, 1.5)), show_progress=False)
+    assert [s["successes"] for s in res["speeds"]] == [0, 0]
+    assert all("mujoco exploded" in r["reason"] for r in res["per_episode"])
+
+
+def _copy_without(src: Path, dst: Path, drop: str | None = None, width: int | None = None) -> Path:
+    with h5py.File(next(src.glob("*.hdf5")), "r") as f, h5py.File(dst, "w") as g:
+        f.copy("data", g)
+        if drop:
+            del g["data/demo_0"][drop]
+        if width:
+            a = g["data/demo_0/actions"][()]
+            del g["data/demo_0/actions"]
+            g["data/demo_0/actions"] = a[:, :width]
+    return dst
+
+
+def test_file_without_states_is_rejected(dataset: Path, tmp_path: Path) -> None:
+    bad = _copy_without(dataset, tmp_path / "nostates.hdf5", drop="states")
+    with pytest.raises(ValueError, match=r"nostates\.hdf5.*no stored simulator states"):
+        replay(ReplayConfig(str(bad), speeds=(1.0,)), show_progress=False)
+
+
+def test_action_width_mismatch_is_rejected(dataset: Path, tmp_path: Path) -> None:
+    bad = _copy_without(dataset, tmp_path / "narrow.hdf5", width=6)
+    with pytest.raises(ValueError, match=r"narrow\.hdf5.*width 6"):
+        replay(ReplayConfig(str(bad), speeds=(1.0,)), show_progress=False)
+
+
+@pytest.mark.slow
+def test_retimed_replay_across_speeds(dataset: Path) -> None:
+    res = replay(ReplayConfig(str(dataset), speeds=(0.75, 1.25), mode="paper"), show_progress=False)
+    for s in res["speeds"]:
+        assert s["data_ratio"] == pytest.approx(s["speed"], rel=0.2)
+        assert s["motion_error"] < 1e-9
+    assert np.isfinite([s["controller_gap_rot"] for s in res["speeds"]]).all()
