@@ -107,11 +107,12 @@ def main() -> None:
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--repeats", type=int, default=50)
     p.add_argument("--rounds", type=int, default=3, help="alternating training measurements; the median is shown")
+    p.add_argument("--train-threads", type=int, default=2, help="torch threads of the training measurement")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
 
     demos = load_demos(args.data)
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.train_threads)
     load_before = os.getloadavg()[0]
     # Alternate the two loops and keep the median of each: other work on a shared machine comes in bursts.
     vstas, plains = [], []
@@ -132,6 +133,7 @@ def main() -> None:
         "conditioning": args.conditioning,
         "params": sum(p.numel() for p in model.parameters()),
         "batch_size": args.batch_size,
+        "train_threads": args.train_threads,
         "train_samples_per_s": {"online_vsta_5_speeds": vsta, "baseline_speed_1_no_retiming": plain},
         "infer_ms_per_chunk_1_thread": {"kv_cached_prefix": cached, "baseline_prefix_every_step": naive},
         "train_rounds": {"online_vsta_5_speeds": vstas, "baseline_speed_1_no_retiming": plains},
@@ -146,7 +148,7 @@ def main() -> None:
         f"cpus={os.cpu_count()}  load average {load_before:.1f} -> {os.getloadavg()[0]:.1f}"
     )
     print(
-        f"training, batch {args.batch_size}, 2 threads: online VSTA {vsta:7.0f} samples/s   "
+        f"training, batch {args.batch_size}, {args.train_threads} threads: online VSTA {vsta:7.0f} samples/s   "
         f"baseline (speed 1, no re-timing) {plain:7.0f} samples/s   target >= 200"
     )
     print(f"  rounds: VSTA {[round(v) for v in vstas]}  baseline {[round(v) for v in plains]}")
