@@ -201,3 +201,9 @@ def test_cli_subprocess_trains_a_tiny_run(data, tmp_path):
     assert bad.stderr.strip().splitlines()[-1] == (
         "error: unknown conditioning 'txt' (did you mean 'text'?); expected one of text, modulation, soft_prompt"
     )
+
+
+def test_the_cli_module_does_not_import_torch():
+    code = "import sys, tempovla.policy, tempovla.policy.cli; assert 'torch' not in sys.modules, 'torch imported'"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr

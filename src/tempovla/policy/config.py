@@ -72,7 +72,6 @@ class ModelConfig:
         text_dim: width of the frozen text encoder's token features (384 for all-MiniLM-L6-v2).
         max_text_tokens: language tokens kept (the prompt is truncated beyond, padding is masked).
         image_keys: observation keys of uint8 ``(H, W, 3)`` camera images; empty = a state-only policy.
-        image_size: square side the CNN expects.
         conditioning: one of :data:`CONDITIONINGS`.
         speed_anchors: the training speeds; the soft-prompt bank has one anchor per speed.
         soft_prompt_tokens: P, tokens per anchor (paper default 8).
@@ -94,7 +93,6 @@ class ModelConfig:
     text_dim: int = 384
     max_text_tokens: int = 32
     image_keys: tuple[str, ...] = ()
-    image_size: int = 128
     conditioning: str = "text"
     speed_anchors: tuple[float, ...] = (1.0,)
     soft_prompt_tokens: int = 8
@@ -122,7 +120,6 @@ class ModelConfig:
             "soft_prompt_tokens",
             "mod_hidden",
             "num_inference_steps",
-            "image_size",
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
