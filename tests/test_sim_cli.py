@@ -58,7 +58,7 @@ def test_missing_dataset_is_a_clear_error(tmp_path) -> None:
 
     with pytest.raises(ValueError, match="dataset not found"):
         dataset_files(tmp_path / "missing")
-    with pytest.raises(ValueError, match="no .hdf5 files"):
+    with pytest.raises(ValueError, match=r"no \.hdf5 files"):
         dataset_files(tmp_path)
 
 
@@ -77,7 +77,10 @@ def test_cli_module_imports_only_stdlib() -> None:
     import subprocess
     import sys
 
-    code = "import sys, tempovla.sim.cli; bad=[m for m in ('numpy','h5py','libero','robosuite','mujoco','torch') if m in sys.modules]; print(bad)"
+    code = (
+        "import sys, tempovla.sim.cli; "
+        "print([m for m in ('libero', 'robosuite', 'mujoco', 'torch', 'h5py') if m in sys.modules])"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     # numpy may come in through tempovla/__init__; the simulator and torch never do
     assert "libero" not in out and "mujoco" not in out and "torch" not in out

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
 
-from tempovla.sim.env import cache_dir, init_states, make_env, task_info  # noqa: E402
+from tempovla.sim.env import cache_dir, init_states, make_env, task_info
 
 pytestmark = pytest.mark.sim
 

@@ -8,8 +8,8 @@ predicate                          skill
 ``in obj region`` / ``on obj x``   pick-and-place: above the object, descend, close, lift, carry above the target,
                                    lower, open, retreat. Grasp pose from the object's collision-geometry box: boxes
                                    are grasped across their short side, bowls by the rim.
-``open`` / ``close`` drawer        (not covered yet: the episode runs the generic skill list and usually fails)
-``turnon`` / ``turnoff``           (not covered yet)
+``open`` / ``close`` drawer        not covered yet: skipped, the episode fails with reason "no expert skill for ..."
+``turnon`` / ``turnoff``           not covered yet (same)
 =================================  ==================================================================================
 
 Every movement is closed-loop on the live end-effector pose (the OSC controller realizes only part of each request),
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from tempovla.sim.env import ACTION_POS_SCALE, LiberoEnv
+from tempovla.sim.env import LiberoEnv
 from tempovla.sim.pace import HUMAN_PACE, EpisodePace, PaceConfig
 
 #: The default top-down gripper orientation (world frame): gripper x-axis (the finger closing axis) along world +y,
@@ -66,6 +66,10 @@ class Recorder:
 
 class OutOfSteps(Exception):
     """The episode's step budget is spent."""
+
+
+class TaskDone(Exception):
+    """The goal holds: like LIBERO's own demonstrations, recording stops at the first successful step."""
 
 
 class Scene:
@@ -173,6 +177,8 @@ class Expert:
         self.obs, reward, _, _ = self.env.step(action)
         self.rec.actions.append(action)
         self.rec.rewards.append(reward)
+        if self.env.check_success():
+            raise TaskDone
 
     def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
         _, r = self.env.eef_pose()
@@ -295,13 +301,13 @@ class Expert:
     # ------------------------------------------------------------------------------------------------- skills
     def pick(self, obj: str) -> bool:
         """Grasp and lift ``obj``; True when it came up with the gripper."""
-        pt, yaw, above = self.grasp_plan(obj)
+        _, yaw, _ = self.grasp_plan(obj)
         self.yaw = yaw
         # line up precisely above the object before going down: the open fingers clear a can by under a centimetre.
         # The target is re-read every step: objects settle during the first steps of an episode.
         self.move(lambda: self.grasp_plan(obj)[0] + np.array([0.0, 0.0, 0.05]), tol=0.005, overshoot=True)
         self.pause()
-        pt, yaw, above = self.grasp_plan(obj)
+        pt, yaw, _ = self.grasp_plan(obj)
         self.yaw = yaw
         self.move(pt, tol=0.006, precise=True, max_steps=60)
         z0 = self.scene.box(obj)[0][2]
@@ -342,22 +348,24 @@ class Expert:
                 return
         self.place(obj, target)
 
-    def run(self, goal: list[list[str]]) -> None:
-        """Execute the skills for a goal (list of BDDL predicates), stopping early on success."""
+    def run(self, goal: list[list[str]]) -> list[str]:
+        """Execute the skills for a goal (list of BDDL predicates), stopping early on success.
+
+        Returns:
+            The predicates that have no skill yet (skipped; the episode then usually fails).
+        """
+        skipped: list[str] = []
         for pred in goal:
             if self.env.check_success():
                 break
-            kind = pred[0].lower()
-            if kind in ("in", "on") and len(pred) == 3:
-                self.pick_place(pred[1], pred[2])
-            else:
-                raise NotImplementedError(f"no expert skill for predicate {pred!r} yet")
-        # the operator lets the scene settle and stops recording a moment after success
+            if not supported([pred]):
+                skipped.append(" ".join(pred))
+                continue
+            self.pick_place(pred[1], pred[2])
+        # a released object may still be falling into place: wait a moment (recording stops as soon as it holds)
         for _ in range(60):
-            if self.env.check_success():
-                break
             self.hold(1)
-        self.hold(int(self.rng.integers(3, 8)))
+        return skipped
 
 
 def _yaw_for_axis(axis_xy: np.ndarray) -> float:
@@ -425,13 +433,16 @@ def run_expert(env: LiberoEnv, init_state: np.ndarray, rng: np.random.Generator,
     expert = Expert(env, rng, pace=pace, max_steps=max_steps)
     expert.obs = obs
     reason = ""
+    skipped: list[str] = []
     try:
-        expert.run(goal_predicates(env))
+        skipped = expert.run(goal_predicates(env))
+    except TaskDone:
+        pass
     except OutOfSteps:
         reason = "step budget"
-    except NotImplementedError as exc:
-        reason = str(exc)
     success = env.check_success()
+    if not success and skipped:
+        reason = "no expert skill for: " + "; ".join(skipped)
     rec = expert.rec
     n = len(rec.actions)
     return ExpertResult(

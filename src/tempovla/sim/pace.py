@@ -33,11 +33,14 @@ import numpy as np
 #: statistics drop such frames; we do the same before comparing magnitudes.
 IDLE_EPS = (0.02, 0.01)
 
-#: Pause lengths (steps) seen in the real teleop demos: runs of 3 or more idle frames inside the handover, lift and wipe demos
-#: (:func:`pause_lengths`), keeping those up to 25 steps; longer ones are one arm of the bimanual task waiting for the
-#: other, not hesitation. Experts draw their pauses from this empirical distribution.
-TELEOP_PAUSES = (3,) * 12 + (4, 5, 5, 6, 7, 7, 7, 7, 8, 8, 9, 10, 10, 10, 10, 11, 12, 13, 13, 13, 14, 15, 15, 15, 15) + (
-    (16,) * 7 + (17, 19, 22, 23, 24, 25)
+#: Pause lengths (steps) seen in the real teleop demos: runs of 3 or more idle frames inside the handover, lift and
+#: wipe demos (:func:`pause_lengths`), keeping those up to 25 steps; longer ones are one arm of the bimanual task
+#: waiting for the other, not hesitation. Experts draw their pauses from this empirical distribution.
+TELEOP_PAUSES = (
+    (3,) * 12
+    + (4, 5, 5, 6, 7, 7, 7, 7, 8, 8, 9, 10, 10, 10, 10, 11, 12, 13, 13, 13, 14, 15, 15, 15, 15)
+    + (16,) * 7
+    + (17, 19, 22, 23, 24, 25)
 )
 
 
@@ -76,7 +79,7 @@ class PaceConfig:
     rot_gain: float = 1.6
     rot_max: float = 0.35
     rot_deadband: float = 0.07
-    pause_prob: float = 0.3
+    pause_prob: float = 0.25
     overshoot_prob: float = 0.3
     overshoot: tuple[float, float] = (0.015, 0.04)
     hesitate_prob: float = 0.2
