@@ -7,8 +7,8 @@ back.
 Phases:
 
 1. latency with 1 client, then with 4 concurrent clients: p50 / p99 of the client-side round trip;
-   target (issue 7): ``p99(4 clients) <= 2 * p99(1 client) + 3 * compute``, where ``compute`` is the model's own time per
-   request (the median server-side ``infer_ms`` of the 1-client phase), measured in the same run;
+   target (issue 7): ``p99(4 clients) <= 2 * p99(1 client) + 3 * compute``, where ``compute`` is the model's own time
+   per request (the median server-side ``infer_ms`` of the 1-client phase), measured in the same run;
 2. soak for ``--duration`` seconds: 4 clients, random states and speeds, and every 50 requests each client sends one
    malformed frame and reconnects (connection churn and error paths are where leaks hide). The server's resident memory
    (``/proc/PID/status`` VmRSS) is sampled every second; target: growth <= 5% from the end of the first tenth of the
@@ -194,12 +194,8 @@ def main(argv: list[str] | None = None) -> int:
             four = latency(url, meta, 4, args.requests)
             compute = one["compute_ms_batch1_median"]
             bound = 2 * one["p99_ms"] + 3 * compute
-            print(
-                f"1 client : p50 {one['p50_ms']:.2f} ms  p99 {one['p99_ms']:.2f} ms  ({one['throughput_rps']:.0f} req/s)"
-            )
-            print(
-                f"4 clients: p50 {four['p50_ms']:.2f} ms  p99 {four['p99_ms']:.2f} ms  ({four['throughput_rps']:.0f} req/s)"
-            )
+            for name, r in (("1 client ", one), ("4 clients", four)):
+                print(f"{name}: p50 {r['p50_ms']:.2f} ms  p99 {r['p99_ms']:.2f} ms  ({r['throughput_rps']:.0f} req/s)")
             print(
                 f"target   : p99(4) <= 2 x p99(1) + 3 x compute = 2 x {one['p99_ms']:.2f} + 3 x {compute:.2f} = "
                 f"{bound:.2f} ms -> {'PASS' if four['p99_ms'] <= bound else 'FAIL'}"
@@ -217,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "command": " ".join(["python", "benchmarks/bench_serve.py", *(argv if argv is not None else sys.argv[1:])]),
         "cpu_count": os.cpu_count(),
+        "loadavg_at_end": os.getloadavg(),  # this machine is shared: other work inflates the tails
         "latency_1": one,
         "latency_4": four,
         "target_p99_4_ms": bound,

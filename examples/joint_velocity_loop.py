@@ -267,6 +267,12 @@ def main(argv: list[str] | None = None) -> int:
             f"the served model gives {meta['action_dim']}-dim {meta['layout']} actions; this loop needs "
             f"the {ACTION_DIM}-dim joint_velocity layout"
         )
+    if meta["horizon"] < args.execute_steps + args.prefetch:
+        print(
+            f"note: horizon {meta['horizon']} < k {args.execute_steps} + prefetch {args.prefetch}: a prefetched chunk "
+            f"starts {args.prefetch} actions in, so each chunk runs {meta['horizon'] - args.prefetch} steps",
+            file=sys.stderr,
+        )
     arm = SimJointVelocityArm()
     if meta["state_dim"] != arm.read()["state"].shape[0]:
         raise SystemExit(

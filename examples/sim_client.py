@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     client = PolicyClient(args.server, token=token, timeout=30, retry_for=30)
     meta = client.connect()
     scheduler = make_scheduler(args.scheduler)
-    env = make_env(args.suite, args.task, images=bool(meta["image_keys"]), camera_size=meta["image_size"])
+    env = make_env(args.suite, args.task, images=bool(meta["image_keys"]), camera_size=meta["image_size"] or 128)
     if env.state_dim != meta["state_dim"]:
         raise SystemExit(
             f"the served model reads a {meta['state_dim']}-dim state, {args.suite} task {args.task} gives "

@@ -55,6 +55,9 @@ def run_serve(args: argparse.Namespace) -> int:
     )
     # websockets logs every failed handshake with a traceback; our own one-line records say what happened.
     logging.getLogger("tempovla.serve.websockets").setLevel(logging.ERROR)
+    # The event loop and the inference thread share the GIL. At Python's default 5 ms switch interval a frame that
+    # arrives while the model runs waits up to 5 ms per hand-off; 0.5 ms cuts that tail (this process is ours alone).
+    sys.setswitchinterval(0.0005)
     if args.threads:
         import torch
 

@@ -64,7 +64,8 @@ def model_metadata(model_cfg: Any, train_cfg: Any, run: str | Path | None = None
         "action_dim": int(model_cfg.action_dim),
         "state_dim": int(model_cfg.state_dim),
         "image_keys": list(model_cfg.image_keys),
-        "image_size": int(model_cfg.image_size),
+        # None: the model takes any (H, W, 3) size (newer policies resize inside; older ones declared one side).
+        "image_size": getattr(model_cfg, "image_size", None),
         "conditioning": model_cfg.conditioning,
         "speed_range": speed_range,
         "num_inference_steps": int(model_cfg.num_inference_steps),
@@ -247,12 +248,16 @@ def validate_infer(msg: Mapping[str, Any], meta: Mapping[str, Any]) -> _Job:
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63):
         raise ProtocolError("bad_request", f"'seed' must be an integer in [0, 2**63), got {seed!r}")
     images = {}
-    size = meta["image_size"]
+    size = meta.get("image_size")
+    want = f"[{size}, {size}, 3]" if size else "[H, W, 3]"
     for key in meta["image_keys"]:
         img = obs.get(f"images/{key}")
-        if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.shape != (size, size, 3):
+        ok = isinstance(img, np.ndarray) and img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+        if ok and size:
+            ok = img.shape[:2] == (size, size)
+        if not ok:
             got = f"{img.dtype} {list(img.shape)}" if isinstance(img, np.ndarray) else type(img).__name__
-            raise ProtocolError("bad_request", f"obs 'images/{key}' must be uint8 [{size}, {size}, 3], got {got}")
+            raise ProtocolError("bad_request", f"obs 'images/{key}' must be uint8 {want}, got {got}")
         images[key] = img
     return _Job(state.astype(np.float32), instruction, speed, int(num_steps), seed, images)
 
@@ -468,7 +473,8 @@ def _warm_up(server: PolicyServer) -> None:
     import torch
 
     m = server.metadata
-    images = {k: np.zeros((m["image_size"], m["image_size"], 3), np.uint8) for k in m["image_keys"]}
+    side = m["image_size"] or 128
+    images = {k: np.zeros((side, side, 3), np.uint8) for k in m["image_keys"]}
     job = _Job(np.zeros(m["state_dim"], np.float32), "warm up", float(m["training_speeds"][0]), 1, 0, images)
     with torch.inference_mode():
         server.worker._forward([job])
