@@ -287,6 +287,20 @@ def test_server_process_killed_and_restarted_the_client_reconnects(run):
         assert proc.wait(20) == 0  # SIGTERM is an orderly shutdown
 
 
+def test_distinct_prompts_cannot_grow_the_server_without_bound(server):
+    port = free_port()
+    srv = PolicyServer(server.worker.model, server.metadata, port=port, max_prompt_cache=3).start()
+    try:
+        with PolicyClient(srv.url, timeout=20) as c:
+            for i in range(6):
+                c.infer({"state": STATE}, f"{INSTRUCTION} number {i}", 1.0)
+            stats = c.health()["stats"]
+        assert len(server.worker.model.text_encoder) <= 3
+        assert stats["prompt_cache_evictions"] >= 3
+    finally:
+        srv.stop()
+
+
 # ------------------------------------------------------------------------------------------------------- broker
 def test_broker_executes_k_steps_per_query_and_applies_a_speed_change_at_the_next_chunk(server):
     c = client(server)

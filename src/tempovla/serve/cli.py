@@ -30,6 +30,12 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     parser.add_argument("--max-batch", type=int, default=8, help="most requests served by one forward pass")
+    parser.add_argument(
+        "--max-prompt-cache",
+        type=int,
+        default=256,
+        help="distinct prompts whose text features stay cached (default %(default)s; bounds the server's memory)",
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
     parser.add_argument("--quiet", action="store_true", help="log warnings only")
 
@@ -43,6 +49,8 @@ def run_serve(args: argparse.Namespace) -> int:
             raise ValueError(f"--token-env {args.token_env}: the environment variable is unset or empty")
     if args.max_batch < 1:
         raise ValueError(f"--max-batch must be >= 1, got {args.max_batch}")
+    if args.max_prompt_cache < 0:
+        raise ValueError(f"--max-prompt-cache must be >= 0, got {args.max_prompt_cache}")
     if not 0 <= args.port <= 65535:
         raise ValueError(f"--port must be in 0..65535, got {args.port}")
     try:
@@ -75,6 +83,7 @@ def run_serve(args: argparse.Namespace) -> int:
         port=args.port,
         token=token,
         max_batch=args.max_batch,
+        max_prompt_cache=args.max_prompt_cache,
     )
 
     async def main() -> None:

@@ -92,12 +92,12 @@ class InferenceWorker:
     Args:
         model: a :class:`~tempovla.policy.model.TempoPolicy` in eval mode.
         max_batch: most requests served by one forward pass (1 = no batching).
-        max_prompt_cache: the text encoder caches every distinct prompt forever (49 kB each); past this many entries
-            the cache is cleared, so clients sending ever-new instructions or speeds cannot grow the server's memory
-            without bound. 0 = never clear.
+        max_prompt_cache: the text encoder caches every distinct prompt forever (49 kB at 32 tokens); past this many
+            entries the oldest are evicted, so clients sending ever-new instructions (or, with text conditioning,
+            ever-new speeds) cannot grow the server's memory without bound. 0 = no limit.
     """
 
-    def __init__(self, model: Any, *, max_batch: int = 8, max_prompt_cache: int = 4096) -> None:
+    def __init__(self, model: Any, *, max_batch: int = 8, max_prompt_cache: int = 256) -> None:
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
         self.model = model
@@ -107,7 +107,7 @@ class InferenceWorker:
         self._thread = threading.Thread(target=self._run, name="tempovla-inference", daemon=True)
         self.batches = 0
         self.served = 0
-        self.prompt_cache_clears = 0
+        self.prompt_cache_evictions = 0
 
     def start(self) -> None:
         self._thread.start()
@@ -199,9 +199,10 @@ class InferenceWorker:
     def _trim_prompt_cache(self) -> None:
         enc = getattr(self.model, "text_encoder", None)
         cache = getattr(enc, "_cache", None)
-        if self.max_prompt_cache and isinstance(cache, dict) and len(cache) > self.max_prompt_cache:
-            cache.clear()
-            self.prompt_cache_clears += 1
+        if self.max_prompt_cache and isinstance(cache, dict):
+            while len(cache) > self.max_prompt_cache:  # dicts keep insertion order: the oldest prompt goes first
+                del cache[next(iter(cache))]
+                self.prompt_cache_evictions += 1
 
 
 def _check_number(value: Any, what: str) -> float:
@@ -285,7 +286,7 @@ class PolicyServer:
         port: int = 8765,
         token: str | None = None,
         max_batch: int = 8,
-        max_prompt_cache: int = 4096,
+        max_prompt_cache: int = 256,
     ) -> None:
         if not 0 <= int(port) <= 65535:
             raise ValueError(f"port must be in 0..65535, got {port!r}")
@@ -336,7 +337,7 @@ class PolicyServer:
             "queued": self.worker.pending(),
             "batches": self.worker.batches,
             "served": self.worker.served,
-            "prompt_cache_clears": self.worker.prompt_cache_clears,
+            "prompt_cache_evictions": self.worker.prompt_cache_evictions,
         }
         return {"ok": True, "model": self.metadata, "stats": stats}
 
@@ -375,6 +376,12 @@ class PolicyServer:
         except ProtocolError as exc:
             self.stats["errors"] += 1
             return error_message(exc.code, str(exc), request_id if _plain_id(request_id) else None)
+        except Exception as exc:  # a bug on one request must not close the connection or stop the server
+            log.exception("unexpected error answering a request")
+            self.stats["errors"] += 1
+            return error_message(
+                "internal", f"{exc.__class__.__name__}: {exc}", request_id if _plain_id(request_id) else None
+            )
 
     # ------------------------------------------------------------------------------------------------ lifecycle
     async def serve_async(self, stop: asyncio.Event | None = None) -> None:
