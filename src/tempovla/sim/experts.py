@@ -275,6 +275,10 @@ class Expert:
         hang = max(pos[2] - olo[2], 0.0)  # the object hangs below the gripper by (grip point - object bottom)
         # aim the object's centre, not the gripper's, at the target: grasps are rarely perfectly centred
         offset = pos[:2] - (olo[:2] + ohi[:2]) / 2.0
+        # a swinging or tilted object makes the box centre a poor guide: trust it for a couple of centimetres only
+        n = float(np.linalg.norm(offset))
+        if n > 0.02:
+            offset *= 0.02 / n
         clearance = -np.inf
         top = -np.inf
         if target in sites:
@@ -321,7 +325,11 @@ class Expert:
         release, surface, clearance, carry = self.place_point(target, obj)
         pos, _ = self.env.eef_pose()
         carry_z = max(carry, pos[2])
-        self.move(lambda: np.array([release[0], release[1], carry_z]), tol=0.012, overshoot=True, max_steps=150)
+        # a tall object held by its neck swings about the finger axis when the hand accelerates hard: carry it gently
+        lo, hi = self.scene.box(obj)
+        gentle = 0.6 if hi[2] - lo[2] > 0.1 else 1.0
+        self.move(lambda: np.array([release[0], release[1], carry_z]), tol=0.012, overshoot=gentle == 1.0,
+                  scale=gentle, max_steps=200)
         self.pause()
 
         def lower() -> np.ndarray:
@@ -333,6 +341,11 @@ class Expert:
 
         self.move(lower, tol=0.008, precise=True, max_steps=60)
         self.hold(int(self.rng.integers(6, 12)), gripper=GRIP_OPEN)
+        # do not pull away before the fingers have let go: a tall bottle held by its neck gets dragged out otherwise
+        for _ in range(20):
+            if self.scene.gripper_width() > 0.07:
+                break
+            self.hold(1)
         pos, _ = self.env.eef_pose()
         self.move(pos + np.array([0.0, 0.0, 0.08]), tol=0.015, max_steps=40)
 
