@@ -31,6 +31,12 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     parser.add_argument("--max-batch", type=int, default=8, help="most requests served by one forward pass")
     parser.add_argument(
+        "--batch-wait-ms",
+        type=float,
+        default=2.0,
+        help="with several clients connected, wait this long to batch their requests (default %(default)s)",
+    )
+    parser.add_argument(
         "--max-prompt-cache",
         type=int,
         default=256,
@@ -84,6 +90,7 @@ def run_serve(args: argparse.Namespace) -> int:
         token=token,
         max_batch=args.max_batch,
         max_prompt_cache=args.max_prompt_cache,
+        batch_wait_ms=args.batch_wait_ms,
     )
 
     async def main() -> None:

@@ -26,7 +26,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,16 +92,31 @@ class InferenceWorker:
     Args:
         model: a :class:`~tempovla.policy.model.TempoPolicy` in eval mode.
         max_batch: most requests served by one forward pass (1 = no batching).
+        batch_wait_ms: how long to wait for more requests after the first when ``others_waiting()`` says other
+            clients are connected.
+        others_waiting: called once per batch from the inference thread.
         max_prompt_cache: the text encoder caches every distinct prompt forever (49 kB at 32 tokens); past this many
             entries the oldest are evicted, so clients sending ever-new instructions (or, with text conditioning,
             ever-new speeds) cannot grow the server's memory without bound. 0 = no limit.
     """
 
-    def __init__(self, model: Any, *, max_batch: int = 8, max_prompt_cache: int = 256) -> None:
+    def __init__(
+        self,
+        model: Any,
+        *,
+        max_batch: int = 8,
+        max_prompt_cache: int = 256,
+        batch_wait_ms: float = 2.0,
+        others_waiting: Callable[[], bool] = lambda: False,
+    ) -> None:
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
+        if not 0 <= batch_wait_ms < 1000:
+            raise ValueError(f"batch_wait_ms must be in [0, 1000), got {batch_wait_ms}")
         self.model = model
         self.max_batch = max_batch
+        self.batch_wait_s = batch_wait_ms / 1000
+        self.others_waiting = others_waiting
         self.max_prompt_cache = max_prompt_cache
         self._queue: queue.Queue[_Job | None] = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="tempovla-inference", daemon=True)
@@ -131,10 +146,14 @@ class InferenceWorker:
             if job is None:
                 return
             batch = [job]
-            # Take what is already waiting; never wait for more, so a lone client pays no batching delay.
+            # Closed-loop clients answered by one batch send their next requests together, but the first one to be
+            # decoded would otherwise start a batch of 1 and make the rest wait a whole pass. So when other clients
+            # are connected, wait up to batch_wait for them; a lone client never waits.
+            deadline = time.perf_counter() + (self.batch_wait_s if self.others_waiting() else 0.0)
             while len(batch) < self.max_batch:
+                left = deadline - time.perf_counter()
                 try:
-                    nxt = self._queue.get_nowait()
+                    nxt = self._queue.get(timeout=left) if left > 0 else self._queue.get_nowait()
                 except queue.Empty:
                     break
                 if nxt is None:
@@ -275,6 +294,8 @@ class PolicyServer:
         token: an optional bearer token clients must send (``Authorization: Bearer <token>``).
         max_batch: most requests one forward pass serves.
         max_prompt_cache: see :class:`InferenceWorker`.
+        batch_wait_ms: with more than one client connected, how long the model waits for more requests to batch
+            with the first (a lone client never waits).
     """
 
     def __init__(
@@ -287,6 +308,7 @@ class PolicyServer:
         token: str | None = None,
         max_batch: int = 8,
         max_prompt_cache: int = 256,
+        batch_wait_ms: float = 2.0,
     ) -> None:
         if not 0 <= int(port) <= 65535:
             raise ValueError(f"port must be in 0..65535, got {port!r}")
@@ -296,8 +318,14 @@ class PolicyServer:
         self.host = host
         self.port = int(port)
         self._token = token.encode() if token is not None else None
-        self.worker = InferenceWorker(model, max_batch=max_batch, max_prompt_cache=max_prompt_cache)
         self.stats = {"connections": 0, "open_connections": 0, "requests": 0, "errors": 0, "rejected": 0}
+        self.worker = InferenceWorker(
+            model,
+            max_batch=max_batch,
+            max_prompt_cache=max_prompt_cache,
+            batch_wait_ms=batch_wait_ms,
+            others_waiting=lambda: self.stats["open_connections"] > 1,
+        )
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._stop: asyncio.Event | None = None
