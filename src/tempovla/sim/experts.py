@@ -309,7 +309,12 @@ class Expert:
         self.yaw = yaw
         # line up precisely above the object before going down: the open fingers clear a can by under a centimetre.
         # The target is re-read every step: objects settle during the first steps of an episode.
-        self.move(lambda: self.grasp_plan(obj)[0] + np.array([0.0, 0.0, 0.05]), tol=0.005, overshoot=True)
+        def hover() -> np.ndarray:
+            # high enough that the fingertips pass over the object's top: a tall bottle is knocked over otherwise
+            p = self.grasp_plan(obj)[0]
+            return np.array([p[0], p[1], max(p[2] + 0.05, self.scene.box(obj)[1][2] + 0.04)])
+
+        self.move(hover, tol=0.005, overshoot=True)
         self.pause()
         pt, yaw, _ = self.grasp_plan(obj)
         self.yaw = yaw
