@@ -6,8 +6,9 @@ load even where the absolute figure moves:
   training   online VSTA at 5 speeds (a fresh re-timing per sample, the real data path: Dataset -> DataLoader ->
              compute_loss -> backward -> clip -> AdamW), beside the same loop at speed 1 only (plain behaviour cloning
              data, no re-timing): the difference is the cost of online VSTA.
-  inference  sample_actions (prefix encoded once, its keys/values cached, 10 Euler steps of the action expert), beside a
-             naive sampler that re-encodes the whole prefix at every Euler step.
+  inference  sample_actions (prefix encoded once and its keys/values cached, the adaRMSNorm modulations of all 10 Euler
+             steps in one call, 10 steps of the action expert), beside a naive sampler that re-encodes the prefix and
+             the modulations at every Euler step.
 
 Usage:  python benchmarks/bench_policy.py [--data DIR] [--conditioning text] [--steps 20] [--json]
 Targets (issue #4): >= 200 training samples/s at batch 64 on 2 cores; <= 20 ms per chunk on one core.
@@ -75,14 +76,14 @@ def train_rate(demos, conditioning: str, speeds, steps: int, batch: int, warmup:
 
 @torch.inference_mode()
 def naive_sample(model: TempoPolicy, obs, speed: float, noise: torch.Tensor, num_steps: int = 10) -> torch.Tensor:
-    """The baseline: the same network, re-encoding the prefix at every Euler step (no key/value cache)."""
+    """The baseline: the same network, re-encoding the prefix and the modulations at every Euler step."""
     state = model.normalizer.state(torch.as_tensor(obs["state"])[None])
     s = torch.tensor([speed])
 
     def velocity(x, t):
         prefix, mask = model.embed_prefix(state, [obs["instruction"]], s)
         kv, attn = model._expert_inputs(prefix, mask)
-        return model.velocity(x, t, s, kv, attn)
+        return model.velocity(x, model.modulations(t, s), kv, attn)
 
     return model.normalizer.unaction(flow.euler_integrate(velocity, noise, num_steps))
 

@@ -157,3 +157,21 @@ def test_normalizer_refuses_missing_statistics(encoder):
         model.normalizer.set_stats({k: v for k, v in STATS.items() if k != "action.std"})
     with pytest.raises(ValueError, match="shape"):
         model.normalizer.set_stats({**STATS, "state.mean": np.zeros(4)})
+
+
+def test_batched_modulations_match_step_by_step_sampling(encoder):
+    from tempovla.policy import flow
+
+    model = make(encoder, "modulation")
+    with torch.no_grad():  # give phi_mod a non-zero output so the speed path is exercised too
+        model.speed_mod.fc2.weight.normal_()
+    noise = torch.randn(2, 10, 7)
+    obs = {"state": np.ones((2, 5), np.float32), "instruction": ["lift", "push"]}
+    speed = torch.tensor([0.5, 1.5])
+    fast = model.sample_actions(obs, speed=speed, noise=noise, num_steps=5)
+    with torch.no_grad():
+        state = model.normalizer.state(torch.as_tensor(obs["state"]))
+        prefix, mask = model.embed_prefix(state, obs["instruction"], speed)
+        kv, attn = model._expert_inputs(prefix, mask)
+        slow = flow.euler_integrate(lambda x, t: model.velocity(x, model.modulations(t, speed), kv, attn), noise, 5)
+    assert torch.allclose(fast, model.normalizer.unaction(slow), atol=1e-5)

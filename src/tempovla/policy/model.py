@@ -94,36 +94,29 @@ def _rms(x: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
     return x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + eps)
 
 
-class AdaRMSNorm(nn.Module):
-    """RMSNorm whose scale, shift and residual gate come from a conditioning vector (pi0.5's adaRMSNorm).
+def ada_rms_norm(x: torch.Tensor, mod: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """pi0.5's adaRMSNorm: ``y = x / rms(x) * (1 + scale) + shift`` and a residual ``gate = 1 + g``.
 
-    ``y = x / rms(x) * (1 + scale(c)) + shift(c)``, ``gate = 1 + g(c)``.
+    Args:
+        x: ``(B, N, d)`` tokens.
+        mod: ``(B, 3 d)`` = (scale, shift, g), a projection of the conditioning vector (flow time + phi_mod(s)).
+
+    Returns:
+        ``(B, N, d)`` normalized tokens and ``(B, 1, d)`` gate.
     """
-
-    def __init__(self, dim: int, cond_dim: int) -> None:
-        super().__init__()
-        self.mod = nn.Linear(cond_dim, 3 * dim)
-        # Small, not zero: trained from scratch, the time signal must reach the blocks from the first step.
-        nn.init.normal_(self.mod.weight, std=0.02)
-        nn.init.zeros_(self.mod.bias)
-
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``x (B, N, d)``, ``cond (B, c)`` -> normalized ``(B, N, d)`` and gate ``(B, 1, d)``."""
-        scale, shift, gate = self.mod(cond)[:, None, :].chunk(3, dim=-1)
-        return _rms(x) * (1.0 + scale) + shift, 1.0 + gate
+    scale, shift, gate = mod[:, None, :].chunk(3, dim=-1)
+    return _rms(x) * (1.0 + scale) + shift, 1.0 + gate
 
 
 class ExpertBlock(nn.Module):
     """One action-expert layer: the action tokens attend to the (cached) prefix and to each other."""
 
-    def __init__(self, d: int, heads: int, mlp_ratio: int, cond_dim: int) -> None:
+    def __init__(self, d: int, heads: int, mlp_ratio: int) -> None:
         super().__init__()
         self.heads = heads
-        self.norm1 = AdaRMSNorm(d, cond_dim)
         self.qkv = nn.Linear(d, 3 * d)
         self.prefix_kv = nn.Linear(d, 2 * d)
         self.proj = nn.Linear(d, d)
-        self.norm2 = AdaRMSNorm(d, cond_dim)
         self.mlp = nn.Sequential(nn.Linear(d, mlp_ratio * d), nn.GELU(approximate="tanh"), nn.Linear(mlp_ratio * d, d))
 
     def _split(self, x: torch.Tensor) -> torch.Tensor:
@@ -136,16 +129,21 @@ class ExpertBlock(nn.Module):
         return self._split(k), self._split(v)
 
     def forward(
-        self, x: torch.Tensor, cond: torch.Tensor, prefix_kv: tuple[torch.Tensor, torch.Tensor], attn_mask: torch.Tensor
+        self,
+        x: torch.Tensor,
+        mods: tuple[torch.Tensor, torch.Tensor],
+        prefix_kv: tuple[torch.Tensor, torch.Tensor],
+        attn_mask: torch.Tensor,
     ) -> torch.Tensor:
-        h, gate = self.norm1(x, cond)
+        """``x (B, H, d)``; ``mods``: the two adaRMSNorm modulations ``(B, 3 d)`` of this block."""
+        h, gate = ada_rms_norm(x, mods[0])
         q, k, v = (self._split(t) for t in self.qkv(h).chunk(3, dim=-1))
         k = torch.cat([prefix_kv[0], k], dim=2)
         v = torch.cat([prefix_kv[1], v], dim=2)
         att = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)
         b, _, n, _ = att.shape
         x = x + gate * self.proj(att.transpose(1, 2).reshape(b, n, -1))
-        h, gate = self.norm2(x, cond)
+        h, gate = ada_rms_norm(x, mods[1])
         return x + gate * self.mlp(h)
 
 
@@ -215,8 +213,13 @@ class TempoPolicy(nn.Module):
         self.speed_mod = SpeedModulation(d, c.mod_hidden) if c.conditioning == "modulation" else None
         self.action_in = nn.Linear(c.action_dim, d)
         self.action_pos = nn.Parameter(torch.randn(c.horizon, d) * 0.02)
-        self.blocks = nn.ModuleList(ExpertBlock(d, c.num_heads, c.mlp_ratio, d) for _ in range(c.expert_layers))
-        self.final_norm = AdaRMSNorm(d, d)
+        self.blocks = nn.ModuleList(ExpertBlock(d, c.num_heads, c.mlp_ratio) for _ in range(c.expert_layers))
+        # Every adaRMSNorm's (scale, shift, gate) from one projection of the conditioning vector: two per block and
+        # the final norm. Small, not zero: trained from scratch, the time signal must reach the blocks at once.
+        self.num_norms = 2 * c.expert_layers + 1
+        self.ada_proj = nn.Linear(d, self.num_norms * 3 * d)
+        nn.init.normal_(self.ada_proj.weight, std=0.02)
+        nn.init.zeros_(self.ada_proj.bias)
         self.action_out = nn.Linear(d, c.action_dim)
 
     # ------------------------------------------------------------------------------------------------------- prefix
@@ -280,20 +283,25 @@ class TempoPolicy(nn.Module):
             cond = self.speed_mod.condition(cond, speed)
         return cond
 
+    def modulations(self, t: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+        """Every adaRMSNorm's modulation, ``(B, 2 L + 1, 3 d)``, from the flow time ``t (B,)`` and speed ``(B,)``.
+
+        They depend on (t, s) only, so sampling computes those of all Euler steps in one call.
+        """
+        return self.ada_proj(self.condition(t, speed)).view(t.shape[0], self.num_norms, -1)
+
     def velocity(
         self,
         x_t: torch.Tensor,
-        t: torch.Tensor,
-        speed: torch.Tensor,
+        mods: torch.Tensor,
         prefix_kv: list[tuple[torch.Tensor, torch.Tensor]],
         attn_mask: torch.Tensor,
     ) -> torch.Tensor:
-        """``(B, H, D)`` noisy normalized actions at time ``t (B,)`` -> ``(B, H, D)`` velocity."""
-        cond = self.condition(t, speed)
+        """``(B, H, D)`` noisy normalized actions -> ``(B, H, D)`` velocity, given ``modulations(t, s)``."""
         h = self.action_in(x_t) + self.action_pos
-        for block, kv in zip(self.blocks, prefix_kv, strict=True):
-            h = block(h, cond, kv, attn_mask)
-        h, _ = self.final_norm(h, cond)
+        for i, (block, kv) in enumerate(zip(self.blocks, prefix_kv, strict=True)):
+            h = block(h, (mods[:, 2 * i], mods[:, 2 * i + 1]), kv, attn_mask)
+        h, _ = ada_rms_norm(h, mods[:, -1])
         return self.action_out(h)
 
     def _expert_inputs(self, prefix: torch.Tensor, mask: torch.Tensor):
@@ -333,7 +341,7 @@ class TempoPolicy(nn.Module):
         images = {k: batch[f"images/{k}"] for k in c.image_keys if f"images/{k}" in batch}
         prefix, pmask = self.embed_prefix(state, batch["instruction"], speed, images)
         kv, attn_mask = self._expert_inputs(prefix, pmask)
-        pred = self.velocity(flow.interpolate(noise, actions, t), t, speed, kv, attn_mask)
+        pred = self.velocity(flow.interpolate(noise, actions, t), self.modulations(t, speed), kv, attn_mask)
         return flow.masked_mse(pred, flow.target_velocity(noise, actions), mask)
 
     @torch.inference_mode()
@@ -373,7 +381,14 @@ class TempoPolicy(nn.Module):
         prefix, pmask = self.embed_prefix(self.normalizer.state(state), instructions, s, images)
         kv, attn_mask = self._expert_inputs(prefix, pmask)
         x0 = torch.randn(b, c.horizon, c.action_dim, device=device) if noise is None else noise.to(device).float()
-        out = flow.euler_integrate(
-            lambda x, t: self.velocity(x, t, s, kv, attn_mask), x0, num_steps or c.num_inference_steps
-        )
-        return self.normalizer.unaction(out)
+        n = num_steps or c.num_inference_steps
+        if n < 1:
+            raise ValueError(f"num_steps must be >= 1, got {n}")
+        # The Euler times are i / n; the modulations of all n steps in one batched call, looked up by step below.
+        times = torch.arange(n, device=device, dtype=torch.float32) / n
+        mods = self.modulations(times.repeat_interleave(b), s.repeat(n)).view(n, b, self.num_norms, -1)
+
+        def velocity(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.velocity(x, mods[round(float(t[0]) * n)], kv, attn_mask)
+
+        return self.normalizer.unaction(flow.euler_integrate(velocity, x0, n))
