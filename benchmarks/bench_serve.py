@@ -17,6 +17,7 @@ Phases:
 Usage::
 
     python benchmarks/bench_serve.py                         # trains a tiny run in a temp dir, 60 s soak
+    python benchmarks/bench_serve.py --conditioning text     # the prompt-cache worst case
     python benchmarks/bench_serve.py --run RUN --duration 600 --out serve_bench.json
 """
 
@@ -40,7 +41,7 @@ from tempovla.serve.client import PolicyClient
 from tempovla.serve.protocol import unpack
 
 
-def tiny_run(root: Path) -> Path:
+def tiny_run(root: Path, conditioning: str = "soft_prompt") -> Path:
     """Train the ``tiny`` preset's model shape for 3 steps on synthetic reach demos (a real checkpoint in seconds)."""
     from tempovla.data.episodes import write_episodes
     from tempovla.policy.config import PRESETS, ModelConfig, TrainConfig
@@ -48,7 +49,7 @@ def tiny_run(root: Path) -> Path:
     from tempovla.policy.train import train
 
     write_episodes(root / "reach.hdf5", reach_episodes(4, seed=0), compression=None)
-    model_cfg = ModelConfig(conditioning="soft_prompt", **PRESETS["tiny"].model)
+    model_cfg = ModelConfig(conditioning=conditioning, **PRESETS["tiny"].model)
     train_cfg = TrainConfig(
         data=str(root / "reach.hdf5"), speeds=(0.5, 0.75, 1.0, 1.25, 1.5), steps=3, batch_size=8, warmup_steps=1
     )
@@ -177,6 +178,12 @@ def soak(url: str, meta: dict, pid: int, duration: float, clients: int) -> dict[
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--run", help="run directory to serve (default: train a tiny one in a temp dir)")
+    p.add_argument(
+        "--conditioning",
+        default="soft_prompt",
+        help="speed conditioning of the self-trained tiny run (soft_prompt, text, modulation); with text every soak "
+        "request is a new prompt, the worst case for the server's prompt cache",
+    )
     p.add_argument("--requests", type=int, default=200, help="requests per client in the latency phases")
     p.add_argument("--duration", type=float, default=60.0, help="soak seconds (default 60; the full soak is 600)")
     p.add_argument("--soak-clients", type=int, default=4)
@@ -185,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     with tempfile.TemporaryDirectory() as tmp:
-        run = Path(args.run) if args.run else tiny_run(Path(tmp))
+        run = Path(args.run) if args.run else tiny_run(Path(tmp), args.conditioning)
         proc, url = start_server(run, args.threads)
         try:
             meta = PolicyClient(url).connect()
