@@ -322,7 +322,7 @@ class ChunkBroker:
             if not self._take_next(obs, block, timeout):
                 self.counts["late_steps"] += 1
                 return None
-        if self.prefetch and self._pending is None and self._end - self._next == self.prefetch:
+        if self.prefetch and self._pending is None and self._end - self._next <= self.prefetch:
             self._request(obs)
         action = self._chunk[self._next]
         self._next += 1
