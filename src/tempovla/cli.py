@@ -13,7 +13,13 @@ import sys
 from collections.abc import Sequence
 
 #: Stage modules that contribute subcommands through ``register(subparsers)``, in help order.
-STAGE_CLIS = ("tempovla.sim.cli", "tempovla.policy.cli", "tempovla.control.cli", "tempovla.eval.cli")
+STAGE_CLIS = (
+    "tempovla.sim.cli",
+    "tempovla.policy.cli",
+    "tempovla.control.cli",
+    "tempovla.eval.cli",
+    "tempovla.serve.cli",
+)
 
 
 def parse_speeds(text: str) -> list[float]:
