@@ -1,0 +1,177 @@
+"""Controller co-tuning for high speeds (beyond the paper: its Future Directions).
+
+The paper's realised speed saturates near 1.6x however fast the policy is told to go, because the fixed OSC_POSE
+controller at 20 Hz cannot realise large per-step targets in one control interval. This module changes only the
+execution side (the policy and its training data are untouched) with three knobs, each off by default and always
+reported in results:
+
+* ``substeps``: each policy action is executed as ``n`` controller steps at ``n x 20`` Hz, each requesting ``1/n`` of
+  it (the 25 simulation steps of a policy step are split as evenly as possible).
+* ``speed_matched``: at commanded speed ``s``, ``round(s)`` sub-steps and gains time-scaled by ``s`` (``kp s^2``,
+  ``kd s``). For a linear PD loop this executes the re-timed demonstration exactly as the 1x one, compressed in time:
+  each sub-step requests what one original step requested, in ``1/s`` of the time, with dynamics ``s`` times faster.
+  Gravity, contacts and the gripper are not time-scaled, and torques grow with ``s^2`` (the honest cost).
+* ``action_range``: the admissible ``|a|`` per translation / rotation dimension, in unchanged units (1 = 5 cm /
+  0.5 rad per policy step), so a re-timed 2x action that exceeds 1 is no longer clipped.
+* ``kp`` / ``damping_ratio``: OSC gains (robosuite's default: 150, critically damped).
+
+The honest cost: ``substeps`` multiplies the simulator and controller work per policy step (``sim_steps`` counts it)
+and stiffer gains produce larger torques and jerk (:func:`jerk` measures it on a path).
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from tempovla.retime.rotations import matrix_to_quat, quat_to_rotvec
+
+POS_SCALE = 0.05
+ROT_SCALE = 0.5
+BASE_FREQ = 20
+SIM_STEPS_PER_BASE_STEP = 25  # robosuite: 0.002 s simulation step, 0.05 s control step
+
+
+@dataclass(frozen=True)
+class ControllerPreset:
+    """Execution-side controller settings (see the module docstring).
+
+    Args:
+        name: preset name, reported in results.
+        substeps: controller steps per policy step (each requests ``1/n`` of the action).
+        speed_matched: at commanded speed ``s`` use ``round(s)`` sub-steps (at least ``substeps``) and time-scale the
+            gains (``kp * s^2``, ``kd * s``), so a re-timed demonstration is executed as the 1x one, time-compressed.
+        action_range: admissible ``|a|`` per translation / rotation dimension (units unchanged).
+        kp: OSC stiffness at 1x.
+        damping_ratio: OSC damping ratio (1 = critical).
+    """
+
+    name: str
+    substeps: int = 1
+    speed_matched: bool = False
+    action_range: float = 1.0
+    kp: float = 150.0
+    damping_ratio: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.substeps <= SIM_STEPS_PER_BASE_STEP:
+            raise ValueError(f"substeps must be in 1..{SIM_STEPS_PER_BASE_STEP}, got {self.substeps}")
+        if not self.action_range >= 1.0:
+            raise ValueError(f"action_range must be >= 1 (the default range), got {self.action_range}")
+        if not self.kp > 0 or not self.damping_ratio > 0:
+            raise ValueError(f"kp and damping_ratio must be > 0, got {self.kp}, {self.damping_ratio}")
+
+    def at_speed(self, speed: float) -> tuple[int, float, float]:
+        """(sub-steps, kp, kd) used at commanded ``speed``."""
+        s = float(speed) if self.speed_matched else 1.0
+        n = max(self.substeps, min(SIM_STEPS_PER_BASE_STEP, round(s))) if self.speed_matched else self.substeps
+        kp = self.kp * s**2
+        return n, kp, 2.0 * np.sqrt(kp) * self.damping_ratio
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+CONTROLLER_PRESETS: dict[str, ControllerPreset] = {
+    p.name: p
+    for p in (
+        ControllerPreset("default"),
+        ControllerPreset("wide", action_range=4.0),
+        ControllerPreset("stiff", kp=600.0, action_range=4.0),
+        ControllerPreset("substep", substeps=4, action_range=4.0),
+        ControllerPreset("matched", speed_matched=True, action_range=4.0),
+    )
+}
+
+
+def controller_preset(name: str | ControllerPreset) -> ControllerPreset:
+    if isinstance(name, ControllerPreset):
+        return name
+    if name not in CONTROLLER_PRESETS:
+        close = difflib.get_close_matches(name, CONTROLLER_PRESETS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"unknown controller preset {name!r}{hint}; presets: {', '.join(CONTROLLER_PRESETS)}")
+    return CONTROLLER_PRESETS[name]
+
+
+class ControlledEnv:
+    """A :class:`~tempovla.sim.env.LiberoEnv` executed with a :class:`ControllerPreset`.
+
+    Same interface as the wrapped env (``reset``, ``step``, ``check_success``, ``eef_pose``, ...); ``step`` takes one
+    policy action and returns after the whole 0.05 s policy step, whatever the number of controller sub-steps.
+    ``set_speed`` tells a speed-matched preset the commanded speed of the coming steps. The controller gap per
+    *controller* step (the target sent in one control interval vs the motion realised in it, the paper's definition)
+    is accumulated in ``control_gap`` (sums and count), beside the per-policy-step gap a rollout measures.
+    """
+
+    def __init__(self, env: Any, preset: str | ControllerPreset = "default") -> None:
+        self.env = env
+        self.preset = controller_preset(preset)
+        self.speed = 1.0
+        self.sim_steps = 0
+        self.policy_steps = 0
+        self.control_gap = {"pos": 0.0, "rot": 0.0, "n": 0}
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def set_speed(self, speed: float) -> None:
+        self.speed = float(speed)
+        self._apply()
+
+    def _apply(self) -> None:
+        """Set gains and ranges on the controller (robosuite rebuilds it at every reset)."""
+        p = self.preset
+        _, kp, kd = p.at_speed(self.speed)
+        ctrl = self.env.raw.robots[0].controller
+        ctrl.kp = np.full(6, kp)
+        ctrl.kd = np.full(6, kd)
+        r = p.action_range
+        ctrl.input_max, ctrl.input_min = np.full(6, r), np.full(6, -r)
+        scale = np.array([POS_SCALE] * 3 + [ROT_SCALE] * 3)
+        ctrl.output_max, ctrl.output_min = r * scale, -r * scale
+        ctrl.action_scale = None  # robosuite recomputes the scaling from the ranges on the next action
+
+    def reset(self, init_state: np.ndarray) -> dict[str, np.ndarray]:
+        obs = self.env.reset(init_state)
+        self.control_gap = {"pos": 0.0, "rot": 0.0, "n": 0}
+        self._apply()
+        return obs
+
+    def step(self, action: np.ndarray):
+        p = self.preset
+        a = np.asarray(action, dtype=np.float64).copy()
+        n, _, _ = p.at_speed(self.speed)
+        a[:6] = np.clip(a[:6], -n * p.action_range, n * p.action_range) / n
+        raw = self.env.raw
+        self.policy_steps += 1
+        # Split the 25 simulation steps of a policy step as evenly as possible over the n controller steps.
+        sims = np.diff(np.round(np.linspace(0, SIM_STEPS_PER_BASE_STEP, n + 1)).astype(int))
+        out = None
+        for k in sims:
+            raw.control_timestep = (k + 0.5) * raw.model_timestep  # robosuite runs int(control / model) sim steps
+            pos0, rot0 = self.env.eef_pose()
+            out = self.env.step(a)
+            pos1, rot1 = self.env.eef_pose()
+            self._gap(a, pos0, rot0, pos1, rot1)
+            self.sim_steps += int(k)
+        raw.control_timestep = 1.0 / BASE_FREQ
+        return out
+
+    def _gap(self, a, pos0, rot0, pos1, rot1) -> None:
+        req = np.clip(a[:6], -self.preset.action_range, self.preset.action_range)
+        self.control_gap["pos"] += float(np.linalg.norm(req[:3] * POS_SCALE - (pos1 - pos0)))
+        realised = quat_to_rotvec(matrix_to_quat(rot1 @ rot0.T))
+        self.control_gap["rot"] += float(np.linalg.norm(req[3:6] * ROT_SCALE - realised))
+        self.control_gap["n"] += 1
+
+
+def jerk(path: np.ndarray, dt: float = 1.0 / BASE_FREQ) -> float:
+    """Mean magnitude of the third finite difference of a ``(T, 3)`` end-effector path (m/s^3): how jerky it moved."""
+    x = np.asarray(path, dtype=np.float64)
+    if len(x) < 4:
+        return 0.0
+    return float(np.linalg.norm(np.diff(x, n=3, axis=0), axis=1).mean() / dt**3)
