@@ -240,6 +240,16 @@ def _assemble(cfg: GenerateConfig, task: int, info: Any, env_args: dict[str, Any
 
 
 # -------------------------------------------------------------------------------------------------------------- main
+class _Direct:
+    """In-process stand-in for the workers' progress queue: events update the bar at once."""
+
+    def __init__(self, handler: Any) -> None:
+        self.handler = handler
+
+    def put(self, event: tuple[str, int, int]) -> None:
+        self.handler(event)
+
+
 def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[str, Any]]:
     """Generate (or finish) a dataset; returns one summary dict per task and prints a per-task success summary.
 
@@ -272,11 +282,9 @@ def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[st
 
     try:
         if cfg.workers == 1 or len(tasks) == 1:
-            q: Any = queue_mod.SimpleQueue()
+            direct = _Direct(on_event)
             for t in tasks:
-                summaries[t] = _run_task(cfg, t, q)
-                while not q.empty():
-                    on_event(q.get())
+                summaries[t] = _run_task(cfg, t, direct)
         else:
             ctx = mp.get_context("spawn")
             with ctx.Manager() as manager:
