@@ -76,3 +76,18 @@ def test_retimed_replay_across_speeds(dataset: Path) -> None:
         assert s["data_ratio"] == pytest.approx(s["speed"], rel=0.2)
         assert s["motion_error"] < 1e-9
     assert np.isfinite([s["controller_gap_rot"] for s in res["speeds"]]).all()
+
+
+def test_json_stdout_is_one_object(dataset: Path) -> None:
+    """LIBERO prints on stdout while building suites; ``replay --json`` must still emit exactly one JSON object."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "tempovla.sim.cli", "replay", str(dataset), "--speeds", "1", "--json"],
+        capture_output=True, text=True, check=True,
+    ).stdout
+    res = json.loads(out)
+    assert [s["success_rate"] for s in res["speeds"]] == [1.0]
+    assert res["failures"] == []

@@ -85,7 +85,11 @@ def run_replay(args: argparse.Namespace) -> int:
         seed=args.seed,
         workers=args.workers,
     )
-    result = replay(cfg, show_progress=not (args.no_progress or args.json))
+    import contextlib
+
+    # LIBERO prints "[info] ..." lines on stdout while building suites; with --json, stdout carries one JSON object only
+    with contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext():
+        result = replay(cfg, show_progress=not (args.no_progress or args.json))
     if args.json:
         out = {k: v for k, v in result.items() if k != "per_episode" or args.per_episode}
         # failures always carry their reason, even without the per-episode rows

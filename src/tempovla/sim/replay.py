@@ -155,7 +155,15 @@ def replay_actions(env: Any, init_state: np.ndarray, actions: np.ndarray, budget
 
 
 def _replay_file(cfg: ReplayConfig, file_index: int, path: str) -> list[dict[str, Any]]:
-    """Worker: replay every selected demonstration of one file at every speed."""
+    """Worker: replay every selected demonstration of one file at every speed (LIBERO's chatter goes to stderr)."""
+    import contextlib
+    import sys
+
+    with contextlib.redirect_stdout(sys.stderr):
+        return _replay_file_quiet(cfg, file_index, path)
+
+
+def _replay_file_quiet(cfg: ReplayConfig, file_index: int, path: str) -> list[dict[str, Any]]:
     from tempovla.retime import ActionLayout, motion_error, retime, segment
     from tempovla.sim.env import MAX_STEPS, make_env
 
