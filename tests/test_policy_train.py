@@ -191,16 +191,15 @@ def test_cli_subprocess_trains_a_tiny_run(data, tmp_path):
     assert cfg["format"] == "tempovla.policy" and cfg["version"] == 1
     assert cfg["model"]["speed_anchors"] == [0.75, 1.0, 1.25] and cfg["train"]["steps"] == 3
     assert len((run / "log.jsonl").read_text().splitlines()) == 3
-    bad = subprocess.run(
-        [*cmd[:3], "--data", str(data), "--out", str(tmp_path / "b"), "--conditioning", "txt"],
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
-    assert bad.returncode == 2
-    assert bad.stderr.strip().splitlines()[-1] == (
-        "error: unknown conditioning 'txt' (did you mean 'text'?); expected one of text, modulation, soft_prompt"
-    )
+
+
+def test_the_entry_point_prints_one_line_and_exits_2_on_bad_input(data, tmp_path, capsys):
+    from tempovla.policy.train import main
+
+    assert main(["--data", str(data), "--out", str(tmp_path / "b"), "--conditioning", "txt"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    expected = "error: unknown conditioning 'txt' (did you mean 'text'?); expected one of text, modulation, soft_prompt"
+    assert err == [expected]
 
 
 def test_the_cli_module_does_not_import_torch():
