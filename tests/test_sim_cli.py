@@ -18,8 +18,22 @@ def _parser() -> argparse.ArgumentParser:
 
 def test_generate_arguments_parse() -> None:
     args = _parser().parse_args(
-        ["generate", "--suite", "libero_object", "--episodes-per-task", "2", "--out", "D", "--tasks", "0,3",
-         "--workers", "2", "--seed", "7", "--images"]
+        [
+            "generate",
+            "--suite",
+            "libero_object",
+            "--episodes-per-task",
+            "2",
+            "--out",
+            "D",
+            "--tasks",
+            "0,3",
+            "--workers",
+            "2",
+            "--seed",
+            "7",
+            "--images",
+        ]
     )
     assert args.func is cli.run_generate
     assert args.tasks == (0, 3) and args.workers == 2 and args.seed == 7 and args.images

@@ -40,7 +40,7 @@ def test_state_vector_layout(env) -> None:
     assert obs["state"].dtype == np.float32 and obs["state"].shape == (env.state_dim,)
     start = 0
     for key, width in env.state_keys:
-        np.testing.assert_array_equal(obs["state"][start:start + width], obs[key].astype(np.float32))
+        np.testing.assert_array_equal(obs["state"][start : start + width], obs[key].astype(np.float32))
         start += width
     assert "alphabet_soup_1_pos" in dict(env.state_keys) and "basket_1_quat" in dict(env.state_keys)
 

@@ -56,8 +56,9 @@ def test_file_format(one_episode: Path) -> None:
 
 def test_rerun_is_a_no_op(one_episode: Path) -> None:
     before = _digest(one_episode)
-    summaries = generate(GenerateConfig("libero_object", 1, str(one_episode), tasks=(0,), seed=7, max_attempts=3),
-                         show_progress=False)
+    summaries = generate(
+        GenerateConfig("libero_object", 1, str(one_episode), tasks=(0,), seed=7, max_attempts=3), show_progress=False
+    )
     assert summaries[0]["kept"] == 1
     assert _digest(one_episode) == before
 
@@ -77,8 +78,21 @@ def test_out_of_range_task_is_rejected(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_interrupted_then_rerun_equals_uninterrupted(tmp_path: Path) -> None:
     """Kill generate mid-run (SIGKILL), run the same command again: the files equal an uninterrupted run's."""
-    cmd = [sys.executable, "-m", "tempovla.sim.cli", "generate", "--suite", "libero_object", "--episodes-per-task",
-           "2", "--tasks", "1", "--seed", "3", "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "tempovla.sim.cli",
+        "generate",
+        "--suite",
+        "libero_object",
+        "--episodes-per-task",
+        "2",
+        "--tasks",
+        "1",
+        "--seed",
+        "3",
+        "--no-progress",
+    ]
     straight = tmp_path / "straight"
     subprocess.run([*cmd, "--out", str(straight)], check=True, capture_output=True)
 

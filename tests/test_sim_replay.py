@@ -15,8 +15,17 @@ from tempovla.sim.generate import GenerateConfig, generate  # noqa: E402
 from tempovla.sim.replay import ReplayConfig, format_table, replay  # noqa: E402
 
 pytestmark = pytest.mark.sim
-KEYS = {"speed", "data_ratio", "successes", "episodes", "success_rate", "motion_error", "controller_gap_pos",
-        "controller_gap_rot", "clipped_fraction"}
+KEYS = {
+    "speed",
+    "data_ratio",
+    "successes",
+    "episodes",
+    "success_rate",
+    "motion_error",
+    "controller_gap_pos",
+    "controller_gap_rot",
+    "clipped_fraction",
+}
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +95,9 @@ def test_json_stdout_is_one_object(dataset: Path) -> None:
 
     out = subprocess.run(
         [sys.executable, "-m", "tempovla.sim.cli", "replay", str(dataset), "--speeds", "1", "--json"],
-        capture_output=True, text=True, check=True,
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout
     res = json.loads(out)
     assert [s["success_rate"] for s in res["speeds"]] == [1.0]

@@ -95,7 +95,8 @@ def run_replay(args: argparse.Namespace) -> int:
         # failures always carry their reason, even without the per-episode rows
         out["failures"] = [
             {"file": r["file"], "episode": r["episode"], "speed": r["speed"], "reason": r["reason"]}
-            for r in result["per_episode"] if not r["success"]
+            for r in result["per_episode"]
+            if not r["success"]
         ]
         json.dump(out, sys.stdout)
         sys.stdout.write("\n")

@@ -157,8 +157,9 @@ class Expert:
         max_steps: hard cap on the episode length.
     """
 
-    def __init__(self, env: LiberoEnv, rng: np.random.Generator, pace: PaceConfig = HUMAN_PACE,
-                 max_steps: int = 600) -> None:
+    def __init__(
+        self, env: LiberoEnv, rng: np.random.Generator, pace: PaceConfig = HUMAN_PACE, max_steps: int = 600
+    ) -> None:
         self.env, self.rng, self.max_steps = env, rng, max_steps
         self.pace: EpisodePace = pace.sample(rng)
         self.scene = Scene(env)
@@ -184,8 +185,16 @@ class Expert:
         _, r = self.env.eef_pose()
         return self.pace.rotation(rotvec_of(target_r @ r.T))
 
-    def move(self, target: np.ndarray | Callable[[], np.ndarray], *, tol: float = 0.01, scale: float = 1.0,
-             max_steps: int = 120, overshoot: bool = False, precise: bool = False) -> None:
+    def move(
+        self,
+        target: np.ndarray | Callable[[], np.ndarray],
+        *,
+        tol: float = 0.01,
+        scale: float = 1.0,
+        max_steps: int = 120,
+        overshoot: bool = False,
+        precise: bool = False,
+    ) -> None:
         """Move the gripper to ``target`` (a point or a callable returning one), keeping the current yaw target."""
         get = target if callable(target) else (lambda: np.asarray(target, dtype=np.float64))
         extra = self.pace.overshoot() if overshoot else 0.0
@@ -307,6 +316,7 @@ class Expert:
         """Grasp and lift ``obj``; True when it came up with the gripper."""
         _, yaw, _ = self.grasp_plan(obj)
         self.yaw = yaw
+
         # line up precisely above the object before going down: the open fingers clear a can by under a centimetre.
         # The target is re-read every step: objects settle during the first steps of an episode.
         def hover() -> np.ndarray:
@@ -333,8 +343,13 @@ class Expert:
         # a tall object held by its neck swings about the finger axis when the hand accelerates hard: carry it gently
         lo, hi = self.scene.box(obj)
         gentle = 0.6 if hi[2] - lo[2] > 0.1 else 1.0
-        self.move(lambda: np.array([release[0], release[1], carry_z]), tol=0.012, overshoot=gentle == 1.0,
-                  scale=gentle, max_steps=200)
+        self.move(
+            lambda: np.array([release[0], release[1], carry_z]),
+            tol=0.012,
+            overshoot=gentle == 1.0,
+            scale=gentle,
+            max_steps=200,
+        )
         self.pause()
 
         def lower() -> np.ndarray:
@@ -433,8 +448,14 @@ class ExpertResult:
     reason: str = ""
 
 
-def run_expert(env: LiberoEnv, init_state: np.ndarray, rng: np.random.Generator, *, pace: PaceConfig = HUMAN_PACE,
-               max_steps: int = 600) -> ExpertResult:
+def run_expert(
+    env: LiberoEnv,
+    init_state: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    pace: PaceConfig = HUMAN_PACE,
+    max_steps: int = 600,
+) -> ExpertResult:
     """Reset ``env`` to ``init_state`` and record one human-paced expert demonstration.
 
     Args:

@@ -149,14 +149,22 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
                     env = make_env(cfg.suite, task, images=cfg.images)
                 init_index = attempt % len(starts)
                 try:
-                    result = run_expert(env, starts[init_index], episode_rng(cfg.seed, task, attempt),
-                                        max_steps=cfg.max_steps)
+                    result = run_expert(
+                        env, starts[init_index], episode_rng(cfg.seed, task, attempt), max_steps=cfg.max_steps
+                    )
                 except Exception as exc:  # noqa: BLE001 - a simulator fault costs one attempt, not the run
                     env.close()
                     env = None
                     ok, reason = False, f"{type(exc).__name__}: {exc}"
-                    _atomic_savez(shard, {"success": np.array(False), "reason": np.array(reason),
-                                          "attempt": np.array(attempt), "init_index": np.array(init_index)})
+                    _atomic_savez(
+                        shard,
+                        {
+                            "success": np.array(False),
+                            "reason": np.array(reason),
+                            "attempt": np.array(attempt),
+                            "init_index": np.array(init_index),
+                        },
+                    )
                 else:
                     ok, reason = result.success, result.reason or "goal not reached"
                     _atomic_savez(shard, _shard_arrays(result, attempt, init_index))
@@ -195,8 +203,16 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
     return summary
 
 
-def _assemble(cfg: GenerateConfig, task: int, info: Any, env_args: dict[str, Any], state_keys: str, shard_dir: Path,
-              kept: Sequence[int], final: Path) -> None:
+def _assemble(
+    cfg: GenerateConfig,
+    task: int,
+    info: Any,
+    env_args: dict[str, Any],
+    state_keys: str,
+    shard_dir: Path,
+    kept: Sequence[int],
+    final: Path,
+) -> None:
     """Write the task file from its successful shards, in attempt order, atomically and deterministically."""
     import h5py
 
@@ -234,8 +250,9 @@ def _assemble(cfg: GenerateConfig, task: int, info: Any, env_args: dict[str, Any
         data.attrs["num_demos"] = len(kept)
         data.attrs["total"] = total
         data.attrs["state_keys"] = state_keys
-        data.attrs["generator"] = json.dumps({k: v for k, v in asdict(cfg).items() if k not in ("out", "workers")},
-                                             sort_keys=True)
+        data.attrs["generator"] = json.dumps(
+            {k: v for k, v in asdict(cfg).items() if k not in ("out", "workers")}, sort_keys=True
+        )
     os.replace(tmp, final)
 
 
@@ -267,8 +284,13 @@ def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[st
     summaries: dict[int, dict[str, Any]] = {}
     from tqdm import tqdm
 
-    bar = tqdm(total=len(tasks) * cfg.episodes_per_task, desc=f"generate {cfg.suite}", unit="ep",
-               disable=not show_progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=len(tasks) * cfg.episodes_per_task,
+        desc=f"generate {cfg.suite}",
+        unit="ep",
+        disable=not show_progress,
+        dynamic_ncols=True,
+    )
     per_task = dict.fromkeys(tasks, 0)
 
     def on_event(event: tuple[str, int, int]) -> None:
@@ -306,10 +328,14 @@ def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[st
         bar.close()
     ordered = [summaries[t] for t in tasks]
     for s in ordered:
-        print(f"task {s['task']:2d}  {s['kept']:3d}/{cfg.episodes_per_task} kept  expert success "
-              f"{100 * s['success_rate']:5.1f}% ({s['kept']}/{s['attempts']} attempts)  {s['name']}")
+        print(
+            f"task {s['task']:2d}  {s['kept']:3d}/{cfg.episodes_per_task} kept  expert success "
+            f"{100 * s['success_rate']:5.1f}% ({s['kept']}/{s['attempts']} attempts)  {s['name']}"
+        )
     kept = sum(s["kept"] for s in ordered)
     att = sum(s["attempts"] for s in ordered)
-    print(f"{cfg.suite}: {kept} episodes in {len(ordered)} files, expert success {100 * kept / max(att, 1):.1f}% "
-          f"over {att} attempts -> {cfg.out}")
+    print(
+        f"{cfg.suite}: {kept} episodes in {len(ordered)} files, expert success {100 * kept / max(att, 1):.1f}% "
+        f"over {att} attempts -> {cfg.out}"
+    )
     return ordered

@@ -102,8 +102,9 @@ def load_file(path: Path, episodes: int | None = None) -> tuple[str, int, list[A
     layout = ActionLayout.preset("libero")
     for ep in eps:
         if ep.actions.ndim != 2 or ep.actions.shape[1] != layout.dim:
-            raise ValueError(f"{path}: {ep.name} has actions of width {ep.actions.shape[-1]}, the libero layout "
-                             f"needs {layout.dim}")
+            raise ValueError(
+                f"{path}: {ep.name} has actions of width {ep.actions.shape[-1]}, the libero layout needs {layout.dim}"
+            )
         if ep.states is None or len(ep.states) == 0:
             raise ValueError(f"{path}: {ep.name} has no stored simulator states; replay needs states[0]")
     suite, index = _file_task(path, eps[0].attrs)
@@ -196,8 +197,16 @@ def _replay_file_quiet(cfg: ReplayConfig, file_index: int, path: str) -> list[di
                     row.update(res)
                     row["reason"] = "" if res["success"] else "goal not reached"
                 except Exception as exc:  # noqa: BLE001 - one broken episode must not end the run
-                    row.update({"success": False, "steps": 0, "gap_pos": 0.0, "gap_rot": 0.0, "n_gap": 0,
-                                "reason": f"simulator error: {type(exc).__name__}: {exc}"})
+                    row.update(
+                        {
+                            "success": False,
+                            "steps": 0,
+                            "gap_pos": 0.0,
+                            "gap_rot": 0.0,
+                            "n_gap": 0,
+                            "reason": f"simulator error: {type(exc).__name__}: {exc}",
+                        }
+                    )
                     env.close()
                     env = make_env(suite, task)
                 rows.append(row)
@@ -215,17 +224,19 @@ def aggregate(rows: Sequence[dict[str, Any]], speeds: Sequence[float]) -> list[d
         succ = sum(bool(r["success"]) for r in sel)
         n_gap = sum(r["n_gap"] for r in sel)
         comps = sum(r["components"] for r in sel)
-        out.append({
-            "speed": float(s),
-            "data_ratio": sum(r["source_steps"] for r in sel) / max(sum(r["retimed_steps"] for r in sel), 1),
-            "successes": succ,
-            "episodes": n,
-            "success_rate": succ / n if n else 0.0,
-            "motion_error": float(np.mean([r["motion_error"] for r in sel])) if sel else 0.0,
-            "controller_gap_pos": sum(r["gap_pos"] for r in sel) / max(n_gap, 1),
-            "controller_gap_rot": sum(r["gap_rot"] for r in sel) / max(n_gap, 1),
-            "clipped_fraction": sum(r["clipped"] for r in sel) / max(comps, 1),
-        })
+        out.append(
+            {
+                "speed": float(s),
+                "data_ratio": sum(r["source_steps"] for r in sel) / max(sum(r["retimed_steps"] for r in sel), 1),
+                "successes": succ,
+                "episodes": n,
+                "success_rate": succ / n if n else 0.0,
+                "motion_error": float(np.mean([r["motion_error"] for r in sel])) if sel else 0.0,
+                "controller_gap_pos": sum(r["gap_pos"] for r in sel) / max(n_gap, 1),
+                "controller_gap_rot": sum(r["gap_rot"] for r in sel) / max(n_gap, 1),
+                "clipped_fraction": sum(r["clipped"] for r in sel) / max(comps, 1),
+            }
+        )
     return out
 
 
@@ -237,8 +248,9 @@ def replay(cfg: ReplayConfig, *, show_progress: bool = True) -> dict[str, Any]:
     from tqdm import tqdm
 
     rows: list[dict[str, Any]] = []
-    with tqdm(total=len(files), desc=f"replay {cfg.mode}", unit="file", disable=not show_progress,
-              dynamic_ncols=True) as bar:
+    with tqdm(
+        total=len(files), desc=f"replay {cfg.mode}", unit="file", disable=not show_progress, dynamic_ncols=True
+    ) as bar:
         if cfg.workers == 1 or len(files) == 1:
             for i, f in enumerate(files):
                 rows += _replay_file(cfg, i, str(f))
