@@ -34,7 +34,7 @@ def test_phase_is_fast_far_slow_near_and_slow_while_the_gripper_moves():
     [
         ("fixd:1", "did you mean 'fixed'"),
         ("fixed:fast", "bad fixed speed 'fast'"),
-        ("fixed:-1", "positive finite speed"),
+        ("fixed:-1", "positive finite number, got -1.0"),
         ("piecewise:0-40:1.5", "must be open-ended"),
         ("piecewise:0-40:1.5,50-:1", "starts at step 50, expected 40"),
         ("piecewise:0-40", "bad piecewise range '0-40'"),

@@ -27,13 +27,12 @@ def parse_speeds(text: str) -> list[float]:
     speeds = []
     for token in text.split(","):
         token = token.strip()
+        from tempovla.retime.core import check_speed
+
         try:
-            value = float(token)
+            speeds.append(check_speed(token))
         except ValueError:
             raise ValueError(f"bad speed {token!r} in {text!r}: expected comma-separated positive numbers") from None
-        if not value > 0 or value == float("inf"):
-            raise ValueError(f"bad speed {token!r} in {text!r}: speeds must be positive and finite")
-        speeds.append(value)
     if not speeds:
         raise ValueError("no speeds given")
     return speeds

@@ -23,6 +23,8 @@ from typing import Protocol
 
 import numpy as np
 
+from tempovla.retime.core import check_speed
+
 SCHEDULER_KINDS = ("fixed", "piecewise", "phase", "vlm")
 
 
@@ -60,13 +62,6 @@ class Scheduler(Protocol):
     def stats(self) -> dict: ...
 
 
-def _check_speed(value: float, what: str) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{what} must be a positive finite speed, got {value!r}")
-    return value
-
-
 @dataclass
 class FixedScheduler:
     """The same speed for every chunk."""
@@ -75,7 +70,7 @@ class FixedScheduler:
     name: str = ""
 
     def __post_init__(self) -> None:
-        self.value = _check_speed(self.value, "fixed scheduler speed")
+        self.value = check_speed(self.value, "fixed scheduler speed")
         self.name = self.name or f"fixed:{self.value:g}"
         self.fallback = self.value
 
@@ -110,7 +105,7 @@ class PiecewiseScheduler:
                 raise ValueError(f"only the last piecewise range may be open-ended, range {i} is")
             if end is not None and end <= start:
                 raise ValueError(f"piecewise range {start}-{end} is empty")
-            _check_speed(value, f"speed of range {start}-{end if end is not None else ''}")
+            check_speed(value, f"speed of range {start}-{end if end is not None else ''}")
             expect = end if end is not None else -1
         if self.pieces[-1][1] is not None:
             raise ValueError("the last piecewise range must be open-ended, e.g. '40-:0.75'")
@@ -157,7 +152,7 @@ class PhaseScheduler:
 
     def __post_init__(self) -> None:
         for what in ("fast", "medium", "slow"):
-            _check_speed(getattr(self, what), f"phase scheduler {what} speed")
+            check_speed(getattr(self, what), f"phase scheduler {what} speed")
         if not 0 < self.near < self.far:
             raise ValueError(f"phase scheduler needs 0 < near < far, got near={self.near}, far={self.far}")
         self.fallback = self.medium

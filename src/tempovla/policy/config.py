@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from tempovla.retime.core import check_speed
+
 #: The three ways the speed enters the policy (TempoVLA Section 3.3).
 CONDITIONINGS = ("text", "modulation", "soft_prompt")
 #: What to do with a requested speed outside the soft-prompt anchors' range.
@@ -26,17 +28,6 @@ def did_you_mean(value: str, choices: tuple[str, ...] | list[str], what: str) ->
     close = difflib.get_close_matches(value, list(choices), n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
     return ValueError(f"unknown {what} {value!r}{hint}; expected one of {', '.join(choices)}")
-
-
-def check_speed(speed: float, what: str = "speed") -> float:
-    """``speed`` as a float, or a ``ValueError`` for a speed that is not a finite number > 0."""
-    try:
-        s = float(speed)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a number, got {speed!r}") from None
-    if not math.isfinite(s) or s <= 0:
-        raise ValueError(f"{what} must be a finite number > 0, got {speed!r}")
-    return s
 
 
 def parse_speeds(text: str | tuple[float, ...] | list[float]) -> tuple[float, ...]:

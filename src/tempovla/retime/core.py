@@ -75,18 +75,26 @@ class Retimed:
         return float(self.bounds[-1]) / len(self.actions)
 
 
+def check_speed(speed: float, what: str = "speed") -> float:
+    """``speed`` as a float, or a one-line ``ValueError`` naming it when it is not a finite number > 0.
+
+    The one speed check of the library: re-timing, policies, schedulers and the robot-side client all use it.
+    """
+    try:
+        value = float(speed)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number, got {speed!r}") from None
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{what} must be a positive finite number, got {speed!r}")
+    return value
+
+
 def speed_fraction(speed: float, max_denominator: int = DEFAULT_MAX_DENOMINATOR) -> Fraction:
     """``speed`` as the fraction q/p in lowest terms with ``p <= max_denominator``; rejects speed <= 0, NaN and inf."""
     if isinstance(speed, Fraction):
         frac = speed
     else:
-        try:
-            value = float(speed)
-        except (TypeError, ValueError):
-            raise ValueError(f"speed must be a positive number, got {speed!r}") from None
-        if not np.isfinite(value) or value <= 0:
-            raise ValueError(f"speed must be a positive finite number, got {speed!r}")
-        frac = Fraction(value).limit_denominator(max_denominator)
+        frac = Fraction(check_speed(speed)).limit_denominator(max_denominator)
     if frac <= 0:
         raise ValueError(f"speed {float(speed)!r} is too small for a denominator of at most {max_denominator}")
     return frac

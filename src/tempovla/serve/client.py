@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.retime.core import check_speed
 from tempovla.serve.protocol import (
     MAX_FRAME_BYTES,
     ProtocolError,
@@ -283,7 +284,7 @@ class ChunkBroker:
         self.execute_steps = int(execute_steps)
         self.prefetch = int(prefetch)
         self.seed = seed
-        self._speed = _check_speed(speed)
+        self._speed = check_speed(speed)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tempovla-broker")
         self._pending: _Pending | None = None
         self._chunk: np.ndarray | None = None
@@ -302,7 +303,7 @@ class ChunkBroker:
 
     def set_speed(self, speed: float) -> None:
         """Command a new speed; it applies from the next chunk on (a float store: safe from any thread)."""
-        self._speed = _check_speed(speed)
+        self._speed = check_speed(speed)
 
     @property
     def chunk_speed(self) -> float:
@@ -417,10 +418,3 @@ def _is_camera(key: str, client: PolicyClient) -> bool:
     if key.startswith("images/"):
         return True
     return key in client.metadata.get("image_keys", ())
-
-
-def _check_speed(speed: float) -> float:
-    s = float(speed)
-    if not math.isfinite(s) or s <= 0:
-        raise ValueError(f"speed must be a finite number > 0, got {speed!r}")
-    return s
