@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tempovla.control.rollout import RolloutConfig, budget, rollout, step_gap
+from tempovla.control.rollout import RolloutConfig, budget, quat_gap, rollout
 from tempovla.control.schedulers import FixedScheduler, PiecewiseScheduler
 from tempovla.retime.rotations import rotvec_to_quat
 
@@ -12,12 +12,12 @@ def test_step_gap_is_zero_for_a_realised_request_and_measures_the_shortfall():
     q0 = rotvec_to_quat(np.zeros(3))
     q1 = rotvec_to_quat(np.array([0.0, 0.0, 0.05]))
     action = np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.1, -1.0])
-    pos, rot = step_gap(action, np.zeros(3), q0, np.array([0.01, 0.0, 0.0]), q1)
+    pos, rot = quat_gap(action, np.zeros(3), q0, np.array([0.01, 0.0, 0.0]), q1)
     assert pos == pytest.approx(0.0, abs=1e-12) and rot == pytest.approx(0.0, abs=1e-12)
-    pos, rot = step_gap(action, np.zeros(3), q0, np.zeros(3), q0)
+    pos, rot = quat_gap(action, np.zeros(3), q0, np.zeros(3), q0)
     assert pos == pytest.approx(0.01) and rot == pytest.approx(0.05)
     # requests beyond the controller's input range are clipped first
-    pos, _ = step_gap(np.array([3.0, 0, 0, 0, 0, 0, -1]), np.zeros(3), q0, np.array([0.05, 0, 0]), q0)
+    pos, _ = quat_gap(np.array([3.0, 0, 0, 0, 0, 0, -1]), np.zeros(3), q0, np.array([0.05, 0, 0]), q0)
     assert pos == pytest.approx(0.0, abs=1e-12)
 
 

@@ -24,11 +24,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from tempovla.control.schedulers import ChunkContext, Scheduler
-from tempovla.retime.rotations import matrix_to_quat, quat_to_matrix, quat_to_rotvec
-
-#: robosuite OSC_POSE default scaling: an action of 1.0 requests 5 cm / 0.5 rad in one control step.
-POS_SCALE = 0.05
-ROT_SCALE = 0.5
+from tempovla.retime.rotations import quat_to_matrix
+from tempovla.sim.controller import step_gap
 
 
 class ChunkPolicy(Protocol):
@@ -60,20 +57,9 @@ class RolloutConfig:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
 
 
-def step_gap(
-    action: np.ndarray, pos0: np.ndarray, quat0: np.ndarray, pos1: np.ndarray, quat1: np.ndarray
-) -> tuple[float, float]:
-    """Controller gap of one step: |requested - realised| end-effector translation (m) and rotation (rad).
-
-    The request is the clipped action scaled by the controller's limits; rotations are compared in the world frame
-    (OSC_POSE applies the increment on the left: ``R_goal = R_delta @ R``). Quaternions are (x, y, z, w).
-    """
-    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-    pos_gap = float(np.linalg.norm(a[:3] * POS_SCALE - (pos1 - pos0)))
-    r0, r1 = quat_to_matrix(quat0), quat_to_matrix(quat1)
-    realised = quat_to_rotvec(matrix_to_quat(r1 @ r0.T))
-    rot_gap = float(np.linalg.norm(a[3:6] * ROT_SCALE - realised))
-    return pos_gap, rot_gap
+def quat_gap(action: np.ndarray, pos0, quat0, pos1, quat1) -> tuple[float, float]:
+    """:func:`~tempovla.sim.controller.step_gap` from observed (x, y, z, w) end-effector quaternions."""
+    return step_gap(action, pos0, quat_to_matrix(quat0), pos1, quat_to_matrix(quat1))
 
 
 def budget(config: RolloutConfig, scheduler: Scheduler) -> int:
@@ -134,7 +120,7 @@ def rollout(
                 pos0, quat0 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
                 obs, _, _, _ = env.step(action)
                 step += 1
-                g_pos, g_rot = step_gap(
+                g_pos, g_rot = quat_gap(
                     action,
                     pos0,
                     quat0,

@@ -120,7 +120,10 @@ def _run_job(job: dict) -> list[dict]:
             _WORKER.pop(old).close()
         _WORKER[key] = make_env(job["suite"], job["task"], images=job["images"])
     env = _WORKER[key]
-    states = init_states(job["suite"], job["task"])
+    skey = ("states", job["suite"], job["task"])
+    if skey not in _WORKER:  # building LIBERO's benchmark object is slow and chatty: once per task and process
+        _WORKER[skey] = init_states(job["suite"], job["task"])
+    states = _WORKER[skey]
     spec = job["condition"]
     scheduler = make_scheduler(spec, object_keys=job["object_keys"], **job["vlm_options"])
     cfg = RolloutConfig(execute_steps=job["execute_steps"], max_steps=job["max_steps"] or MAX_STEPS[job["suite"]])

@@ -162,11 +162,33 @@ class ControlledEnv:
         return out
 
     def _gap(self, a, pos0, rot0, pos1, rot1) -> None:
-        req = np.clip(a[:6], -self.preset.action_range, self.preset.action_range)
-        self.control_gap["pos"] += float(np.linalg.norm(req[:3] * POS_SCALE - (pos1 - pos0)))
-        realised = quat_to_rotvec(matrix_to_quat(rot1 @ rot0.T))
-        self.control_gap["rot"] += float(np.linalg.norm(req[3:6] * ROT_SCALE - realised))
+        g_pos, g_rot = step_gap(a, pos0, rot0, pos1, rot1, action_range=self.preset.action_range)
+        self.control_gap["pos"] += g_pos
+        self.control_gap["rot"] += g_rot
         self.control_gap["n"] += 1
+
+
+def step_gap(
+    action: np.ndarray,
+    pos0: np.ndarray,
+    rot0: np.ndarray,
+    pos1: np.ndarray,
+    rot1: np.ndarray,
+    *,
+    action_range: float = 1.0,
+) -> tuple[float, float]:
+    """Controller gap of one control step (the paper's Table 6): |requested - realised| end-effector translation (m)
+    and rotation (rad).
+
+    The request is the action clipped to the admissible range and scaled by the controller's limits (5 cm / 0.5 rad
+    per unit); rotations ``(3, 3)`` are compared in the world frame, where OSC_POSE applies the increment on the left
+    (``R_goal = R_delta @ R``).
+    """
+    a = np.clip(np.asarray(action, dtype=np.float64)[:6], -action_range, action_range)
+    pos_gap = float(np.linalg.norm(a[:3] * POS_SCALE - (np.asarray(pos1) - np.asarray(pos0))))
+    realised = quat_to_rotvec(matrix_to_quat(np.asarray(rot1) @ np.asarray(rot0).T))
+    rot_gap = float(np.linalg.norm(a[3:6] * ROT_SCALE - realised))
+    return pos_gap, rot_gap
 
 
 def jerk(path: np.ndarray, dt: float = 1.0 / BASE_FREQ) -> float:
