@@ -206,3 +206,14 @@ def test_the_cli_module_does_not_import_torch():
     code = "import sys, tempovla.policy, tempovla.policy.cli; assert 'torch' not in sys.modules, 'torch imported'"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
+
+
+def test_the_layout_sets_the_action_width():
+    from tempovla.policy.cli import add_train_arguments, build_configs
+
+    parser = argparse.ArgumentParser()
+    add_train_arguments(parser)
+    model_cfg, train_cfg = build_configs(parser.parse_args(["--layout", "joint_velocity", "--preset", "tiny"]))
+    assert model_cfg.action_dim == 8 and train_cfg.layout == "joint_velocity"
+    model_cfg, _ = build_configs(parser.parse_args(["--preset", "tiny"]))
+    assert model_cfg.action_dim == 7

@@ -82,6 +82,10 @@ def build_configs(args: argparse.Namespace):
         if name == "image_keys":
             value = tuple(k.strip() for k in value.split(",") if k.strip())
         fields[which][name] = value
+    # The action width is the layout's: `--layout joint_velocity` trains an 8-dim policy without another flag.
+    from tempovla.retime import ActionLayout
+
+    fields["model"]["action_dim"] = ActionLayout.preset(fields["train"].get("layout", "libero")).dim
     return ModelConfig(**fields["model"]), TrainConfig(**fields["train"])
 
 
