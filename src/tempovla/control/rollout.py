@@ -57,9 +57,9 @@ class RolloutConfig:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
 
 
-def quat_gap(action: np.ndarray, pos0, quat0, pos1, quat1) -> tuple[float, float]:
+def quat_gap(action: np.ndarray, pos0, quat0, pos1, quat1, *, action_range: float = 1.0) -> tuple[float, float]:
     """:func:`~tempovla.sim.controller.step_gap` from observed (x, y, z, w) end-effector quaternions."""
-    return step_gap(action, pos0, quat_to_matrix(quat0), pos1, quat_to_matrix(quat1))
+    return step_gap(action, pos0, quat_to_matrix(quat0), pos1, quat_to_matrix(quat1), action_range=action_range)
 
 
 def budget(config: RolloutConfig, scheduler: Scheduler) -> int:
@@ -115,8 +115,11 @@ def rollout(
             chunk = np.asarray(policy(obs, instruction, speed), dtype=np.float64)
             t_policy += time.perf_counter() - tp
             chunk_speeds.append(speed)
+            if hasattr(env, "set_speed"):  # a speed-matched controller preset follows the commanded speed
+                env.set_speed(speed)
+            limit = env.action_limit() if hasattr(env, "action_limit") else 1.0
             for action in chunk[: config.execute_steps]:
-                clipped += int(np.sum(np.abs(action[:6]) > 1.0))
+                clipped += int(np.sum(np.abs(action[:6]) > limit))
                 pos0, quat0 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
                 obs, _, _, _ = env.step(action)
                 step += 1
@@ -126,6 +129,7 @@ def rollout(
                     quat0,
                     np.asarray(obs["robot0_eef_pos"], float),
                     np.asarray(obs["robot0_eef_quat"], float),
+                    action_range=limit,
                 )
                 gaps_pos.append(g_pos)
                 gaps_rot.append(g_rot)

@@ -42,6 +42,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         workers=args.workers,
         seed=args.seed,
         vlm_options=_vlm_options(args),
+        controller=args.controller,
     )
     results = evaluate(_policies(args.run), config)
     out = Path(args.json)
@@ -136,6 +137,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, help="step budget at 1x (default: the suite's LIBERO budget)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default %(default)s)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--controller", default="default", help="execution-side controller preset (default %(default)s)")
     p.add_argument("--json", default="runs/eval.json", help="results JSON path (default %(default)s)")
     p.add_argument("--videos", help="folder for the motion-trail figure")
     g = p.add_argument_group("vlm scheduler")

@@ -41,6 +41,7 @@ class EvalConfig:
         workers: worker processes.
         seed: seeds the policy's sampling noise (per episode: seed, task, episode).
         num_inference_steps: Euler steps of the flow-matching sampler.
+        controller: execution-side controller preset (``tempovla.sim.controller``), reported in the results.
     """
 
     suite: str = "libero_object"
@@ -54,8 +55,12 @@ class EvalConfig:
     seed: int = 0
     num_inference_steps: int = 10
     vlm_options: dict = field(default_factory=dict)
+    controller: str = "default"
 
     def __post_init__(self) -> None:
+        from tempovla.sim.controller import controller_preset
+
+        controller_preset(self.controller)
         for s in self.speeds:
             if not (s > 0 and math.isfinite(s)):
                 raise ValueError(f"commanded speeds must be positive and finite, got {s!r}")
@@ -114,11 +119,15 @@ def _run_job(job: dict) -> list[dict]:
     if ("policy", run) not in _WORKER:
         _WORKER[("policy", run)] = TorchChunkPolicy(load_policy(run), num_inference_steps=job["num_inference_steps"])
     policy = _WORKER[("policy", run)]
-    key = ("env", job["suite"], job["task"], job["images"])
+    key = ("env", job["suite"], job["task"], job["images"], job["controller"])
     if key not in _WORKER:
         for old in [k for k in _WORKER if k[0] == "env"]:
             _WORKER.pop(old).close()
         _WORKER[key] = make_env(job["suite"], job["task"], images=job["images"])
+        if job["controller"] != "default":
+            from tempovla.sim.controller import ControlledEnv
+
+            _WORKER[key] = ControlledEnv(_WORKER[key], job["controller"])
     env = _WORKER[key]
     skey = ("states", job["suite"], job["task"])
     if skey not in _WORKER:  # building LIBERO's benchmark object is slow and chatty: once per task and process
@@ -139,6 +148,7 @@ def _run_job(job: dict) -> list[dict]:
                 "suite": job["suite"],
                 "task": job["task"],
                 "episode": ep,
+                "controller": job["controller"],
             }
         )
         out.append(rec)
@@ -275,6 +285,7 @@ def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = T
                         "num_inference_steps": config.num_inference_steps,
                         "object_keys": object_keys[task],
                         "vlm_options": dict(config.vlm_options),
+                        "controller": config.controller,
                     }
                 )
     per_episode: list[dict] = []

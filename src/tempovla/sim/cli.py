@@ -51,6 +51,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--episodes", type=int, default=None, help="at most this many demonstrations per file")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--workers", type=int, default=1)
+    r.add_argument(
+        "--controller",
+        default="default",
+        help="execution-side controller preset: default, wide, stiff, substep, matched (see docs)",
+    )
     r.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     r.add_argument("--per-episode", action="store_true", help="with --json, include the per-episode rows")
     r.add_argument("--no-progress", action="store_true")
@@ -84,6 +89,7 @@ def run_replay(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         seed=args.seed,
         workers=args.workers,
+        controller=args.controller,
     )
     import contextlib
 

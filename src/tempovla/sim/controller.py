@@ -118,6 +118,10 @@ class ControlledEnv:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.env, name)
 
+    def action_limit(self) -> float:
+        """The largest |a| per translation / rotation dimension a policy step admits at the current speed."""
+        return self.preset.at_speed(self.speed)[0] * self.preset.action_range
+
     def set_speed(self, speed: float) -> None:
         self.speed = float(speed)
         self._apply()
@@ -152,7 +156,9 @@ class ControlledEnv:
         sims = np.diff(np.round(np.linspace(0, SIM_STEPS_PER_BASE_STEP, n + 1)).astype(int))
         out = None
         for k in sims:
-            raw.control_timestep = (k + 0.5) * raw.model_timestep  # robosuite runs int(control / model) sim steps
+            # robosuite runs int(control / model) simulation steps and advances its clock by control_timestep; the
+            # nanosecond keeps the division from rounding down, without putting the clock measurably off.
+            raw.control_timestep = k * raw.model_timestep + 1e-9
             pos0, rot0 = self.env.eef_pose()
             out = self.env.step(a)
             pos1, rot1 = self.env.eef_pose()

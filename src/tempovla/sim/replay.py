@@ -44,6 +44,7 @@ class ReplayConfig:
         episodes: replay at most this many demonstrations per file (None = all).
         seed: seed of the re-timing offsets.
         workers: processes (files are spread over them).
+        controller: execution-side controller preset (``tempovla.sim.controller``; default: LIBERO's own).
     """
 
     dataset: str
@@ -52,9 +53,13 @@ class ReplayConfig:
     episodes: int | None = None
     seed: int = 0
     workers: int = 1
+    controller: str = "default"
 
     def __post_init__(self) -> None:
         from tempovla.retime import MODES
+        from tempovla.sim.controller import controller_preset
+
+        controller_preset(self.controller)  # an unknown preset fails here, with a did-you-mean
 
         if self.mode not in MODES:
             raise ValueError(f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")
@@ -130,8 +135,10 @@ def replay_actions(env: Any, init_state: np.ndarray, actions: np.ndarray, budget
     success = False
     steps = 0
     pos, rot = env.eef_pose()
+    # A controller preset may admit larger actions (and sub-steps); LIBERO's own controller clips to [-1, 1].
+    limit = env.action_limit() if hasattr(env, "action_limit") else 1.0
     for a in actions[:budget]:
-        a = np.clip(a, -1.0, 1.0)
+        a = np.clip(a, -limit, limit)
         env.step(a)
         steps += 1
         new_pos, new_rot = env.eef_pose()
@@ -171,6 +178,10 @@ def _replay_file_quiet(cfg: ReplayConfig, file_index: int, path: str) -> list[di
     suite, task, eps = load_file(Path(path), cfg.episodes)
     layout = ActionLayout.preset("libero")
     env = make_env(suite, task)
+    if cfg.controller != "default":
+        from tempovla.sim.controller import ControlledEnv
+
+        env = ControlledEnv(env, cfg.controller)
     rows: list[dict[str, Any]] = []
     try:
         for ep_index, ep in enumerate(eps):
@@ -192,6 +203,8 @@ def _replay_file_quiet(cfg: ReplayConfig, file_index: int, path: str) -> list[di
                 budget = math.ceil(MAX_STEPS[suite] / speed)
                 # the demo itself may be longer than the suite's budget; never cut a replay short of its own length
                 budget = max(budget, len(r.actions) + math.ceil(SETTLE_STEPS / speed))
+                if hasattr(env, "set_speed"):
+                    env.set_speed(speed)
                 try:
                     res = replay_actions(env, ep.states[0], r.actions, budget)
                     row.update(res)
@@ -265,8 +278,11 @@ def replay(cfg: ReplayConfig, *, show_progress: bool = True) -> dict[str, Any]:
                     bar.update(1)
                 for r in results:
                     rows += r
+    from tempovla.sim.controller import controller_preset
+
     return {
         "mode": cfg.mode,
+        "controller": controller_preset(cfg.controller).to_dict(),
         "dataset": str(cfg.dataset),
         "seed": cfg.seed,
         "speeds": aggregate(rows, cfg.speeds),
