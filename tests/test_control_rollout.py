@@ -44,19 +44,9 @@ class BrokenScheduler(FixedScheduler):
         raise RuntimeError("planner down")
 
 
-@pytest.fixture(scope="module")
-def env():
-    pytest.importorskip("libero")
-    from tempovla.sim.env import init_states, make_env
-
-    e = make_env("libero_object", 0)
-    yield e, init_states("libero_object", 0)[0]
-    e.close()
-
-
 @pytest.mark.sim
-def test_rollout_executes_k_steps_per_chunk_and_measures_the_gap(env):
-    e, init = env
+def test_rollout_executes_k_steps_per_chunk_and_measures_the_gap(libero_object_env):
+    e, init = libero_object_env
     policy = DownPolicy()
     out = rollout(e, policy, init, scheduler=FixedScheduler(1.0), config=RolloutConfig(execute_steps=4, max_steps=12))
     assert out["success"] is False and out["error"] is None
@@ -68,8 +58,8 @@ def test_rollout_executes_k_steps_per_chunk_and_measures_the_gap(env):
 
 
 @pytest.mark.sim
-def test_a_failing_scheduler_never_stops_the_loop(env):
-    e, init = env
+def test_a_failing_scheduler_never_stops_the_loop(libero_object_env):
+    e, init = libero_object_env
     out = rollout(e, DownPolicy(), init, scheduler=BrokenScheduler(0.75), config=RolloutConfig(max_steps=10))
     assert out["scheduler_errors"] == 3 and out["error"] is None
     assert out["chunk_speeds"] == [0.75, 0.75, 0.75] and out["steps"] == 14  # budget 10 / 0.75

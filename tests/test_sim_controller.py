@@ -23,21 +23,11 @@ def test_jerk_of_a_constant_velocity_path_is_zero():
     assert jerk(np.outer(np.arange(10.0) ** 3, [1, 0, 0]), dt=1.0) == pytest.approx(6.0)
 
 
-@pytest.fixture(scope="module")
-def env():
-    pytest.importorskip("libero")
-    from tempovla.sim.env import init_states, make_env
-
-    e = make_env("libero_object", 0)
-    yield e, init_states("libero_object", 0)[0]
-    e.close()
-
-
 @pytest.mark.sim
-def test_matched_preset_runs_substeps_and_restores_the_policy_step(env):
+def test_matched_preset_runs_substeps_and_restores_the_policy_step(libero_object_env):
     from tempovla.sim.controller import ControlledEnv
 
-    e, init = env
+    e, init = libero_object_env
     ce = ControlledEnv(e, "matched")
     ce.reset(init)
     ce.set_speed(2.0)
