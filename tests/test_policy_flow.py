@@ -19,9 +19,13 @@ def test_interpolation_endpoints_follow_the_convention():
 
 
 def test_the_target_velocity_carries_noise_to_the_data_in_one_euler_step():
-    noise, actions = torch.randn(3, 10, 7), torch.randn(3, 10, 7)
+    # float64: in float32, noise + (actions - noise) can miss an action near zero by one rounding (~1e-7), which
+    # allclose's default atol of 1e-8 then reports as a failure for some random draws.
+    gen = torch.Generator().manual_seed(0)
+    noise = torch.randn(3, 10, 7, generator=gen, dtype=torch.float64)
+    actions = torch.randn(3, 10, 7, generator=gen, dtype=torch.float64)
     u = flow.target_velocity(noise, actions)
-    assert torch.allclose(flow.euler_integrate(lambda x, t: u, noise, 1), actions)
+    assert torch.allclose(flow.euler_integrate(lambda x, t: u, noise, 1), actions, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("steps", [1, 3, 10])
