@@ -12,10 +12,10 @@ pytestmark = pytest.mark.policy
 def test_interpolation_endpoints_follow_the_convention():
     noise, actions = torch.randn(2, 10, 7), torch.randn(2, 10, 7)
     assert torch.equal(flow.interpolate(noise, actions, torch.zeros(2)), noise)  # t = 0 is noise
-    assert torch.allclose(flow.interpolate(noise, actions, torch.ones(2)), actions)  # t = 1 is the data
+    assert torch.allclose(flow.interpolate(noise, actions, torch.ones(2)), actions, atol=1e-6)  # t = 1 is the data
     t = torch.tensor([0.25, 0.75])
     x = flow.interpolate(noise, actions, t)
-    assert torch.allclose(x[1], 0.25 * noise[1] + 0.75 * actions[1])
+    assert torch.allclose(x[1], 0.25 * noise[1] + 0.75 * actions[1], atol=1e-6)  # float32 round-off near zero
 
 
 def test_the_target_velocity_carries_noise_to_the_data_in_one_euler_step():
