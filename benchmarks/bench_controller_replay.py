@@ -115,7 +115,8 @@ def main() -> None:
         print(json.dumps({"dataset": args.dataset, "rows": out}))
         return
     print(
-        "| preset | speed | success | gap/policy step (m) | gap/controller step (m) | controller steps/step | jerk (m/s^3) |"
+        "| preset | speed | success | gap/policy step (m) | gap/controller step (m) | controller steps/step "
+        "| jerk (m/s^3) |"
     )
     print("|---|---|---|---|---|---|---|")
     for r in out:
