@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 
 from tempovla.retime.rotations import matrix_to_quat, quat_to_rotvec
+from tempovla.sim.env import ACTION_POS_SCALE, ACTION_ROT_SCALE
 
-POS_SCALE = 0.05
-ROT_SCALE = 0.5
+POS_SCALE = ACTION_POS_SCALE
+ROT_SCALE = ACTION_ROT_SCALE
 BASE_FREQ = 20
 SIM_STEPS_PER_BASE_STEP = 25  # robosuite: 0.002 s simulation step, 0.05 s control step
 

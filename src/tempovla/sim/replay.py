@@ -116,19 +116,13 @@ def load_file(path: Path, episodes: int | None = None) -> tuple[str, int, list[A
     return suite, index, eps[:episodes] if episodes else eps
 
 
-def _rotvec(r: np.ndarray) -> np.ndarray:
-    from tempovla.sim.experts import rotvec_of
-
-    return rotvec_of(r)
-
-
 def replay_actions(env: Any, init_state: np.ndarray, actions: np.ndarray, budget: int) -> dict[str, Any]:
     """Execute ``actions`` open-loop from ``init_state``, then hold still until success or ``budget`` steps.
 
     Returns:
         ``success``, ``steps`` (executed), ``gap_pos`` / ``gap_rot`` (sums over the action steps) and ``n_gap``.
     """
-    from tempovla.sim.env import ACTION_POS_SCALE, ACTION_ROT_SCALE
+    from tempovla.sim.controller import step_gap
 
     env.reset(init_state)
     gap_pos = gap_rot = 0.0
@@ -142,8 +136,9 @@ def replay_actions(env: Any, init_state: np.ndarray, actions: np.ndarray, budget
         env.step(a)
         steps += 1
         new_pos, new_rot = env.eef_pose()
-        gap_pos += float(np.linalg.norm(a[:3] * ACTION_POS_SCALE - (new_pos - pos)))
-        gap_rot += float(np.linalg.norm(a[3:6] * ACTION_ROT_SCALE - _rotvec(new_rot @ rot.T)))
+        g_pos, g_rot = step_gap(a, pos, rot, new_pos, new_rot, action_range=limit)
+        gap_pos += g_pos
+        gap_rot += g_rot
         pos, rot = new_pos, new_rot
         if env.check_success():
             success = True
