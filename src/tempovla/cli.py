@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 #: Stage modules that contribute subcommands through ``register(subparsers)``, in help order.
 STAGE_CLIS = (
+    "tempovla.data.cli",
     "tempovla.sim.cli",
     "tempovla.policy.cli",
     "tempovla.control.cli",

@@ -9,6 +9,8 @@ robomimic / LIBERO HDF5 layout (what LIBERO ships and ``tempovla generate`` writ
         obs/<key> (T, ...)      observations, optional
         rewards, dones (T,)     optional
 
+LeRobot v3 dataset directories are read by :func:`tempovla.data.lerobot.read_lerobot`.
+
 npz: either one episode (``actions``, optional ``states``, ``obs/<key>``) or several (``<demo>/actions``, ...).
 """
 
@@ -66,7 +68,8 @@ def _attr_value(v: Any) -> Any:
 
 
 def read_episodes(path: str | os.PathLike, *, load_obs: bool = True) -> list[Episode]:
-    """Read every episode of a robomimic/LIBERO HDF5 file, an npz file, or a directory of such files.
+    """Read every episode of a robomimic/LIBERO HDF5 file, an npz file, a directory of such files, or a LeRobot v3
+    dataset directory (one with ``meta/info.json``; see :mod:`tempovla.data.lerobot`, needs the ``lerobot`` extra).
 
     Args:
         path: the file or directory.
@@ -76,6 +79,10 @@ def read_episodes(path: str | os.PathLike, *, load_obs: bool = True) -> list[Epi
         ValueError: one line naming the file and what is missing or malformed.
     """
     p = Path(path)
+    if p.is_dir() and (p / "meta" / "info.json").is_file():
+        from tempovla.data.lerobot import read_lerobot  # pyarrow only when a LeRobot dataset is read
+
+        return read_lerobot(p, load_obs=load_obs)
     if p.is_dir():
         files = sorted(
             (f for f in p.iterdir() if f.suffix in EPISODE_SUFFIXES and not f.name.startswith(".")),

@@ -1,0 +1,538 @@
+"""LeRobot v3 datasets out of, and back into, tempovla episodes, without LeRobot itself.
+
+People with GPUs train pi0.5 and SmolVLA through LeRobot, whose datasets are a directory in the "v3.0" layout::
+
+    meta/info.json                                  codebase_version, fps, features (dtype, shape, names), counts
+    meta/stats.json                                 per feature: min, max, mean, std, count, q01, q10, q50, q90, q99
+    meta/tasks.parquet                              task_index, task (the language instruction)
+    meta/episodes/chunk-000/file-000.parquet        per episode: length, tasks, where its rows are, its own stats
+    data/chunk-CCC/file-FFF.parquet                 one row per frame: observation.*, action, indices, timestamp
+    meta/tempovla.json                              ours, ignored by LeRobot: episode names and attributes
+
+The core install (Python 3.11, no LeRobot: it needs Python 3.12 and a 5 GB torch stack) writes and reads this layout
+with pyarrow alone (the ``lerobot`` extra), so that a dataset generated here trains in LeRobot and a LeRobot dataset
+feeds ``tempovla stats``, ``replay`` and ``train``. The file layout was checked against what
+``LeRobotDataset.create`` of lerobot 0.6.1 writes, and the plugin's tests reload our export with ``LeRobotDataset``.
+
+What goes where: ``obs[state_key]`` (or the simulator states) -> ``observation.state`` float32; actions -> ``action``
+float32 (LeRobot's convention; a float64 source is rounded); uint8 ``(T, H, W, 3)`` observations ->
+``observation.images.<key>`` (PNG, LeRobot's ``image`` dtype, no video); simulator states -> ``sim_state`` float64
+(exact, so ``replay`` restores the recorded initial state; policies ignore a key without the ``observation.`` prefix);
+episode attributes (``env_args``, ``suite``, ``task_index``, ``layout``) -> ``meta/tempovla.json``. Other per-object
+observation arrays and rewards/dones are not exported.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CODEBASE_VERSION = "v3.0"
+#: Our sidecar file; bumped ``EXPORT_VERSION`` whenever its content changes meaning.
+SIDECAR = "meta/tempovla.json"
+EXPORT_VERSION = 1
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
+CHUNKS_SIZE = 1000
+DATA_FILE_SIZE_MB = 100
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+#: Image statistics look at this many evenly spaced frames per episode (LeRobot subsamples images too).
+IMAGE_STATS_FRAMES = 100
+DEFAULT_TASK = "perform the task"
+_REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*(/[A-Za-z0-9][A-Za-z0-9._-]*)?$")
+
+
+def _pyarrow():
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise ValueError("LeRobot datasets need pyarrow: pip install 'tempovla[lerobot]'") from None
+    return pa, pq
+
+
+def is_lerobot_dataset(path: str | os.PathLike) -> bool:
+    """True when ``path`` is a directory with ``meta/info.json`` (a LeRobot dataset root)."""
+    p = Path(path)
+    return p.is_dir() and (p / "meta" / "info.json").is_file()
+
+
+def _fps_of(attrs: dict[str, Any]) -> int | None:
+    env_args = attrs.get("env_args")
+    if isinstance(env_args, str):
+        try:
+            env_args = json.loads(env_args)
+        except json.JSONDecodeError:
+            env_args = None
+    if isinstance(env_args, dict):
+        freq = env_args.get("env_kwargs", {}).get("control_freq")
+        if freq:
+            return int(freq)
+    return int(attrs["fps"]) if attrs.get("fps") else None
+
+
+def _image_keys(episodes: Sequence[Any]) -> list[str]:
+    """The uint8 ``(T, H, W, 3)`` observations every episode has (the cameras)."""
+    keys = None
+    for ep in episodes:
+        found = {k for k, v in ep.obs.items() if v.dtype == np.uint8 and v.ndim == 4 and v.shape[-1] == 3}
+        keys = found if keys is None else keys & found
+    return sorted(keys or ())
+
+
+def _stats(values: np.ndarray, axis: int | tuple[int, ...] = 0, keepdims: bool = False) -> dict[str, np.ndarray]:
+    """LeRobot's per-feature statistics (population std, linear quantiles) as float64 arrays."""
+    v = values.astype(np.float64, copy=False)
+    out = {
+        "min": v.min(axis=axis, keepdims=keepdims),
+        "max": v.max(axis=axis, keepdims=keepdims),
+        "mean": v.mean(axis=axis, keepdims=keepdims),
+        "std": v.std(axis=axis, keepdims=keepdims),
+    }
+    for name, q in QUANTILES.items():
+        out[name] = np.quantile(v, q, axis=axis, keepdims=keepdims)
+    return out
+
+
+def _image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-channel statistics of ``(N, H, W, 3)`` uint8 frames scaled to [0, 1], shaped ``(3, 1, 1)`` as LeRobot's."""
+    chw = np.moveaxis(frames, -1, 0).reshape(frames.shape[-1], -1).astype(np.float64) / 255.0  # (3, N*H*W)
+    return {k: v.reshape(-1, 1, 1) for k, v in _stats(chw, axis=1).items()}
+
+
+def _merge_stats(parts: list[dict[str, np.ndarray]], counts: list[int]) -> dict[str, np.ndarray]:
+    """Dataset statistics from per-episode ones: exact min, max, mean, std; count-weighted quantiles (as LeRobot)."""
+    w = np.asarray(counts, dtype=np.float64)
+    w = w / w.sum()
+    mean = sum(wi * p["mean"] for wi, p in zip(w, parts, strict=True))
+    var = sum(wi * (p["std"] ** 2 + (p["mean"] - mean) ** 2) for wi, p in zip(w, parts, strict=True))
+    out = {
+        "min": np.min([p["min"] for p in parts], axis=0),
+        "max": np.max([p["max"] for p in parts], axis=0),
+        "mean": mean,
+        "std": np.sqrt(var),
+    }
+    for name in QUANTILES:
+        out[name] = sum(wi * p[name] for wi, p in zip(w, parts, strict=True))
+    return out
+
+
+def _png(frame: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(frame).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, bytes):
+        return value.decode()
+    return value
+
+
+def export_lerobot(
+    episodes: Sequence[Any],
+    out: str | os.PathLike,
+    repo_id: str,
+    *,
+    fps: int | None = None,
+    state_key: str = "state",
+    image_keys: Sequence[str] | None = None,
+    robot_type: str | None = None,
+    source: str | None = None,
+) -> Path:
+    """Write episodes as a LeRobot v3 dataset directory, atomically (a hidden temporary directory, then a rename).
+
+    Args:
+        episodes: ``tempovla.data.Episode`` objects (read with ``load_obs=True`` to carry state and images).
+        out: the dataset root to create; it must not exist (an existing dataset is never overwritten or merged).
+        repo_id: the name LeRobot knows it by (``user/name``), stored in our sidecar; pass the same to
+            ``LeRobotDataset(repo_id, root=out)``.
+        fps: frames per second; default the episodes' ``env_args`` control frequency (LIBERO: 20).
+        state_key: the observation holding the state vector (default ``state``); episodes without it use their
+            simulator states.
+        image_keys: camera observations to export; default every uint8 ``(T, H, W, 3)`` observation all episodes have.
+        robot_type: LeRobot's ``robot_type`` field (default: none).
+        source: where the episodes came from, recorded in the sidecar.
+
+    Returns:
+        ``out``.
+
+    Raises:
+        ValueError: one line naming the bad value: an existing ``out``, a malformed ``repo_id``, no episodes, differing
+        action or state widths, a missing state or camera, an unknown fps, or pyarrow / Pillow not installed.
+    """
+    pa, pq = _pyarrow()
+    out = Path(out)
+    if not _REPO_ID.match(repo_id or ""):
+        raise ValueError(f"bad repo id {repo_id!r}: expected 'name' or 'user/name' (letters, digits, . _ -)")
+    if out.exists():
+        raise ValueError(f"{out} already exists; remove it or choose another --out (datasets are never overwritten)")
+    if not episodes:
+        raise ValueError("no episodes to export")
+    first = episodes[0]
+    fps = fps if fps is not None else _fps_of(first.attrs)
+    if not fps or fps <= 0:
+        raise ValueError(f"unknown frame rate for {first.name!r} (no env_args control_freq): pass --fps")
+    keys = _image_keys(episodes) if image_keys is None else list(image_keys)
+    if keys:
+        try:
+            import PIL  # noqa: F401
+        except ImportError:
+            raise ValueError("exporting images needs Pillow: pip install 'tempovla[lerobot]'") from None
+
+    action_dim = first.actions.shape[1]
+    states_list, tasks, task_index = [], [], {}
+    for ep in episodes:
+        if ep.actions.ndim != 2 or ep.actions.shape[1] != action_dim:
+            raise ValueError(
+                f"episode {ep.name!r} has actions of shape {ep.actions.shape}, the first has width {action_dim}"
+            )
+        if state_key in ep.obs:
+            state = np.asarray(ep.obs[state_key]).reshape(len(ep.actions), -1)
+        elif ep.states is not None:
+            state = np.asarray(ep.states).reshape(len(ep.actions), -1)
+        else:
+            raise ValueError(f"episode {ep.name!r} has neither obs/{state_key} nor simulator states (see --state-key)")
+        if states_list and state.shape[1] != states_list[0].shape[1]:
+            raise ValueError(
+                f"episode {ep.name!r} has state width {state.shape[1]}, the first has {states_list[0].shape[1]}"
+            )
+        for key in keys:
+            if key not in ep.obs:
+                raise ValueError(f"episode {ep.name!r} has no camera obs/{key}")
+        states_list.append(state.astype(np.float32))
+        task = str(ep.attrs.get("language_instruction") or DEFAULT_TASK)
+        tasks.append(task)
+        task_index.setdefault(task, len(task_index))
+    sim_widths = {None if ep.states is None else ep.states.reshape(len(ep.states), -1).shape[1] for ep in episodes}
+    with_sim = len(sim_widths) == 1 and None not in sim_widths
+
+    features: dict[str, dict[str, Any]] = {
+        "observation.state": {"dtype": "float32", "shape": [states_list[0].shape[1]], "names": None},
+        "action": {"dtype": "float32", "shape": [action_dim], "names": None},
+    }
+    image_features = {f"observation.images.{k}": k for k in keys}
+    for lkey, key in image_features.items():
+        h, w, c = first.obs[key].shape[1:]
+        features[lkey] = {"dtype": "image", "shape": [h, w, c], "names": ["height", "width", "channels"]}
+    if with_sim:
+        features["sim_state"] = {"dtype": "float64", "shape": [sim_widths.pop()], "names": None}
+    for key, dtype in (
+        ("timestamp", "float32"),
+        ("frame_index", "int64"),
+        ("episode_index", "int64"),
+        ("index", "int64"),
+        ("task_index", "int64"),
+    ):
+        features[key] = {"dtype": dtype, "shape": [1], "names": None}
+
+    hf_features = {}
+    for key, ft in features.items():
+        if ft["dtype"] == "image":
+            hf_features[key] = {"_type": "Image"}
+        elif ft["shape"] == [1]:
+            hf_features[key] = {"dtype": ft["dtype"], "_type": "Value"}
+        else:
+            hf_features[key] = {
+                "feature": {"dtype": ft["dtype"], "_type": "Value"},
+                "length": ft["shape"][0],
+                "_type": "List",
+            }
+    hf_meta = {b"huggingface": json.dumps({"info": {"features": hf_features}}).encode()}
+    image_type = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+
+    tmp = out.parent / f".{out.name}.{os.getpid()}.tmp"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    try:
+        from tqdm import tqdm
+
+        pending: list[Any] = []
+        pending_bytes = 0
+        file_counter = 0
+        episode_rows: list[dict[str, Any]] = []
+        episode_stats: list[dict[str, dict[str, np.ndarray]]] = []
+        total = 0
+
+        def flush() -> None:
+            nonlocal pending, pending_bytes, file_counter
+            if not pending:
+                return
+            table = pa.concat_tables(pending).replace_schema_metadata(hf_meta)
+            path = tmp / DATA_PATH.format(
+                chunk_index=file_counter // CHUNKS_SIZE, file_index=file_counter % CHUNKS_SIZE
+            )
+            path.parent.mkdir(parents=True, exist_ok=True)
+            pq.write_table(table, path)
+            pending, pending_bytes = [], 0
+            file_counter += 1
+
+        for i, ep in enumerate(tqdm(episodes, desc="export", unit="ep", disable=len(episodes) < 20)):
+            t = len(ep.actions)
+            frame = np.arange(t, dtype=np.int64)
+            actions = np.asarray(ep.actions, dtype=np.float32)
+            columns: dict[str, Any] = {
+                "observation.state": pa.FixedSizeListArray.from_arrays(
+                    pa.array(states_list[i].ravel()), states_list[i].shape[1]
+                ),
+                "action": pa.FixedSizeListArray.from_arrays(pa.array(actions.ravel()), action_dim),
+            }
+            stats = {"observation.state": _stats(states_list[i]), "action": _stats(actions)}
+            for lkey, key in image_features.items():
+                frames = np.asarray(ep.obs[key], dtype=np.uint8)
+                columns[lkey] = pa.array([{"bytes": _png(f), "path": None} for f in frames], type=image_type)
+                pick = np.unique(np.linspace(0, t - 1, min(t, IMAGE_STATS_FRAMES)).round().astype(int))
+                stats[lkey] = _image_stats(frames[pick])
+            if with_sim:
+                sim = np.asarray(ep.states, dtype=np.float64).reshape(t, -1)
+                columns["sim_state"] = pa.FixedSizeListArray.from_arrays(pa.array(sim.ravel()), sim.shape[1])
+                stats["sim_state"] = _stats(sim)
+            index_cols = {
+                "timestamp": (frame / fps).astype(np.float32),
+                "frame_index": frame,
+                "episode_index": np.full(t, i, dtype=np.int64),
+                "index": frame + total,
+                "task_index": np.full(t, task_index[tasks[i]], dtype=np.int64),
+            }
+            for key, arr in index_cols.items():
+                columns[key] = pa.array(arr)
+                stats[key] = _stats(arr[:, None])
+            table = pa.table(columns)
+            if pending and pending_bytes + table.nbytes > DATA_FILE_SIZE_MB * 2**20:
+                flush()
+            pending.append(table)
+            pending_bytes += table.nbytes
+            episode_rows.append(
+                {
+                    "episode_index": i,
+                    "tasks": [tasks[i]],
+                    "length": t,
+                    "data/chunk_index": file_counter // CHUNKS_SIZE,
+                    "data/file_index": file_counter % CHUNKS_SIZE,
+                    "dataset_from_index": total,
+                    "dataset_to_index": total + t,
+                }
+            )
+            episode_stats.append(stats)
+            total += t
+        flush()
+
+        meta = tmp / "meta"
+        meta.mkdir(parents=True, exist_ok=True)
+        stat_keys = list(episode_stats[0])
+        lengths = [row["length"] for row in episode_rows]
+        dataset_stats = {}
+        for key in stat_keys:
+            merged = _merge_stats([s[key] for s in episode_stats], lengths)
+            dataset_stats[key] = {k: v.tolist() for k, v in merged.items()}
+            dataset_stats[key]["count"] = [total]
+
+        ep_columns: dict[str, Any] = {k: [row[k] for row in episode_rows] for k in episode_rows[0]}
+        ep_columns["tasks"] = pa.array(ep_columns["tasks"], type=pa.list_(pa.string()))
+        for key in stat_keys:
+            for name in ("min", "max", "mean", "std", "count", *QUANTILES):
+                if name == "count":
+                    ep_columns[f"stats/{key}/count"] = pa.array([[n] for n in lengths], type=pa.list_(pa.int64()))
+                else:
+                    ep_columns[f"stats/{key}/{name}"] = [s[key][name].tolist() for s in episode_stats]
+        ep_columns["meta/episodes/chunk_index"] = [0] * len(episode_rows)
+        ep_columns["meta/episodes/file_index"] = [0] * len(episode_rows)
+        (tmp / EPISODES_PATH).parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(pa.table(ep_columns), tmp / EPISODES_PATH)
+
+        # LeRobot reads tasks with pandas and expects the task string as the index: write pandas' own metadata.
+        ordered = sorted(task_index, key=task_index.get)
+        pandas_meta = {
+            "index_columns": ["task"],
+            "column_indexes": [],
+            "columns": [
+                {
+                    "name": "task_index",
+                    "field_name": "task_index",
+                    "pandas_type": "int64",
+                    "numpy_type": "int64",
+                    "metadata": None,
+                },
+                {
+                    "name": "task",
+                    "field_name": "task",
+                    "pandas_type": "unicode",
+                    "numpy_type": "object",
+                    "metadata": None,
+                },
+            ],
+            "attributes": {},
+            "creator": {"library": "pyarrow", "version": pa.__version__},
+        }
+        tasks_table = pa.table(
+            {"task_index": pa.array(range(len(ordered)), type=pa.int64()), "task": pa.array(ordered, type=pa.string())}
+        ).replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
+        pq.write_table(tasks_table, meta / "tasks.parquet")
+
+        info = {
+            "codebase_version": CODEBASE_VERSION,
+            "fps": int(fps),
+            "features": features,
+            "total_episodes": len(episodes),
+            "total_frames": total,
+            "total_tasks": len(task_index),
+            "chunks_size": CHUNKS_SIZE,
+            "data_files_size_in_mb": DATA_FILE_SIZE_MB,
+            "video_files_size_in_mb": 200,
+            "data_path": DATA_PATH,
+            "video_path": None,
+            "robot_type": robot_type,
+            "splits": {"train": f"0:{len(episodes)}"},
+        }
+        (meta / "info.json").write_text(json.dumps(info, indent=4))
+        (meta / "stats.json").write_text(json.dumps(dataset_stats, indent=4))
+        sidecar = {
+            "format": "tempovla.lerobot_export",
+            "version": EXPORT_VERSION,
+            "repo_id": repo_id,
+            "source": source,
+            "state_key": state_key,
+            "image_keys": image_features,
+            "episodes": [{"name": ep.name, "attrs": {k: _jsonable(v) for k, v in ep.attrs.items()}} for ep in episodes],
+        }
+        (tmp / SIDECAR).write_text(json.dumps(sidecar, indent=1, default=str))
+        try:
+            os.rename(tmp, out)
+        except OSError as exc:
+            raise ValueError(f"{out}: could not move the finished dataset into place ({exc})") from None
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return out
+
+
+def read_lerobot(path: str | os.PathLike, *, load_obs: bool = True) -> list[Any]:
+    """Read a LeRobot v3 dataset directory as ``tempovla.data.Episode`` objects.
+
+    ``action`` becomes the actions, ``observation.state`` ``obs["state"]``, ``observation.images.<key>`` (PNG images)
+    ``obs[<key>]`` as uint8 ``(T, H, W, 3)``, any other ``observation.<key>`` ``obs[<key>]``, ``sim_state`` the
+    simulator states. The task string is the ``language_instruction`` attribute. A dataset written by
+    :func:`export_lerobot` gets its episode names and attributes back from our sidecar. Video features are not decoded
+    here (that needs LeRobot's video stack); they are left out of ``obs``.
+
+    Raises:
+        ValueError: one line naming the file and the problem (another codebase version, a missing ``action``, ...).
+    """
+    from tempovla.data.episodes import Episode
+
+    _, pq = _pyarrow()
+    root = Path(path)
+    try:
+        info = json.loads((root / "meta" / "info.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{root}/meta/info.json: not a readable LeRobot info file ({exc})") from None
+    version = str(info.get("codebase_version", ""))
+    if not version.startswith("v3"):
+        raise ValueError(
+            f"{root}: LeRobot codebase_version {version!r}; tempovla reads v3.x "
+            "(convert with lerobot's convert_dataset_v21_to_v30)"
+        )
+    features: dict[str, dict] = info.get("features", {})
+    if "action" not in features:
+        raise ValueError(f"{root}: feature 'action' missing from meta/info.json")
+    try:
+        tasks_table = pq.read_table(root / "meta" / "tasks.parquet").to_pydict()
+    except OSError as exc:
+        raise ValueError(f"{root}/meta/tasks.parquet: not readable ({exc})") from None
+    tasks = dict(zip(tasks_table["task_index"], tasks_table["task"], strict=True))
+    sidecar: dict[str, Any] = {}
+    if (root / SIDECAR).is_file():
+        sidecar = json.loads((root / SIDECAR).read_text())
+        if sidecar.get("version") != EXPORT_VERSION:
+            raise ValueError(
+                f"{root}/{SIDECAR}: version {sidecar.get('version')!r}, this tempovla reads {EXPORT_VERSION}"
+            )
+    image_names = sidecar.get("image_keys") or {}
+
+    columns = ["action", "episode_index", "frame_index", "task_index"]
+    if "sim_state" in features:
+        columns.append("sim_state")
+    obs_keys: dict[str, str] = {}
+    for key, ft in features.items():
+        if not key.startswith("observation."):
+            continue
+        if key == "observation.state":
+            name = sidecar.get("state_key") or "state"
+        elif key.startswith("observation.images."):
+            name = image_names.get(key, key[len("observation.images.") :])
+        else:
+            name = key[len("observation.") :]
+        if ft["dtype"] == "video" or (not load_obs and key != "observation.state"):
+            continue
+        obs_keys[key] = name
+    columns += list(obs_keys)
+
+    files = sorted((root / "data").glob("*/*.parquet"))
+    if not files:
+        raise ValueError(f"{root}: no data/*/*.parquet files")
+    arrays: dict[str, list[np.ndarray]] = {c: [] for c in columns}
+    for f in files:
+        try:
+            table = pq.read_table(f, columns=columns)
+        except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for a bad file
+            raise ValueError(f"{f}: not a readable LeRobot data file ({exc.__class__.__name__}: {exc})") from None
+        for c in columns:
+            col = table.column(c)
+            if features.get(c, {}).get("dtype") == "image":
+                arrays[c].append(np.stack([_decode_image(v, root) for v in col.to_pylist()]))
+            else:
+                arrays[c].append(_column_numpy(col))
+    cat = {c: np.concatenate(v) if v else np.empty(0) for c, v in arrays.items()}
+    episode_of = cat["episode_index"]
+    order = np.lexsort((cat["frame_index"], episode_of))
+    episodes_meta = sidecar.get("episodes") or []
+    out = []
+    for e in np.unique(episode_of):
+        rows = order[episode_of[order] == e]
+        task = tasks.get(int(cat["task_index"][rows[0]]), DEFAULT_TASK)
+        if len(episodes_meta) == int(info.get("total_episodes", -1)) and int(e) < len(episodes_meta):
+            name = episodes_meta[int(e)]["name"]
+            attrs = dict(episodes_meta[int(e)]["attrs"])
+        else:
+            name, attrs = f"episode_{int(e)}", {}
+        attrs.setdefault("language_instruction", task)
+        attrs["fps"] = info.get("fps")
+        actions = np.asarray(cat["action"][rows], dtype=np.float64).reshape(len(rows), -1)
+        obs = {name_: np.asarray(cat[key][rows]) for key, name_ in obs_keys.items()}
+        states = np.asarray(cat["sim_state"][rows], dtype=np.float64) if "sim_state" in cat else None
+        out.append(Episode(name, actions, obs, states, attrs, {}))
+    return out
+
+
+def _column_numpy(col: Any) -> np.ndarray:
+    """A pyarrow column as ``(N,)`` or, for a (fixed-size) list column, ``(N, width)`` numpy."""
+    arr = col.combine_chunks()
+    if hasattr(arr, "flatten") and hasattr(arr.type, "value_type"):
+        flat = arr.flatten().to_numpy(zero_copy_only=False)
+        return flat.reshape(len(arr), -1) if len(arr) else flat.reshape(0, 0)
+    return arr.to_numpy(zero_copy_only=False)
+
+
+def _decode_image(value: dict[str, Any] | None, root: Path) -> np.ndarray:
+    from PIL import Image
+
+    if not value:
+        raise ValueError(f"{root}: an image cell is empty")
+    if value.get("bytes") is not None:
+        return np.asarray(Image.open(io.BytesIO(value["bytes"])).convert("RGB"))
+    return np.asarray(Image.open(root / value["path"]).convert("RGB"))
