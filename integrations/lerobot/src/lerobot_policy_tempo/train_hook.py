@@ -1,0 +1,53 @@
+"""``lerobot-train`` with a tempo policy trains on online-VSTA data.
+
+LeRobot builds the training dataset in ``lerobot.scripts.lerobot_train`` (``make_train_eval_datasets``) and offers no
+dataset hook to plugins. ``lerobot-train``'s ``main()`` imports plugins (``register_third_party_plugins()``) before it
+calls ``train()``, so importing this package there can wrap that one function: for a policy whose config is a
+:class:`lerobot_policy_tempo.common.TempoOptions` with ``vsta=True`` the training dataset becomes a
+:class:`lerobot_policy_tempo.VSTADataset`; any other policy gets LeRobot's datasets untouched, and outside
+``lerobot-train`` nothing is patched. ``--policy.vsta=false`` trains a tempo policy on the plain 1x data (a baseline).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from typing import Any
+
+log = logging.getLogger(__name__)
+TRAIN_MODULE = "lerobot.scripts.lerobot_train"
+
+
+def wrap_datasets(cfg: Any, train: Any, evaluation: Any) -> tuple[Any, Any]:
+    """The (train, eval) datasets for ``cfg``: train wrapped in VSTA when the policy asks for it."""
+    from lerobot_policy_tempo.common import TempoOptions
+    from lerobot_policy_tempo.dataset import VSTADataset
+
+    policy = getattr(cfg, "policy", None)
+    if not isinstance(policy, TempoOptions) or not policy.vsta:
+        return train, evaluation
+    wrapped = VSTADataset(train, policy.speeds, policy.vsta_layout, mode=policy.vsta_mode, seed=policy.vsta_seed)
+    log.info("tempovla: online VSTA at speeds %s (%s re-timing, layout %s)", policy.speeds, policy.vsta_mode,
+             policy.vsta_layout)
+    return wrapped, evaluation
+
+
+def install_train_hook() -> bool:
+    """Wrap ``make_train_eval_datasets`` of a loaded ``lerobot_train`` module (once). Returns whether it did."""
+    modules = [sys.modules.get(TRAIN_MODULE)]
+    main = sys.modules.get("__main__")
+    if main is not None and getattr(getattr(main, "__spec__", None), "name", None) == TRAIN_MODULE:
+        modules.append(main)  # python -m lerobot.scripts.lerobot_train
+    done = False
+    for module in modules:
+        original = getattr(module, "make_train_eval_datasets", None)
+        if original is None or getattr(original, "_tempovla", False):
+            continue
+
+        def make_train_eval_datasets(cfg: Any, _original: Any = original) -> tuple[Any, Any]:
+            return wrap_datasets(cfg, *_original(cfg))
+
+        make_train_eval_datasets._tempovla = True  # type: ignore[attr-defined]
+        module.make_train_eval_datasets = make_train_eval_datasets
+        done = True
+    return done
