@@ -129,7 +129,7 @@ def _png(frame: np.ndarray) -> bytes:
     from PIL import Image
 
     buf = io.BytesIO()
-    Image.fromarray(frame).save(buf, format="PNG")
+    Image.fromarray(frame).save(buf, format="PNG", compress_level=1)  # lossless either way; level 6 is 5x slower
     return buf.getvalue()
 
 

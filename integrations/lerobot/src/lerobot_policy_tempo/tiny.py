@@ -129,14 +129,14 @@ def tiny_smolvla_kwargs(backbone: str | Path, image_size: int = 32) -> dict[str,
 
 @contextlib.contextmanager
 def tiny_pi05(tokenizer_dir: str | Path) -> Iterator[dict[str, Any]]:
-    """Inside the block, pi0.5 builds a tiny random PaliGemma + Gemma expert and tokenizes with a local tokenizer.
+    """Inside the block, pi0.5 builds a tiny random PaliGemma + Gemma expert; yields the config fields that go with it
+    (including ``tokenizer_name``: a local tokenizer written to ``tokenizer_dir``).
 
-    Patches (undone on exit): the two Gemma variants (width 64 / 32, depth 2, 8 heads as pi0.5 assumes, head dim 16),
-    SigLIP's default widths (PaliGemma's default is 27 layers of 1152), and the processor's hard-coded
-    ``google/paligemma-3b-pt-224`` tokenizer name. Yields the pi05 config fields that go with it.
+    Patches (undone on exit): the two Gemma variants (width 64 / 32, depth 2, 8 heads as pi0.5 assumes, head dim 16)
+    and SigLIP's sizes (PaliGemma's default is 27 layers of width 1152 and pi0.5 pins an MLP of 4304 and a projection
+    to 2048). About 41 M parameters, nearly all in the 257152-token embeddings pi0.5 also hard-codes.
     """
-    from lerobot.policies.pi05 import modeling_pi05, processor_pi05
-    from transformers import AutoTokenizer
+    from lerobot.policies.pi05 import modeling_pi05
 
     tokenizer_dir = Path(tokenizer_dir)
     if not (tokenizer_dir / "tokenizer.json").is_file():
@@ -151,34 +151,21 @@ def tiny_pi05(tokenizer_dir: str | Path) -> Iterator[dict[str, Any]]:
         w = widths[variant]
         return modeling_pi05.GemmaConfig(width=w, depth=2, mlp_dim=2 * w, num_heads=8, num_kv_heads=1, head_dim=16)
 
-    real_mapping = modeling_pi05.CONFIG_MAPPING
+    real_paligemma = modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma
 
-    class _Mapping(dict):
-        def __getitem__(self, key: str) -> Any:
-            factory = real_mapping[key]
-            if key != "paligemma":
-                return factory
+    def paligemma(config: Any) -> Any:
+        vision = config.vision_config  # pi0.5 has just pinned intermediate 4304 and projection 2048 on it
+        vision.hidden_size, vision.intermediate_size, vision.num_hidden_layers = 32, 64, 1
+        vision.num_attention_heads, vision.patch_size = 2, 8
+        vision.projection_dim = config.text_config.hidden_size
+        return real_paligemma(config=config)
 
-            def make(**kw: Any) -> Any:
-                cfg = factory(**kw)
-                vision = cfg.vision_config
-                vision.hidden_size, vision.num_hidden_layers, vision.num_attention_heads = 32, 1, 2
-                vision.patch_size = 8
-                return _SmallVision.wrap(cfg, projection_dim=widths["gemma_2b"])
-
-            return make
-
-    real_auto = processor_pi05.TokenizerProcessorStep
-
-    def tokenizer_step(*args: Any, tokenizer_name: str | None = None, **kw: Any) -> Any:
-        return real_auto(*args, tokenizer=AutoTokenizer.from_pretrained(tokenizer_dir), **kw)
-
-    saved = (modeling_pi05.get_gemma_config, modeling_pi05.CONFIG_MAPPING, processor_pi05.TokenizerProcessorStep)
+    saved = (modeling_pi05.get_gemma_config, real_paligemma)
     modeling_pi05.get_gemma_config = gemma_config
-    modeling_pi05.CONFIG_MAPPING = _Mapping()
-    processor_pi05.TokenizerProcessorStep = tokenizer_step
+    modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = paligemma
     try:
         yield {
+            "tokenizer_name": str(tokenizer_dir),
             "image_resolution": (32, 32),
             "chunk_size": 10,
             "n_action_steps": 10,
@@ -191,26 +178,4 @@ def tiny_pi05(tokenizer_dir: str | Path) -> Iterator[dict[str, Any]]:
             "push_to_hub": False,
         }
     finally:
-        modeling_pi05.get_gemma_config, modeling_pi05.CONFIG_MAPPING, processor_pi05.TokenizerProcessorStep = saved
-
-
-class _SmallVision:
-    """Keeps pi0.5's hard-coded SigLIP widths (an MLP of 4304, a projection to 2048) from applying to the tiny model."""
-
-    @staticmethod
-    def wrap(cfg: Any, projection_dim: int) -> Any:
-        vision = cfg.vision_config
-        cls = vision.__class__
-
-        class Pinned(cls):  # type: ignore[misc, valid-type]
-            def __setattr__(self, name: str, value: Any) -> None:
-                if name == "intermediate_size":
-                    value = 64
-                elif name == "projection_dim":
-                    value = projection_dim
-                super().__setattr__(name, value)
-
-        vision.__class__ = Pinned
-        vision.projection_dim = projection_dim
-        vision.intermediate_size = 64
-        return cfg
+        modeling_pi05.get_gemma_config, modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = saved
