@@ -4,12 +4,15 @@ import pytest
 from tempovla.control.schedulers import ChunkContext, PhaseScheduler, make_scheduler
 
 
-def at(step=0, chunk=0, eef=(0.0, 0.0, 0.5), grip=0.04, obj=(0.0, 0.0, 0.0)):
+def at(step=0, chunk=0, eef=(0.0, 0.0, 0.5), grip=0.08, obj=(0.0, 0.0, 0.0), basket=None):
     obs = {
         "robot0_eef_pos": np.array(eef),
         "robot0_gripper_qpos": np.array([grip / 2, -grip / 2]),
         "soup_1_pos": np.array(obj),
+        "soup_1_to_eef_pos": np.array(obj) - np.array(eef),
     }
+    if basket is not None:
+        obs["basket_1_pos"] = np.array(basket)
     return ChunkContext(step=step, chunk=chunk, obs=obs, instruction="x")
 
 
@@ -27,6 +30,18 @@ def test_phase_is_fast_far_slow_near_and_slow_while_the_gripper_moves():
     assert ph.speed(at(eef=(0, 0, 0.03))) == ph.slow
     assert ph.speed(at(eef=(0, 0, 0.5), grip=0.02)) == ph.slow  # closing: contact, whatever the distance
     assert ph.speed(at(eef=(0, 0, 0.5), grip=0.02)) == ph.fast  # closed and still: transit again
+
+
+def test_phase_carrying_a_held_object_is_transit_until_the_target_is_near():
+    ph = PhaseScheduler()  # every absolute *_pos key; the *_to_eef_pos offsets are not positions
+    ph.speed(at(eef=(0, 0, 0.02), grip=0.03, obj=(0, 0, 0), basket=(0.4, 0, 0)))
+    carrying = at(eef=(0.1, 0, 0.1), grip=0.03, obj=(0.1, 0, 0.08), basket=(0.4, 0, 0))
+    assert ph.speed(carrying) == ph.fast
+    arriving = at(eef=(0.37, 0, 0.05), grip=0.03, obj=(0.37, 0, 0.03), basket=(0.4, 0, 0))
+    assert ph.speed(arriving) == ph.slow
+    # the same pose with open fingers: the object beside the hand is not held, it is about to be grasped
+    ph.reset()
+    assert ph.speed(at(eef=(0.1, 0, 0.1), grip=0.08, obj=(0.1, 0, 0.08), basket=(0.4, 0, 0))) == ph.slow
 
 
 @pytest.mark.parametrize(

@@ -47,3 +47,35 @@ def test_model_ratio_is_steps_at_1x_over_steps_at_s_on_successes():
 def test_no_success_at_1x_leaves_the_ratio_undefined():
     rows = aggregate([ep("a", "fixed:1", False, 280), ep("a", "fixed:2", True, 90)], ["a"], [1.0, 2.0], [])
     assert rows[0]["steps"] is None and rows[1]["model_ratio"] is None
+
+
+def _run_dir(tmp_path, name, speeds):
+    import json
+
+    from tempovla.policy.config import CHECKPOINT_VERSION, ModelConfig, TrainConfig
+    from tempovla.policy.train import FORMAT
+
+    run = tmp_path / name
+    run.mkdir()
+    cfg = {
+        "format": FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "model": ModelConfig(state_dim=4).to_dict(),
+        "train": TrainConfig(data="d", speeds=speeds).to_dict(),
+    }
+    (run / "config.json").write_text(json.dumps(cfg))
+    return run
+
+
+def test_a_single_speed_baseline_runs_at_its_training_speed_only(tmp_path):
+    from tempovla.eval.evaluate import EvalConfig, policy_conditions
+
+    cfg = EvalConfig(speeds=(0.5, 1.0, 1.5), schedulers=("phase",))
+    tempo = _run_dir(tmp_path, "tempo", (0.5, 1.0, 1.5))
+    base = _run_dir(tmp_path, "base", (1.0,))
+    assert policy_conditions(tempo, cfg) == ["fixed:0.5", "fixed:1", "fixed:1.5", "phase"]
+    assert policy_conditions(base, cfg) == ["fixed:1"]
+    everywhere = EvalConfig(speeds=(0.5, 1.0), single_speed_everywhere=True)
+    assert policy_conditions(base, everywhere) == ["fixed:0.5", "fixed:1"]
+    with pytest.raises(ValueError, match="trained on speed 1 only"):
+        policy_conditions(base, EvalConfig(speeds=(0.5, 1.5)))

@@ -134,10 +134,12 @@ class PhaseScheduler:
     The end-effector's distance to the nearest object of interest decides the tier: beyond ``far`` metres ``fast``,
     within ``near`` metres ``slow``, in between ``medium``. A gripper that is opening or closing (its finger width
     changed by more than ``grip_eps`` since the last chunk) always gets ``slow``: that is the moment of contact.
+    An object the closed gripper holds (the nearest one, within ``near`` of the hand while the fingers are narrower
+    than ``open_width``) is not an obstacle: it travels with the hand, so carrying it to the target is transit.
 
     Args:
         object_keys: observation keys of the positions to watch (e.g. ``["alphabet_soup_1_pos", "basket_1_pos"]``);
-            empty means every ``*_pos`` key except the robot's.
+            empty means every absolute ``*_pos`` key except the robot's.
     """
 
     fast: float = 1.5
@@ -146,6 +148,7 @@ class PhaseScheduler:
     far: float = 0.15
     near: float = 0.07
     grip_eps: float = 0.002
+    open_width: float = 0.07
     object_keys: tuple[str, ...] = ()
     name: str = "phase"
     _last_grip: float | None = field(default=None, init=False, repr=False)
@@ -163,11 +166,20 @@ class PhaseScheduler:
         grip = float(np.sum(np.abs(obs["robot0_gripper_qpos"])))
         moving_grip = self._last_grip is not None and abs(grip - self._last_grip) > self.grip_eps
         self._last_grip = grip
-        keys = self.object_keys or tuple(k for k in obs if k.endswith("_pos") and not k.startswith("robot"))
+        keys = self.object_keys or tuple(
+            k for k in obs if k.endswith("_pos") and not k.startswith("robot") and not k.endswith("_to_eef_pos")
+        )
         if not keys:
             return self.medium
-        dist = min(float(np.linalg.norm(np.asarray(obs[k], dtype=np.float64) - eef)) for k in keys)
-        if moving_grip or dist <= self.near:
+        dists = [float(np.linalg.norm(np.asarray(obs[k], dtype=np.float64) - eef)) for k in keys]
+        if grip < self.open_width and min(dists) <= self.near:  # the nearest object is in the hand
+            dists.remove(min(dists))
+        if moving_grip:
+            return self.slow
+        if not dists:  # only the held object is near: carrying it
+            return self.fast
+        dist = min(dists)
+        if dist <= self.near:
             return self.slow
         return self.fast if dist > self.far else self.medium
 

@@ -43,6 +43,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         seed=args.seed,
         vlm_options=_vlm_options(args),
         controller=args.controller,
+        single_speed_everywhere=args.single_speed_everywhere,
     )
     results = evaluate(_policies(args.run), config)
     out = Path(args.json)
@@ -138,6 +139,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=1, help="worker processes (default %(default)s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", default="default", help="execution-side controller preset (default %(default)s)")
+    p.add_argument(
+        "--single-speed-everywhere",
+        action="store_true",
+        help="also run single-speed runs (baselines) at the other speeds; by default only at their training speed",
+    )
     p.add_argument("--json", default="runs/eval.json", help="results JSON path (default %(default)s)")
     p.add_argument("--videos", help="folder for the motion-trail figure")
     g = p.add_argument_group("vlm scheduler")

@@ -42,6 +42,9 @@ class EvalConfig:
         seed: seeds the policy's sampling noise (per episode: seed, task, episode).
         num_inference_steps: Euler steps of the flow-matching sampler.
         controller: execution-side controller preset (``tempovla.sim.controller``), reported in the results.
+        single_speed_everywhere: also run single-speed policies (the baseline, trained on one speed) at the other
+            speeds and schedulers. Off by default: such a policy has no speed input to follow, so, as in the paper's
+            Table 3, it is evaluated at its training speed only.
     """
 
     suite: str = "libero_object"
@@ -56,6 +59,7 @@ class EvalConfig:
     num_inference_steps: int = 10
     vlm_options: dict = field(default_factory=dict)
     controller: str = "default"
+    single_speed_everywhere: bool = False
 
     def __post_init__(self) -> None:
         from tempovla.sim.controller import controller_preset
@@ -250,6 +254,23 @@ def _mean(values) -> float | None:
 
 
 # ----------------------------------------------------------------------------------------------------------- driver
+def policy_conditions(run: str | os.PathLike, config: EvalConfig) -> list[str]:
+    """The conditions one run is evaluated under: all of them, or a single-speed policy's own training speed only."""
+    from tempovla.policy.train import run_config
+
+    conditions = [f"fixed:{s:g}" for s in config.speeds] + list(config.schedulers)
+    _, tcfg = run_config(Path(run))
+    if config.single_speed_everywhere or len(tcfg.speeds) > 1:
+        return conditions
+    own = f"fixed:{tcfg.speeds[0]:g}"
+    if own not in conditions:
+        raise ValueError(
+            f"run {str(run)!r} was trained on speed {tcfg.speeds[0]:g} only and that speed is not among the evaluated "
+            f"ones ({', '.join(conditions)}); add it, or pass single_speed_everywhere (--single-speed-everywhere)"
+        )
+    return [own]
+
+
 def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = True) -> dict:
     """Evaluate named runs (``{"tempo": "runs/demo/tempo", ...}``) under ``config``; returns the results dict."""
     from tempovla.sim.env import check_suite, n_tasks
@@ -269,7 +290,7 @@ def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = T
     jobs = []
     for name, run in policies.items():
         for task in tasks:
-            for cond in conditions:
+            for cond in policy_conditions(run, config):
                 jobs.append(
                     {
                         "policy": name,

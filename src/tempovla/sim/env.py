@@ -129,8 +129,8 @@ class LiberoEnv:
     """One LIBERO task with a flat state observation.
 
     ``reset(init_state)`` and ``step(action)`` return an observation dict holding LIBERO's raw keys
-    (``robot0_eef_pos``, ``<object>_pos`` ...), the flat ``state`` vector (layout in :attr:`state_keys`) and, when
-    images are on, ``agentview_rgb`` / ``eye_in_hand_rgb`` uint8 ``(H, W, 3)``.
+    (``robot0_eef_pos``, ``<object>_pos``, ``<object>_to_eef_pos`` ...), the flat ``state`` vector (layout in
+    :attr:`state_keys`) and, when images are on, ``agentview_rgb`` / ``eye_in_hand_rgb`` uint8 ``(H, W, 3)``.
     """
 
     def __init__(self, config: EnvConfig) -> None:
@@ -232,7 +232,7 @@ class LiberoEnv:
     def _state_layout(self) -> list[tuple[str, int]]:
         keys: list[tuple[str, int]] = [("robot0_eef_pos", 3), ("robot0_eef_quat", 4), ("robot0_gripper_qpos", 2)]
         for name in self.raw.objects_dict:
-            keys += [(f"{name}_pos", 3), (f"{name}_quat", 4)]
+            keys += [(f"{name}_pos", 3), (f"{name}_quat", 4), (f"{name}_to_eef_pos", 3)]
         for name in self.articulated_joints():
             keys.append((f"{name}_qpos", 1))
         return keys
@@ -264,6 +264,9 @@ class LiberoEnv:
                 obs[pos_key] = np.array(self.sim.data.body_xpos[bid])
                 q = self.sim.data.body_xquat[bid]
                 obs[quat_key] = np.array([q[1], q[2], q[3], q[0]])
+            # egocentric offset, as robosuite's own ``<obj>_to_<eef>_pos`` observables: a small policy reaches far
+            # more precisely from "where is it relative to my hand" than from two absolute positions it must subtract
+            obs[f"{name}_to_eef_pos"] = obs[pos_key] - obs["robot0_eef_pos"]
         for joint in self.articulated_joints():
             obs[f"{joint}_qpos"] = np.array([self.sim.data.get_joint_qpos(joint)], np.float64).reshape(1)
         obs["state"] = np.concatenate([obs[k] for k, _ in self.state_keys]).astype(np.float32)
