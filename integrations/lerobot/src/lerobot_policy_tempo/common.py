@@ -16,6 +16,7 @@ from typing import Any
 import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.processor import EnvTransition, ProcessorStep, ProcessorStepRegistry, TransitionKey
+
 from tempovla.policy.conditioning import TextPrefix, format_speed
 from tempovla.policy.config import CONDITIONINGS, OUT_OF_RANGE, did_you_mean, parse_speeds
 from tempovla.retime import MODES, ActionLayout
@@ -182,8 +183,8 @@ class SpeedPromptStep(ProcessorStep):
         data = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
         tasks = data.get(self.task_key)
         n = len(tasks) if isinstance(tasks, list | tuple) else 1
-        speed = observation.get(OBS_SPEED, self.default_speed)
-        speed = speed_tensor(speed, n if torch.as_tensor(speed).dim() == 0 else torch.as_tensor(speed).shape[0])
+        raw = torch.as_tensor(observation.get(OBS_SPEED, self.default_speed))
+        speed = speed_tensor(raw, n if raw.dim() == 0 else raw.shape[0], OBS_SPEED)
         observation[OBS_SPEED] = speed[:, None]
         if self.conditioning == "text" and tasks is not None:
             prefix = TextPrefix(self.text_template)

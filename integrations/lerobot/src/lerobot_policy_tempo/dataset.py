@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from lerobot_policy_tempo.common import OBS_SPEED
 from tempovla.policy.config import parse_speeds
 from tempovla.retime import MODES, ActionLayout, retime, segment
 from tempovla.retime.core import validate_actions
-
-from lerobot_policy_tempo.common import OBS_SPEED
 
 
 class VSTADataset(torch.utils.data.Dataset):

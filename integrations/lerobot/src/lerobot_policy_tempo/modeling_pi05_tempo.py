@@ -22,10 +22,10 @@ from lerobot.policies.pi05.modeling_pi05 import PI05Policy, PI05Pytorch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
 from lerobot.utils.import_utils import require_package
-from tempovla.policy.conditioning import SoftPromptBank, SpeedModulation
 
 from lerobot_policy_tempo.common import batch_speed, check_text_speed, current_speed, insert_tokens, speed_scope
 from lerobot_policy_tempo.configuration_pi05_tempo import PI05TempoConfig
+from tempovla.policy.conditioning import SoftPromptBank, SpeedModulation
 
 #: Parameters a pretrained upstream pi0.5 checkpoint does not have.
 NEW_MODULES = ("model.speed_mod.", "model.soft_prompt.")
@@ -78,7 +78,7 @@ class PI05TempoPolicy(PI05Policy):
             self.model.gradient_checkpointing_enable()
         self.model.to(config.device)
         self.reset()
-        self._load_report: tuple[list[str], list[str]] | None = None
+        self._load_report: tuple[list[str], list[str]] | str | None = None
 
     def _speed(self, batch: dict[str, Any], speed: Any) -> torch.Tensor:
         n = batch[OBS_LANGUAGE_TOKENS].shape[0]
@@ -113,7 +113,11 @@ class PI05TempoPolicy(PI05Policy):
         action_dim = self.config.output_features[ACTION].shape[0]
         losses = losses[:, :, :action_dim]  # (B, H, D)
         pad = batch.get("action_is_pad")
-        valid = torch.ones(losses.shape[:2], dtype=losses.dtype, device=losses.device) if pad is None else (~pad).to(losses.dtype)
+        valid = (
+            torch.ones(losses.shape[:2], dtype=losses.dtype, device=losses.device)
+            if pad is None
+            else (~pad).to(losses.dtype)
+        )
         per_step = losses.mean(dim=2) * valid  # (B, H)
         loss_dict = {
             "loss_per_dim": ((losses * valid[..., None]).sum(dim=(0, 1)) / valid.sum().clamp_min(1))
@@ -152,7 +156,12 @@ class PI05TempoPolicy(PI05Policy):
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         # Upstream's from_pretrained loads through here and swallows any exception; keep what happened so that
         # from_pretrained below can fail loudly instead of returning random weights.
-        result = super().load_state_dict(state_dict, strict=False, assign=assign)
+        try:
+            result = super().load_state_dict(state_dict, strict=False, assign=assign)
+        except RuntimeError as exc:  # mis-shaped tensors: raised even with strict=False
+            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+            self._load_report = next((ln for ln in lines if "mismatch" in ln), lines[0])
+            raise
         missing = [k for k in result.missing_keys if not k.startswith(NEW_MODULES)]
         self._load_report = (missing, list(result.unexpected_keys))
         if strict and (missing or result.unexpected_keys):
@@ -167,6 +176,8 @@ class PI05TempoPolicy(PI05Policy):
         report = policy._load_report
         if report is None:
             raise ValueError(f"{pretrained_name_or_path}: no model.safetensors could be loaded")
+        if isinstance(report, str):
+            raise ValueError(f"{pretrained_name_or_path}: checkpoint does not fit pi05_tempo ({report})")
         missing, unexpected = report
         if strict and (missing or unexpected):
             raise ValueError(

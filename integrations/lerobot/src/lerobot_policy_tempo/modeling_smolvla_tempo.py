@@ -19,10 +19,10 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy, VLAFlowMatching
 from lerobot.utils.import_utils import require_package
-from tempovla.policy.conditioning import SoftPromptBank, SpeedModulation
 
 from lerobot_policy_tempo.common import batch_speed, check_text_speed, current_speed, insert_tokens, speed_scope
 from lerobot_policy_tempo.configuration_smolvla_tempo import SmolVLATempoConfig
+from tempovla.policy.conditioning import SoftPromptBank, SpeedModulation
 
 
 class TempoVLAFlowMatching(VLAFlowMatching):

@@ -77,7 +77,10 @@ def build_tiny_smolvlm(out_dir: str | Path, *, hidden: int = 64, layers: int = 2
     )
     seq_len = (image_size // 16) ** 2
     processor = SmolVLMProcessor(
-        image_processor=image_processor, tokenizer=tokenizer, video_processor=SmolVLMVideoProcessor(), image_seq_len=seq_len
+        image_processor=image_processor,
+        tokenizer=tokenizer,
+        video_processor=SmolVLMVideoProcessor(),
+        image_seq_len=seq_len,
     )
     processor.save_pretrained(out)
     config = SmolVLMConfig(

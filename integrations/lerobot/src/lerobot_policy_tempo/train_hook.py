@@ -6,6 +6,9 @@ calls ``train()``, so importing this package there can wrap that one function: f
 :class:`lerobot_policy_tempo.common.TempoOptions` with ``vsta=True`` the training dataset becomes a
 :class:`lerobot_policy_tempo.VSTADataset`; any other policy gets LeRobot's datasets untouched, and outside
 ``lerobot-train`` nothing is patched. ``--policy.vsta=false`` trains a tempo policy on the plain 1x data (a baseline).
+
+A script that imports this package *before* ``lerobot.scripts.lerobot_train`` and then calls its ``main()`` should call
+:func:`install_train_hook` once ``lerobot_train`` is imported (an import-time call that came first found nothing).
 """
 
 from __future__ import annotations
@@ -27,13 +30,17 @@ def wrap_datasets(cfg: Any, train: Any, evaluation: Any) -> tuple[Any, Any]:
     if not isinstance(policy, TempoOptions) or not policy.vsta:
         return train, evaluation
     wrapped = VSTADataset(train, policy.speeds, policy.vsta_layout, mode=policy.vsta_mode, seed=policy.vsta_seed)
-    log.info("tempovla: online VSTA at speeds %s (%s re-timing, layout %s)", policy.speeds, policy.vsta_mode,
-             policy.vsta_layout)
+    log.info(
+        "tempovla: online VSTA at speeds %s (%s re-timing, layout %s)",
+        policy.speeds,
+        policy.vsta_mode,
+        policy.vsta_layout,
+    )
     return wrapped, evaluation
 
 
 def install_train_hook() -> bool:
-    """Wrap ``make_train_eval_datasets`` of a loaded ``lerobot_train`` module (once). Returns whether it did."""
+    """Wrap ``make_train_eval_datasets`` of a loaded ``lerobot_train`` module (once); True when the hook is in place."""
     modules = [sys.modules.get(TRAIN_MODULE)]
     main = sys.modules.get("__main__")
     if main is not None and getattr(getattr(main, "__spec__", None), "name", None) == TRAIN_MODULE:
@@ -41,7 +48,10 @@ def install_train_hook() -> bool:
     done = False
     for module in modules:
         original = getattr(module, "make_train_eval_datasets", None)
-        if original is None or getattr(original, "_tempovla", False):
+        if original is None:
+            continue
+        if getattr(original, "_tempovla", False):
+            done = True
             continue
 
         def make_train_eval_datasets(cfg: Any, _original: Any = original) -> tuple[Any, Any]:
