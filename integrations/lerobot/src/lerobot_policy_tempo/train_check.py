@@ -81,16 +81,27 @@ def train_argv(policy: str, fields: dict[str, Any], root: Path, repo_id: str, ou
     return argv
 
 
-def run(policy: str, root: Path, repo_id: str, work: Path, *, steps: int = 3, batch: int = 4, timeout: int = 900):
-    """Train ``policy`` on the LeRobot dataset at ``root`` through lerobot-train; returns a summary dict.
+def run(
+    policy: str,
+    root: Path,
+    repo_id: str,
+    work: Path,
+    *,
+    steps: int = 3,
+    batch: int = 4,
+    conditioning: str = "text",
+    timeout: int = 900,
+) -> dict[str, Any]:
+    """Train ``policy`` (with ``conditioning``) on the LeRobot dataset at ``root`` through lerobot-train; returns a
+    summary dict.
 
     Raises:
         RuntimeError: lerobot-train failed (its last output lines are in the message), logged no loss per step, or
         did not apply online VSTA.
     """
     work.mkdir(parents=True, exist_ok=True)
-    fields = policy_fields(policy, work)
-    out = work / f"run_{policy}"
+    fields = {**policy_fields(policy, work), "conditioning": conditioning}
+    out = work / f"run_{policy}_{conditioning}"
     argv = train_argv(policy, fields, root, repo_id, out, steps, batch)
     if policy == "smolvla_tempo":
         cmd = [str(Path(sys.executable).parent / "lerobot-train"), *argv]
@@ -160,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--policies", default=",".join(POLICIES), help="comma-separated (default %(default)s)")
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--conditioning", default="text", help="text (default), modulation or soft_prompt")
     args = parser.parse_args(argv)
     from tempovla.data import read_episodes
     from tempovla.data.lerobot import export_lerobot, is_lerobot_dataset
@@ -174,7 +186,10 @@ def main(argv: list[str] | None = None) -> int:
         if not root.exists():
             export_lerobot(read_episodes(data), root, repo_id, source=str(data))
     for policy in args.policies.split(","):
-        print(json.dumps(run(policy.strip(), root, repo_id, work, steps=args.steps, batch=args.batch_size)))
+        summary = run(
+            policy.strip(), root, repo_id, work, steps=args.steps, batch=args.batch_size, conditioning=args.conditioning
+        )
+        print(json.dumps(summary))
     return 0
 
 
