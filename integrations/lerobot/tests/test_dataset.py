@@ -7,7 +7,7 @@ import pytest
 import torch
 from lerobot.datasets import LeRobotDataset
 from lerobot_policy_tempo import SmolVLATempoConfig, VSTADataset
-from lerobot_policy_tempo.train_hook import install_train_hook, wrap_datasets
+from lerobot_policy_tempo.train_hook import install_train_hook, with_speed_step, wrap_datasets
 
 from tempovla.data import read_episodes
 from tempovla.retime import ActionLayout, retime, segment
@@ -141,3 +141,19 @@ def test_the_lerobot_train_hook_wraps_only_tempo_policies(exported, smolvla_kwar
     cfg.policy.vsta = False
     assert wrap_datasets(cfg, base, None)[0] is base
     assert wrap_datasets(types.SimpleNamespace(policy=object()), base, None)[0] is base
+
+
+def test_a_pretrained_upstream_preprocessor_gets_the_speed_step(smolvla_kwargs):
+    from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+    from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
+    from lerobot_policy_tempo.common import SpeedPromptStep
+
+    upstream_pre, post = make_smolvla_pre_post_processors(SmolVLAConfig(**smolvla_kwargs), None)  # as if loaded
+    n = len(upstream_pre.steps)
+    pre, _ = with_speed_step(SmolVLATempoConfig(**smolvla_kwargs), upstream_pre, post)
+    assert len(pre.steps) == n + 1 and isinstance(pre.steps[2], SpeedPromptStep)
+    out = pre(
+        {"observation.state": torch.zeros(9), "task": "pick up the milk", "observation.speed": torch.tensor([1.5])}
+    )
+    assert out["task"] == ["Perform the task at 1.5x speed. pick up the milk\n"]
+    assert len(with_speed_step(SmolVLATempoConfig(**smolvla_kwargs), pre, post)[0].steps) == n + 1  # once only
