@@ -63,6 +63,18 @@ def test_rerun_is_a_no_op(one_episode: Path) -> None:
     assert _digest(one_episode) == before
 
 
+def test_resuming_with_other_settings_is_refused_and_changes_nothing(one_episode: Path) -> None:
+    before = _digest(one_episode)
+    with pytest.raises(ValueError, match=r"episodes_per_task=1 \(asked 5\).*another --out"):
+        generate(GenerateConfig("libero_object", 5, str(one_episode), tasks=(0,), seed=7), show_progress=False)
+    with pytest.raises(ValueError, match=r"seed=7 \(asked 8\)"):
+        generate(
+            GenerateConfig("libero_object", 1, str(one_episode), tasks=(0,), seed=8, max_attempts=3),
+            show_progress=False,
+        )
+    assert _digest(one_episode) == before
+
+
 def test_readable_by_the_data_layer(one_episode: Path) -> None:
     from tempovla.data import read_episodes
 

@@ -256,6 +256,27 @@ def _assemble(
     os.replace(tmp, final)
 
 
+#: Generator settings that decide a task file's content; resuming under other values would mix two datasets.
+RESUME_KEYS = ("suite", "episodes_per_task", "seed", "images", "max_attempts", "max_steps")
+
+
+def _check_resumable(cfg: GenerateConfig, task: int, name: str) -> None:
+    """A finished task file is reused only if it was generated with the same settings; otherwise a one-line error."""
+    final = Path(cfg.out) / task_filename(cfg.suite, task, name)
+    if not final.exists():
+        return
+    import h5py
+
+    with h5py.File(final, "r") as f:
+        saved = json.loads(f["data"].attrs.get("generator", "{}"))
+    asked = asdict(cfg)
+    diff = [f"{k}={saved[k]!r} (asked {asked[k]!r})" for k in RESUME_KEYS if k in saved and saved[k] != asked[k]]
+    if diff:
+        raise ValueError(
+            f"{final} was generated with {', '.join(diff)}: choose another --out, or delete that file to regenerate it"
+        )
+
+
 # -------------------------------------------------------------------------------------------------------------- main
 class _Direct:
     """In-process stand-in for the workers' progress queue: events update the bar at once."""
@@ -279,7 +300,7 @@ def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[st
     total_tasks = n_tasks(cfg.suite)
     tasks = list(cfg.tasks) if cfg.tasks is not None else list(range(total_tasks))
     for t in tasks:
-        task_info(cfg.suite, t)  # raises a one-line error for an out-of-range index
+        _check_resumable(cfg, t, task_info(cfg.suite, t).name)  # task_info raises for an out-of-range index
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     summaries: dict[int, dict[str, Any]] = {}
     from tqdm import tqdm
