@@ -130,9 +130,9 @@ def test_fresh_draws_without_a_seed_and_bad_bases(exported):
 def test_the_lerobot_train_hook_wraps_only_tempo_policies(exported, smolvla_kwargs):
     import lerobot.scripts.lerobot_train as lt
 
-    assert install_train_hook() and getattr(lt.make_train_eval_datasets, "_tempovla", False)
-    wrapped = lt.make_train_eval_datasets
-    assert install_train_hook() and lt.make_train_eval_datasets is wrapped  # idempotent: never wrapped twice
+    assert install_train_hook() and getattr(lt.make_pre_post_processors, "_tempovla", False)
+    wrapped = lt.make_train_eval_datasets, lt.make_pre_post_processors
+    assert install_train_hook() and (lt.make_train_eval_datasets, lt.make_pre_post_processors) == wrapped  # once
     root, _ = exported
     base = base_dataset(root)
     cfg = types.SimpleNamespace(policy=SmolVLATempoConfig(**smolvla_kwargs))
@@ -156,4 +156,9 @@ def test_a_pretrained_upstream_preprocessor_gets_the_speed_step(smolvla_kwargs):
         {"observation.state": torch.zeros(9), "task": "pick up the milk", "observation.speed": torch.tensor([1.5])}
     )
     assert out["task"] == ["Perform the task at 1.5x speed. pick up the milk\n"]
-    assert len(with_speed_step(SmolVLATempoConfig(**smolvla_kwargs), pre, post)[0].steps) == n + 1  # once only
+    # Loaded again for evaluation at 0.75x: one step still, and it follows --policy.default_speed.
+    pre, _ = with_speed_step(SmolVLATempoConfig(**smolvla_kwargs, default_speed=0.75), pre, post)
+    assert len(pre.steps) == n + 1
+    out = pre({"observation.state": torch.zeros(9), "task": "pick up the milk"})
+    assert out["task"] == ["Perform the task at 0.75x speed. pick up the milk\n"]
+    assert out["observation.speed"].tolist() == [[0.75]]
