@@ -53,3 +53,21 @@ def test_bad_speed_options_are_one_line_errors(kw, message):
 def test_speeds_are_canonicalized():
     cfg = PI05TempoConfig(speeds=[1.5, 0.5, 1.0, 0.5])
     assert cfg.speeds == [0.5, 1.0, 1.5] and cfg.type == "pi05_tempo"
+
+
+def test_the_speed_step_gives_every_sample_a_speed():
+    import torch
+    from lerobot.processor import TransitionKey
+    from lerobot_policy_tempo.common import SpeedPromptStep
+
+    obs, data = TransitionKey.OBSERVATION, TransitionKey.COMPLEMENTARY_DATA
+    step = SpeedPromptStep("text", default_speed=1.25)
+    out = step({obs: {"observation.state": torch.zeros(3, 5)}, data: {"task": ["a", "b", "c"]}})
+    assert out[obs]["observation.speed"].tolist() == [[1.25]] * 3
+    assert out[data]["task"] == [f"Perform the task at 1.25x speed. {t}" for t in "abc"]
+    out = step({obs: {"observation.speed": torch.tensor([[0.5], [2.0]])}, data: {"task": ["a", "b"]}})
+    assert out[data]["task"] == ["Perform the task at 0.5x speed. a", "Perform the task at 2x speed. b"]
+    no_task = SpeedPromptStep("modulation")({obs: {"observation.state": torch.zeros(3, 5)}, data: {}})
+    assert no_task[obs]["observation.speed"].shape == (3, 1)
+    with pytest.raises(ValueError, match=r"3 tasks but 2 speeds in observation\.speed"):
+        step({obs: {"observation.speed": torch.tensor([[0.5], [2.0]])}, data: {"task": ["a", "b", "c"]}})

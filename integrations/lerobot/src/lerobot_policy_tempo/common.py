@@ -182,7 +182,11 @@ class SpeedPromptStep(ProcessorStep):
         observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
         data = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
         tasks = data.get(self.task_key)
-        n = len(tasks) if isinstance(tasks, list | tuple) else 1
+        state = observation.get("observation.state")
+        if isinstance(tasks, list | tuple):
+            n = len(tasks)
+        else:  # no task list: the batch size is the state's (1 for an unbatched observation)
+            n = state.shape[0] if isinstance(state, torch.Tensor) and state.dim() > 1 else 1
         raw = torch.as_tensor(observation.get(OBS_SPEED, self.default_speed))
         speed = speed_tensor(raw, n if raw.dim() == 0 else raw.shape[0], OBS_SPEED)
         observation[OBS_SPEED] = speed[:, None]
