@@ -64,8 +64,48 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             plot_motion_trails(results["per_episode"], Path(args.videos) / "motion_trails.png")
     except ImportError:
         print("plots skipped: matplotlib is not installed (pip install 'tempovla[plot]')")
+    if args.videos:
+        record_videos(results, config, Path(args.videos))
     print(f"wrote {out}, {out.with_suffix('.md')}")
     return 0
+
+
+def record_videos(results: dict, config, folder: Path) -> list[dict]:
+    """One mp4 per (policy, condition): the first evaluated task's first episode, re-run with the camera on."""
+    import json
+
+    from tempovla.eval.evaluate import object_keys_of
+    from tempovla.eval.video import record_episode
+
+    firsts: dict[tuple[str, str], dict] = {}
+    for e in results["per_episode"]:
+        firsts.setdefault((e["policy"], e["condition"]), e)
+    records = []
+    for (policy, condition), e in firsts.items():
+        if condition.startswith("vlm"):
+            print(f"video of {policy} {condition} skipped: a VLM schedule is not reproducible by a re-run")
+            continue
+        name = f"{policy}_{condition.replace(':', '')}_task{e['task']}_ep{e['episode']}.mp4"
+        rec = record_episode(
+            e["run"],
+            suite=e["suite"],
+            task=e["task"],
+            episode=e["episode"],
+            condition=condition,
+            out=folder / name,
+            seed=config.seed,
+            execute_steps=config.execute_steps,
+            max_steps=config.max_steps,
+            controller=config.controller,
+            object_keys=object_keys_of(e["suite"], e["task"]) if condition in config.schedulers else (),
+        )
+        same = rec["success"] == e["success"] and rec["steps"] == e["steps"]
+        rec.update({"policy": policy, "condition": condition, "matches_eval": same})
+        records.append(rec)
+        note = "" if same else f" (the evaluation had success={e['success']}, {e['steps']} steps)"
+        print(f"video {rec['video']}: success={rec['success']}, {rec['steps']} steps{note}")
+    (folder / "videos.json").write_text(json.dumps(records, indent=1))
+    return records
 
 
 def _vlm_options(args: argparse.Namespace) -> dict:
@@ -145,7 +185,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also run single-speed runs (baselines) at the other speeds; by default only at their training speed",
     )
     p.add_argument("--json", default="runs/eval.json", help="results JSON path (default %(default)s)")
-    p.add_argument("--videos", help="folder for the motion-trail figure")
+    p.add_argument(
+        "--videos",
+        metavar="DIR",
+        help="write an mp4 of each (policy, condition)'s first episode (re-run with the camera on) and the "
+        "motion-trail figure into DIR",
+    )
     g = p.add_argument_group("vlm scheduler")
     g.add_argument("--vlm-base-url", help="OpenAI-compatible API root (default $TEMPOVLA_VLM_BASE_URL)")
     g.add_argument("--vlm-model", help="model name (default $TEMPOVLA_VLM_MODEL or gpt-4o)")

@@ -27,16 +27,18 @@ class DemoConfig:
     suite: str = "libero_object"
     tasks: tuple[int, ...] = (0, 1, 2, 3, 4)
     demos_per_task: int = 10
-    train_steps: int = 1500
+    preset: str = "tiny"
+    conditioning: str = "text"
+    train_steps: int = 4000
     batch_size: int = 64
     speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
-    eval_episodes_per_task: int = 4
+    eval_episodes_per_task: int = 5
     workers: int = 2
     seed: int = 0
 
     def quick(self) -> DemoConfig:
         return replace(
-            self, tasks=(0, 1), demos_per_task=6, train_steps=300, eval_episodes_per_task=2, speeds=(0.5, 1.0, 1.5)
+            self, tasks=(0, 1), demos_per_task=6, train_steps=1000, eval_episodes_per_task=2, speeds=(0.5, 1.0, 1.5)
         )
 
 
@@ -114,12 +116,17 @@ def run_demo(cfg: DemoConfig) -> dict:
         procs[name] = _run_cli(
             [
                 "train",
+                "--preset",
+                cfg.preset,
                 "--data",
                 str(data),
                 "--speeds",
                 speed_sets[name],
                 "--conditioning",
-                "text",
+                cfg.conditioning,
+                "--threads",
+                "1",
+                "--no-progress",
                 "--steps",
                 str(cfg.train_steps),
                 "--batch-size",
@@ -135,7 +142,10 @@ def run_demo(cfg: DemoConfig) -> dict:
     timings["train_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
-    print(f"[3/3] evaluating both policies at {', '.join(f'{s:g}x' for s in cfg.speeds)} and with the phase scheduler")
+    print(
+        f"[3/3] evaluating 'tempo' at {', '.join(f'{s:g}x' for s in cfg.speeds)} and with the phase scheduler, "
+        "the single-speed 'baseline' at 1x"
+    )
     ecfg = EvalConfig(
         suite=cfg.suite,
         speeds=cfg.speeds,
@@ -174,33 +184,71 @@ def run_demo(cfg: DemoConfig) -> dict:
     return results
 
 
+def target_checks(results: dict, cfg: DemoConfig, total_s: float, budget_s: float) -> list[tuple[str, bool]]:
+    """The demo's targets (issue text): (line, met) pairs for the speed-conditioned policy."""
+    rows = {(r["policy"], r["speed"]): r for r in results["results"]}
+    checks: list[tuple[str, bool]] = []
+    one = rows.get(("tempo", 1.0))
+    rate = one["success_rate"] if one else 0.0
+    checks.append((f"success at 1x {100 * rate:.0f}% (target >= 60%)", rate >= 0.6))
+    for s in cfg.speeds:
+        r = rows.get(("tempo", s))
+        if s == 1.0 or not 0.5 <= s <= 1.5 or r is None:
+            continue
+        ratio = r["model_ratio"]
+        if ratio is None:
+            checks.append((f"{s:g}x: no successful episode, Model Ratio undefined (target within 15% of {s:g})", False))
+            continue
+        off = ratio / s - 1.0
+        checks.append(
+            (f"{s:g}x: realised Model Ratio {ratio:.2f}, {100 * off:+.0f}% off (target within 15%)", abs(off) <= 0.15)
+        )
+    dyn = rows.get(("tempo", "dynamic"))
+    if dyn is None:
+        checks.append(("dynamic (phase) row missing", False))
+    else:
+        speedup = dyn.get("realised_speedup")
+        checks.append(
+            (
+                f"dynamic (phase) row present: success {100 * dyn['success_rate']:.0f}%, realised speed-up "
+                f"{'-' if speedup is None else f'{speedup:.2f}x'}",
+                True,
+            )
+        )
+    checks.append((f"wall time {total_s / 60:.1f} min (target <= {budget_s / 60:.0f} min)", total_s <= budget_s))
+    return checks
+
+
 def summary_markdown(results: dict, cfg: DemoConfig, timings: dict) -> str:
     from tempovla.eval.report import markdown_table
 
+    quick = cfg.train_steps < DemoConfig().train_steps
+    budget_s = 300.0 if quick else 1200.0
+    checks = target_checks(results, cfg, timings["total_s"], budget_s)
     rows = {(r["policy"], r["speed"]): r for r in results["results"]}
-    tempo_1x = rows.get(("tempo", 1.0))
+    base = rows.get(("baseline", 1.0))
     lines = [
         "# tempovla demo",
         "",
         f"Suite {cfg.suite}, tasks {list(cfg.tasks)}, {cfg.demos_per_task} generated demos per task, "
-        f"{cfg.train_steps} training steps per policy, {cfg.eval_episodes_per_task} evaluation episodes per task and "
-        f"condition. Wall time {timings['total_s']:.0f} s (generate {timings['generate_s']:.0f} s, train "
-        f"{timings['train_s']:.0f} s, eval {timings['eval_s']:.0f} s). Command: `tempovla demo"
-        f"{' --quick' if cfg.train_steps < DemoConfig().train_steps else ''}`.",
+        f"preset {cfg.preset!r} ({cfg.conditioning} conditioning), {cfg.train_steps} training steps per policy, "
+        f"{cfg.eval_episodes_per_task} evaluation episodes per task and condition. "
+        f"Wall time {timings['total_s']:.0f} s (generate {timings['generate_s']:.0f} s, "
+        f"train {timings['train_s']:.0f} s, eval {timings['eval_s']:.0f} s). "
+        f"Command: `tempovla demo{' --quick' if quick else ''}`.",
         "",
         markdown_table(results),
         "",
+        "Targets of the speed-conditioned policy ('tempo'):",
+        "",
+        *[f"- [{'x' if met else ' '}] {line}" for line, met in checks],
+        "",
     ]
-    if tempo_1x:
-        checks = [f"- success at 1x: {100 * tempo_1x['success_rate']:.0f}% (target >= 60%)"]
-        for s in cfg.speeds:
-            r = rows.get(("tempo", s))
-            if r and r["model_ratio"] is not None and s != 1.0:
-                checks.append(
-                    f"- {s:g}x: realised Model Ratio {r['model_ratio']:.2f}, "
-                    f"{100 * (r['model_ratio'] / s - 1):+.0f}% from the command (target within 15%)"
-                )
-        lines += ["Targets of the speed-conditioned policy:", "", *checks, ""]
+    if base:
+        lines += [
+            f"The single-speed baseline (trained on 1x only) succeeds in {100 * base['success_rate']:.0f}% at 1x.",
+            "",
+        ]
     lines += [
         "![success and Model Ratio](eval_speed.png)",
         "",

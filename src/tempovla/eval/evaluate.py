@@ -101,6 +101,11 @@ class TorchChunkPolicy:
         return self.model.sample_actions(batch, speed=speed, num_steps=self.num_steps, noise=noise)[0].numpy()
 
 
+def episode_seed(seed: int, task: int, episode: int) -> int:
+    """The policy's noise seed of one episode (tuples of ints hash the same in every process and run)."""
+    return hash((seed, task, episode)) % (2**31)
+
+
 # ---------------------------------------------------------------------------------------------------- worker side
 _WORKER: dict[str, Any] = {}
 
@@ -142,7 +147,7 @@ def _run_job(job: dict) -> list[dict]:
     cfg = RolloutConfig(execute_steps=job["execute_steps"], max_steps=job["max_steps"] or MAX_STEPS[job["suite"]])
     out = []
     for ep in job["episodes"]:
-        policy.reseed(hash((job["seed"], job["task"], ep)) % (2**31))
+        policy.reseed(episode_seed(job["seed"], job["task"], ep))
         rec = rollout(env, policy, states[ep % len(states)], scheduler=scheduler, config=cfg)
         rec.update(
             {
@@ -161,7 +166,7 @@ def _run_job(job: dict) -> list[dict]:
     return out
 
 
-def _object_keys(suite: str, task: int) -> list[str]:
+def object_keys_of(suite: str, task: int) -> list[str]:
     """Position keys of the task's objects of interest (for the phase scheduler)."""
     from tempovla.sim.env import make_env
 
@@ -285,7 +290,7 @@ def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = T
     for t in tasks:
         if not 0 <= t < n_tasks(config.suite):
             raise ValueError(f"task index {t} is out of range for {config.suite} (0..{n_tasks(config.suite) - 1})")
-    object_keys = {t: _object_keys(config.suite, t) for t in tasks} if config.schedulers else {t: [] for t in tasks}
+    object_keys = {t: object_keys_of(config.suite, t) for t in tasks} if config.schedulers else {t: [] for t in tasks}
     conditions = [f"fixed:{s:g}" for s in config.speeds] + list(config.schedulers)
     jobs = []
     for name, run in policies.items():
