@@ -162,3 +162,14 @@ def test_a_pretrained_upstream_preprocessor_gets_the_speed_step(smolvla_kwargs):
     out = pre({"observation.state": torch.zeros(9), "task": "pick up the milk"})
     assert out["task"] == ["Perform the task at 0.75x speed. pick up the milk\n"]
     assert out["observation.speed"].tolist() == [[0.75]]
+
+
+def test_vsta_batches_through_dataloader_workers(exported):
+    # lerobot-train's default is 4 workers: the wrapper must pickle and draw in worker processes.
+    root, _ = exported
+    vsta = VSTADataset(base_dataset(root), speeds=[0.5, 1.5], seed=0)
+    loader = torch.utils.data.DataLoader(vsta, batch_size=4, num_workers=2, shuffle=False)
+    batch = next(iter(loader))
+    assert batch["action"].shape == (4, 10, 7) and batch["observation.speed"].shape == (4, 1)
+    expected = torch.stack([vsta[i]["action"] for i in range(4)])
+    assert torch.equal(batch["action"], expected)  # seeded: the same items in a worker as in this process
