@@ -134,6 +134,8 @@ def test_sample_actions_shapes_determinism_and_units(encoder):
         model.sample_actions(obs, speed=3.0)
     with pytest.raises(ValueError, match="speed"):
         model.sample_actions(obs, speed=float("nan"))
+    with pytest.raises(ValueError, match="state has width 6, this policy was trained on width 5"):
+        model.sample_actions({"state": np.zeros(6, np.float32), "instruction": "a"}, speed=1.0)
 
 
 def test_image_tokens_from_the_small_cnn(encoder):

@@ -1,0 +1,142 @@
+"""The paper's LIBERO study on this machine: Table 2 (speed-integration schemes), Table 3 (training speed ranges),
+Table 6 (extreme speeds), and the phase scheduler against fixed speeds.
+
+Every block is one ``tempovla generate`` (shared, resumable), one ``tempovla train`` per policy (two at a time) and
+one ``tempovla eval`` per policy at the speeds it was trained on; the results JSON of each eval lands in
+``OUT/<block>/<policy>.json`` and a combined markdown table in ``OUT/STUDY.md``. Finished runs and evals are reused,
+so an interrupted study picks up where it stopped.
+
+Usage (the figures in docs/RESULTS.md come from this command line, written beside each table):
+
+    python benchmarks/study.py --blocks table2 --suite libero_object --tasks 0,1,2,3,4 --demos 10 \\
+        --steps 4000 --episodes 4 --out runs/study
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+#: policy name -> (training speeds, conditioning); every block evaluates each policy at its own training speeds.
+BLOCKS: dict[str, dict[str, tuple[str, str]]] = {
+    # Table 2: three ways to inject the speed, same speed set {0.75, 1, 1.25, 1.5}
+    "table2": {
+        "text": ("0.75,1,1.25,1.5", "text"),
+        "modulation": ("0.75,1,1.25,1.5", "modulation"),
+        "soft_prompt": ("0.75,1,1.25,1.5", "soft_prompt"),
+    },
+    # Table 3: the single-speed baseline and three training ranges
+    "table3": {
+        "baseline": ("1", "text"),
+        "range_0.75-1.5": ("0.75,1,1.25,1.5", "text"),
+        "range_0.5-2_by_0.5": ("0.5,1,1.5,2", "text"),
+        "range_0.5-2_by_0.25": ("0.5,0.75,1,1.25,1.5,1.75,2", "text"),
+    },
+    # Table 6: one policy on the extreme range
+    "table6": {"wide": ("0.25,0.5,0.75,1,1.5,2,2.5,3,4", "text")},
+}
+
+
+def tempovla(args: list[str], log: Path) -> subprocess.Popen:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
+    log.parent.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "tempovla.cli", *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env
+    )
+
+
+def wait(procs: list[tuple[str, subprocess.Popen, Path]]) -> None:
+    for name, proc, log in procs:
+        if proc.wait() != 0:
+            tail = "\n".join(log.read_text().strip().splitlines()[-5:])
+            raise SystemExit(f"{name} failed (log {log}):\n{tail}")
+
+
+def trained(run: Path, steps: int) -> bool:
+    return (run / "checkpoints" / f"step_{steps:06d}").is_dir()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--blocks", default="table2", help=f"comma-separated, of {', '.join(BLOCKS)}")
+    ap.add_argument("--suite", default="libero_object")
+    ap.add_argument("--tasks", default="0,1,2,3,4")
+    ap.add_argument("--demos", type=int, default=10, help="generated demonstrations per task")
+    ap.add_argument("--preset", default="tiny")
+    ap.add_argument("--steps", type=int, default=4000, help="training steps per policy")
+    ap.add_argument("--episodes", type=int, default=4, help="evaluation episodes per task and speed")
+    ap.add_argument("--phase", action="store_true", help="also evaluate each policy with the phase scheduler")
+    ap.add_argument("--controller", default="default", help="execution-side controller preset for the evals")
+    ap.add_argument("--parallel", type=int, default=2, help="trainings / evals run side by side")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="runs/study")
+    args = ap.parse_args()
+    blocks = [b.strip() for b in args.blocks.split(",") if b.strip()]
+    for b in blocks:
+        if b not in BLOCKS:
+            raise SystemExit(f"unknown block {b!r}; expected one of {', '.join(BLOCKS)}")
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    data = out / f"data_{args.suite}"
+    gen = ["generate", "--suite", args.suite, "--episodes-per-task", str(args.demos), "--tasks", args.tasks]
+    gen += ["--out", str(data), "--workers", str(args.parallel), "--seed", str(args.seed)]
+    print(f"generating {args.demos} demos per task into {data}", flush=True)
+    wait([("generate", tempovla(gen, out / "logs" / "generate.log"), out / "logs" / "generate.log")])
+
+    jobs = [(b, name, speeds, cond) for b in blocks for name, (speeds, cond) in BLOCKS[b].items()]
+    for i in range(0, len(jobs), args.parallel):
+        procs = []
+        for block, name, speeds, cond in jobs[i : i + args.parallel]:
+            run = out / block / name
+            if trained(run, args.steps):
+                continue
+            cmd = ["train", "--preset", args.preset, "--data", str(data), "--speeds", speeds, "--conditioning", cond]
+            cmd += ["--steps", str(args.steps), "--seed", str(args.seed), "--threads", "1", "--no-progress"]
+            cmd += ["--save-every", "1000"]
+            saved = sorted((run / "checkpoints").glob("step_*")) if run.exists() else []
+            if run.exists() and not saved:  # killed before its first checkpoint: nothing to resume
+                shutil.rmtree(run)
+            cmd += ["--resume", str(run)] if saved else ["--out", str(run)]
+            log = out / "logs" / f"train_{block}_{name}.log"
+            print(f"training {block}/{name} on speeds {speeds} ({cond})", flush=True)
+            procs.append((f"train {block}/{name}", tempovla(cmd, log), log))
+        wait(procs)
+
+    for i in range(0, len(jobs), args.parallel):
+        procs = []
+        for block, name, speeds, _ in jobs[i : i + args.parallel]:
+            result = out / block / f"{name}.json"
+            if result.is_file():
+                continue
+            cmd = ["eval", "--run", f"{name}={out / block / name}", "--suite", args.suite, "--speeds", speeds]
+            cmd += ["--tasks", args.tasks, "--episodes-per-task", str(args.episodes), "--seed", str(args.seed)]
+            cmd += ["--controller", args.controller, "--json", str(result)]
+            cmd += ["--scheduler", "phase"] if args.phase else []
+            log = out / "logs" / f"eval_{block}_{name}.log"
+            print(f"evaluating {block}/{name} at {speeds}", flush=True)
+            procs.append((f"eval {block}/{name}", tempovla(cmd, log), log))
+        wait(procs)
+
+    lines = [f"# tempovla study ({args.suite}, tasks {args.tasks})", "", f"Command: `{' '.join(sys.argv)}`", ""]
+    for block in blocks:
+        lines += [f"## {block}", ""]
+        for name in BLOCKS[block]:
+            lines += [f"### {name}", "", (out / block / f"{name}.md").read_text().strip(), ""]
+    lines.append(f"Wall time {time.perf_counter() - t0:.0f} s.")
+    (out / "STUDY.md").write_text("\n".join(lines) + "\n")
+    summary = {
+        block: {name: json.loads((out / block / f"{name}.json").read_text())["results"] for name in BLOCKS[block]}
+        for block in blocks
+    }
+    (out / "study.json").write_text(json.dumps(summary, indent=1))
+    print(f"wrote {out / 'STUDY.md'} and {out / 'study.json'}")
+
+
+if __name__ == "__main__":
+    main()
