@@ -133,6 +133,9 @@ def test_the_lerobot_train_hook_wraps_only_tempo_policies(exported, smolvla_kwar
     assert install_train_hook() and getattr(lt.make_pre_post_processors, "_tempovla", False)
     wrapped = lt.make_train_eval_datasets, lt.make_pre_post_processors
     assert install_train_hook() and (lt.make_train_eval_datasets, lt.make_pre_post_processors) == wrapped  # once
+    import lerobot.scripts.lerobot_eval as le
+
+    assert install_train_hook() and getattr(le.make_pre_post_processors, "_tempovla", False)
     root, _ = exported
     base = base_dataset(root)
     cfg = types.SimpleNamespace(policy=SmolVLATempoConfig(**smolvla_kwargs))
