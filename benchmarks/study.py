@@ -40,6 +40,8 @@ BLOCKS: dict[str, dict[str, tuple[str, str]]] = {
     },
     # Table 6: one policy on the extreme range
     "table6": {"wide": ("0.25,0.5,0.75,1,1.5,2,2.5,3,4", "text")},
+    # controller co-tuning (beyond the paper): a {0.5 ... 3} policy, run again with --controller wide / matched
+    "cotune": {"to_3x": ("0.5,0.75,1,1.5,2,2.5,3", "text")},
 }
 
 
@@ -89,6 +91,7 @@ def main() -> None:
     print(f"generating {args.demos} demos per task into {data}", flush=True)
     wait([("generate", tempovla(gen, out / "logs" / "generate.log"), out / "logs" / "generate.log")])
 
+    suffix = "" if args.controller == "default" else f"_{args.controller}"
     jobs = [(b, name, speeds, cond) for b in blocks for name, (speeds, cond) in BLOCKS[b].items()]
     for i in range(0, len(jobs), args.parallel):
         procs = []
@@ -111,7 +114,7 @@ def main() -> None:
     for i in range(0, len(jobs), args.parallel):
         procs = []
         for block, name, speeds, _ in jobs[i : i + args.parallel]:
-            result = out / block / f"{name}.json"
+            result = out / block / f"{name}{suffix}.json"
             if result.is_file():
                 continue
             cmd = ["eval", "--run", f"{name}={out / block / name}", "--suite", args.suite, "--speeds", speeds]
@@ -127,15 +130,18 @@ def main() -> None:
     for block in blocks:
         lines += [f"## {block}", ""]
         for name in BLOCKS[block]:
-            lines += [f"### {name}", "", (out / block / f"{name}.md").read_text().strip(), ""]
+            lines += [f"### {name}{suffix}", "", (out / block / f"{name}{suffix}.md").read_text().strip(), ""]
     lines.append(f"Wall time {time.perf_counter() - t0:.0f} s.")
-    (out / "STUDY.md").write_text("\n".join(lines) + "\n")
+    (out / f"STUDY{suffix}.md").write_text("\n".join(lines) + "\n")
     summary = {
-        block: {name: json.loads((out / block / f"{name}.json").read_text())["results"] for name in BLOCKS[block]}
+        block: {
+            name + suffix: json.loads((out / block / f"{name}{suffix}.json").read_text())["results"]
+            for name in BLOCKS[block]
+        }
         for block in blocks
     }
-    (out / "study.json").write_text(json.dumps(summary, indent=1))
-    print(f"wrote {out / 'STUDY.md'} and {out / 'study.json'}")
+    (out / f"study{suffix}.json").write_text(json.dumps(summary, indent=1))
+    print(f"wrote {out / f'STUDY{suffix}.md'} and {out / f'study{suffix}.json'}")
 
 
 if __name__ == "__main__":

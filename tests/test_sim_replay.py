@@ -44,6 +44,21 @@ def test_replay_at_1x_reproduces_the_demo(dataset: Path) -> None:
     assert "| 1 | 1.00 | 1/1 | 100.0 |" in format_table(res)
 
 
+def test_a_lerobot_export_replays_like_its_hdf5(dataset: Path, tmp_path: Path) -> None:
+    pytest.importorskip("pyarrow")
+    from tempovla.data import read_episodes
+    from tempovla.data.lerobot import export_lerobot
+
+    exported = export_lerobot(read_episodes(dataset), tmp_path / "lr", "local/replay")
+    from_hdf5 = replay(ReplayConfig(str(dataset), speeds=(1.0,)), show_progress=False)
+    from_lerobot = replay(ReplayConfig(str(exported), speeds=(1.0,)), show_progress=False)
+    # at 1x re-timing is the identity: the same states and actions give the same successes and gap (LeRobot stores
+    # actions as float32, hence the last digits of the gap)
+    (a,), (b,) = from_lerobot["speeds"], from_hdf5["speeds"]
+    assert a["successes"] == b["successes"] == 1 and a["episodes"] == b["episodes"]
+    assert a == pytest.approx(b, rel=1e-6)
+
+
 def test_a_simulator_crash_is_a_failure_with_its_reason(dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     def boom(*args, **kwargs):
         raise RuntimeError("mujoco exploded")

@@ -32,7 +32,7 @@ class DemoConfig:
     train_steps: int = 4000
     batch_size: int = 64
     speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
-    eval_episodes_per_task: int = 5
+    eval_episodes_per_task: int = 4
     workers: int = 2
     seed: int = 0
 

@@ -72,9 +72,12 @@ class ReplayConfig:
 
 
 def dataset_files(path: str | Path) -> list[Path]:
-    """The HDF5 files of a dataset (one file, or every ``*.hdf5`` / ``*.h5`` in a folder, sorted)."""
+    """The HDF5 files of a dataset (one file, or every ``*.hdf5`` / ``*.h5`` in a folder, sorted), or a LeRobot v3
+    dataset directory as one unit (``load_units`` splits it by task)."""
     p = Path(path)
     if p.is_file():
+        return [p]
+    if p.is_dir() and (p / "meta" / "info.json").is_file():
         return [p]
     if p.is_dir():
         files = sorted([*p.glob("*.hdf5"), *p.glob("*.h5")])
@@ -94,6 +97,28 @@ def _file_task(path: Path, attrs: dict[str, Any]) -> tuple[str, int]:
     if suite is None or index is None:
         raise ValueError(f"{path}: no suite / task_index attributes; cannot tell which LIBERO task to replay in")
     return str(suite), int(index)
+
+
+def load_units(path: Path, episodes: int | None = None) -> list[tuple[str, int, list[Any]]]:
+    """Read and validate one file or LeRobot dataset: ``(suite, task index, episodes)`` per task, in order of first
+    appearance (an HDF5 file holds one task; a LeRobot export keeps each episode's ``suite`` / ``task_index``)."""
+    from tempovla.data import read_episodes
+    from tempovla.retime import ActionLayout
+
+    eps = read_episodes(path, load_obs=False)
+    if not eps:
+        raise ValueError(f"{path}: no demonstrations")
+    layout = ActionLayout.preset("libero")
+    groups: dict[tuple[str, int], list[Any]] = {}
+    for ep in eps:
+        if ep.actions.ndim != 2 or ep.actions.shape[1] != layout.dim:
+            raise ValueError(
+                f"{path}: {ep.name} has actions of width {ep.actions.shape[-1]}, the libero layout needs {layout.dim}"
+            )
+        if ep.states is None or len(ep.states) == 0:
+            raise ValueError(f"{path}: {ep.name} has no stored simulator states; replay needs states[0]")
+        groups.setdefault(_file_task(path, ep.attrs), []).append(ep)
+    return [(suite, task, group[:episodes] if episodes else group) for (suite, task), group in groups.items()]
 
 
 def load_file(path: Path, episodes: int | None = None) -> tuple[str, int, list[Any]]:
@@ -167,10 +192,20 @@ def _replay_file(cfg: ReplayConfig, file_index: int, path: str) -> list[dict[str
 
 
 def _replay_file_quiet(cfg: ReplayConfig, file_index: int, path: str) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    ep_offset = 0
+    for suite, task, eps in load_units(Path(path), cfg.episodes):
+        rows += _replay_unit(cfg, file_index, path, suite, task, eps, ep_offset)
+        ep_offset += len(eps)
+    return rows
+
+
+def _replay_unit(
+    cfg: ReplayConfig, file_index: int, path: str, suite: str, task: int, eps: list[Any], ep_offset: int
+) -> list[dict[str, Any]]:
     from tempovla.retime import ActionLayout, motion_error, retime, segment
     from tempovla.sim.env import MAX_STEPS, make_env
 
-    suite, task, eps = load_file(Path(path), cfg.episodes)
     layout = ActionLayout.preset("libero")
     env = make_env(suite, task)
     if cfg.controller != "default":
@@ -179,7 +214,7 @@ def _replay_file_quiet(cfg: ReplayConfig, file_index: int, path: str) -> list[di
         env = ControlledEnv(env, cfg.controller)
     rows: list[dict[str, Any]] = []
     try:
-        for ep_index, ep in enumerate(eps):
+        for ep_index, ep in enumerate(eps, start=ep_offset):
             bounds = segment(ep.actions, layout)
             for speed_index, speed in enumerate(cfg.speeds):
                 rng = np.random.default_rng([cfg.seed, file_index, ep_index, speed_index])
@@ -252,7 +287,7 @@ def replay(cfg: ReplayConfig, *, show_progress: bool = True) -> dict[str, Any]:
     """Replay a dataset at every speed; returns ``{"speeds": [...], "per_episode": [...], "mode", ...}``."""
     files = dataset_files(cfg.dataset)
     for f in files:
-        load_file(f, cfg.episodes)  # fail fast, before any simulation, on a bad file
+        load_units(f, cfg.episodes)  # fail fast, before any simulation, on a bad file
     from tqdm import tqdm
 
     rows: list[dict[str, Any]] = []
