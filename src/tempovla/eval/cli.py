@@ -132,7 +132,8 @@ def _vlm_options(args: argparse.Namespace) -> dict:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from tempovla.eval.demo import DemoConfig, run_demo
 
-    cfg = DemoConfig(out=args.out, workers=args.workers, seed=args.seed)
+    out = args.out or ("runs/demo_quick" if args.quick else "runs/demo")
+    cfg = DemoConfig(out=out, workers=args.workers, seed=args.seed)
     run_demo(cfg.quick() if args.quick else cfg)
     return 0
 
@@ -145,7 +146,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "speed-conditioned policy and a single-speed baseline, evaluate both across speeds "
         "and with the phase scheduler, and write results, table, plots and SUMMARY.md.",
     )
-    d.add_argument("--out", default="runs/demo", help="output folder (default %(default)s)")
+    d.add_argument("--out", help="output folder (default runs/demo, with --quick runs/demo_quick)")
     d.add_argument("--quick", action="store_true", help="a smaller budget (a few minutes)")
     d.add_argument("--workers", type=int, default=2, help="processes for generation and evaluation (default 2)")
     d.add_argument("--seed", type=int, default=0)

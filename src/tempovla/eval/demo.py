@@ -26,7 +26,7 @@ class DemoConfig:
     out: str = "runs/demo"
     suite: str = "libero_object"
     tasks: tuple[int, ...] = (0, 1, 2, 3, 4)
-    demos_per_task: int = 10
+    demos_per_task: int = 20
     preset: str = "tiny"
     conditioning: str = "text"
     train_steps: int = 4000
