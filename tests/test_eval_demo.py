@@ -1,24 +1,6 @@
 from tempovla.eval.demo import DemoConfig, summary_markdown, target_checks
 from tempovla.eval.evaluate import aggregate
-
-
-def ep(policy, cond, success, steps, speed=1.0):
-    return {
-        "policy": policy,
-        "condition": cond,
-        "success": success,
-        "steps": steps,
-        "suite": "libero_object",
-        "task": 0,
-        "episode": 0,
-        "controller_gap_pos": 0.01,
-        "controller_gap_rot": 0.02,
-        "clipped_fraction": 0.0,
-        "mean_speed": speed,
-        "error": None,
-        "scheduler_errors": 0,
-        "scheduler": {},
-    }
+from test_eval_aggregate import ep
 
 
 def results(fast_steps):

@@ -121,26 +121,6 @@ def load_units(path: Path, episodes: int | None = None) -> list[tuple[str, int, 
     return [(suite, task, group[:episodes] if episodes else group) for (suite, task), group in groups.items()]
 
 
-def load_file(path: Path, episodes: int | None = None) -> tuple[str, int, list[Any]]:
-    """Read and validate one file: returns (suite, task index, episodes). Raises ``ValueError`` naming the file."""
-    from tempovla.data import read_episodes
-    from tempovla.retime import ActionLayout
-
-    eps = read_episodes(path, load_obs=False)
-    if not eps:
-        raise ValueError(f"{path}: no demonstrations")
-    layout = ActionLayout.preset("libero")
-    for ep in eps:
-        if ep.actions.ndim != 2 or ep.actions.shape[1] != layout.dim:
-            raise ValueError(
-                f"{path}: {ep.name} has actions of width {ep.actions.shape[-1]}, the libero layout needs {layout.dim}"
-            )
-        if ep.states is None or len(ep.states) == 0:
-            raise ValueError(f"{path}: {ep.name} has no stored simulator states; replay needs states[0]")
-    suite, index = _file_task(path, eps[0].attrs)
-    return suite, index, eps[:episodes] if episodes else eps
-
-
 def replay_actions(env: Any, init_state: np.ndarray, actions: np.ndarray, budget: int) -> dict[str, Any]:
     """Execute ``actions`` open-loop from ``init_state``, then hold still until success or ``budget`` steps.
 
