@@ -113,13 +113,15 @@ def main() -> None:
 
     for i in range(0, len(jobs), args.parallel):
         procs = []
-        for block, name, speeds, _ in jobs[i : i + args.parallel]:
+        batch = jobs[i : i + args.parallel]
+        for block, name, speeds, _ in batch:
             result = out / block / f"{name}{suffix}.json"
             if result.is_file():
                 continue
             cmd = ["eval", "--run", f"{name}={out / block / name}", "--suite", args.suite, "--speeds", speeds]
             cmd += ["--tasks", args.tasks, "--episodes-per-task", str(args.episodes), "--seed", str(args.seed)]
             cmd += ["--controller", args.controller, "--json", str(result)]
+            cmd += ["--workers", str(max(1, args.parallel // len(batch)))]  # a lone eval gets every core
             cmd += ["--scheduler", "phase"] if args.phase else []
             log = out / "logs" / f"eval_{block}_{name}.log"
             print(f"evaluating {block}/{name} at {speeds}", flush=True)
