@@ -32,6 +32,13 @@ def test_phase_is_fast_far_slow_near_and_slow_while_the_gripper_moves():
     assert ph.speed(at(eef=(0, 0, 0.5), grip=0.02)) == ph.fast  # closed and still: transit again
 
 
+def test_phase_options_set_the_tiers():
+    ph = make_scheduler("phase:fast=3,medium=2,slow=1,far=0.3", object_keys=["soup_1_pos"])
+    assert (ph.fast, ph.medium, ph.slow, ph.far, ph.near) == (3.0, 2.0, 1.0, 0.3, 0.07)
+    assert ph.name == "phase:fast=3,medium=2,slow=1,far=0.3" and ph.min_speed() == 1.0
+    assert ph.speed(at(eef=(0, 0, 0.2))) == 2.0  # inside the widened far radius
+
+
 def test_phase_carrying_a_held_object_is_transit_until_the_target_is_near():
     ph = PhaseScheduler()  # every absolute *_pos key; the *_to_eef_pos offsets are not positions
     ph.speed(at(eef=(0, 0, 0.02), grip=0.03, obj=(0, 0, 0), basket=(0.4, 0, 0)))
@@ -53,7 +60,10 @@ def test_phase_carrying_a_held_object_is_transit_until_the_target_is_near():
         ("piecewise:0-40:1.5", "must be open-ended"),
         ("piecewise:0-40:1.5,50-:1", "starts at step 50, expected 40"),
         ("piecewise:0-40", "bad piecewise range '0-40'"),
-        ("phase:2", "takes no argument"),
+        ("phase:2", "bad phase option '2'"),
+        ("phase:fastt=2", "key one of fast, medium, slow, far, near"),
+        ("phase:fast=quick", "bad number 'quick' for phase option 'fast'"),
+        ("phase:fast=-1", "phase scheduler fast speed"),
     ],
 )
 def test_bad_specs_are_named(spec, message):

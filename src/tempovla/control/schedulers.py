@@ -9,7 +9,8 @@ Specs accepted by :func:`make_scheduler` (and ``--scheduler`` on the command lin
 ==========================  ========================================================================================
 ``fixed:1.25``              one speed for the whole episode
 ``piecewise:0-40:1.5,40-:0.75``  by environment step: ``start-end:speed``, the last range open-ended
-``phase``                   rule-based phase awareness from the state: fast in free space, slow near contact
+``phase``                   rule-based phase awareness from the state: fast in free space, slow near contact;
+                            ``phase:fast=2,medium=1.25,slow=0.75`` sets its speeds (and ``far`` / ``near``, m)
 ``vlm``                     a vision-language model over an OpenAI-compatible API (:mod:`tempovla.control.vlm`)
 ==========================  ========================================================================================
 """
@@ -208,6 +209,27 @@ def parse_piecewise(text: str) -> PiecewiseScheduler:
     return PiecewiseScheduler(tuple(pieces), name=f"piecewise:{text}")
 
 
+#: Options of ``phase:key=value,...``.
+PHASE_OPTIONS = ("fast", "medium", "slow", "far", "near")
+
+
+def parse_phase_options(text: str, spec: str) -> dict[str, float]:
+    """``"fast=2.5,medium=1.5,slow=1"`` -> ``{"fast": 2.5, ...}``; unknown keys and bad numbers are named."""
+    options: dict[str, float] = {}
+    for token in filter(None, (t.strip() for t in text.split(","))):
+        key, sep, value = token.partition("=")
+        if not sep or key not in PHASE_OPTIONS:
+            raise ValueError(
+                f"bad phase option {token!r} in scheduler {spec!r}: expected key=value with key one of "
+                f"{', '.join(PHASE_OPTIONS)}, e.g. 'phase:fast=2,medium=1.25,slow=0.75'"
+            )
+        try:
+            options[key] = float(value)
+        except ValueError:
+            raise ValueError(f"bad number {value!r} for phase option {key!r} in scheduler {spec!r}") from None
+    return options
+
+
 def make_scheduler(spec: str, *, object_keys: Sequence[str] = (), **vlm_options) -> Scheduler:
     """Build a scheduler from its spec string (see the module docstring)."""
     kind, _, arg = spec.partition(":")
@@ -220,9 +242,7 @@ def make_scheduler(spec: str, *, object_keys: Sequence[str] = (), **vlm_options)
     if kind == "piecewise":
         return parse_piecewise(arg)
     if kind == "phase":
-        if arg:
-            raise ValueError(f"scheduler 'phase' takes no argument, got {spec!r}")
-        return PhaseScheduler(object_keys=tuple(object_keys))
+        return PhaseScheduler(object_keys=tuple(object_keys), name=spec, **parse_phase_options(arg, spec))
     if kind == "vlm":
         from tempovla.control.vlm import VLMScheduler
 

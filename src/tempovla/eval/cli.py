@@ -73,6 +73,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def record_videos(results: dict, config, folder: Path) -> list[dict]:
     """One mp4 per (policy, condition): the first evaluated task's first episode, re-run with the camera on."""
     import json
+    import re
 
     from tempovla.eval.evaluate import object_keys_of
     from tempovla.eval.video import record_episode
@@ -85,7 +86,8 @@ def record_videos(results: dict, config, folder: Path) -> list[dict]:
         if condition.startswith("vlm"):
             print(f"video of {policy} {condition} skipped: a VLM schedule is not reproducible by a re-run")
             continue
-        name = f"{policy}_{condition.replace(':', '')}_task{e['task']}_ep{e['episode']}.mp4"
+        label = re.sub(r"[^A-Za-z0-9.]+", "_", condition).strip("_")
+        name = f"{policy}_{label}_task{e['task']}_ep{e['episode']}.mp4"
         rec = record_episode(
             e["run"],
             suite=e["suite"],
