@@ -166,7 +166,6 @@ class InferenceWorker:
             for jobs in groups.values():
                 with torch.inference_mode():
                     self._serve(jobs)
-            self._trim_prompt_cache()
 
     def _serve(self, jobs: list[_Job]) -> None:
         t0 = time.perf_counter()
@@ -180,6 +179,8 @@ class InferenceWorker:
                 self._serve([j])
             return
         infer_ms = (time.perf_counter() - t0) * 1000
+        # trim before any reply goes out: a client that has its answer sees the cache already within its bound
+        self._trim_prompt_cache()
         self.batches += 1
         for i, j in enumerate(jobs):
             self.served += 1
