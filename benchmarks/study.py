@@ -123,7 +123,7 @@ def main() -> None:
             cmd += ["--controller", args.controller, "--json", str(result)]
             cmd += ["--workers", str(max(1, args.parallel // len(batch)))]  # a lone eval gets every core
             cmd += ["--scheduler", "phase"] if args.phase else []
-            log = out / "logs" / f"eval_{block}_{name}.log"
+            log = out / "logs" / f"eval_{block}_{name}{suffix}.log"
             print(f"evaluating {block}/{name} at {speeds}", flush=True)
             procs.append((f"eval {block}/{name}", tempovla(cmd, log), log))
         wait(procs)
