@@ -88,11 +88,15 @@ def main() -> None:
     data = out / f"data_{args.suite}"
     gen = ["generate", "--suite", args.suite, "--episodes-per-task", str(args.demos), "--tasks", args.tasks]
     gen += ["--out", str(data), "--workers", str(args.parallel), "--seed", str(args.seed)]
+    jobs = [(b, name, speeds, cond) for b in blocks for name, (speeds, cond) in BLOCKS[b].items()]
+    for block, name, _, _ in jobs:  # a folder of another suite's study would be silently reused: refuse it
+        cfg = out / block / name / "config.json"
+        if cfg.is_file() and Path(json.loads(cfg.read_text())["train"]["data"]).resolve() != data.resolve():
+            raise SystemExit(f"{cfg.parent} was trained on other data than {data}: choose another --out")
     print(f"generating {args.demos} demos per task into {data}", flush=True)
     wait([("generate", tempovla(gen, out / "logs" / "generate.log"), out / "logs" / "generate.log")])
 
     suffix = "" if args.controller == "default" else f"_{args.controller}"
-    jobs = [(b, name, speeds, cond) for b in blocks for name, (speeds, cond) in BLOCKS[b].items()]
     for i in range(0, len(jobs), args.parallel):
         procs = []
         for block, name, speeds, cond in jobs[i : i + args.parallel]:
