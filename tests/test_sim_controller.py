@@ -41,3 +41,21 @@ def test_matched_preset_runs_substeps_and_restores_the_policy_step(libero_object
     assert ce.raw.control_timestep == pytest.approx(0.05)
     ce.reset(init)  # robosuite rebuilds the controller at reset: the preset is re-applied
     assert ce.raw.robots[0].controller.kp[0] == 600.0
+
+
+@pytest.mark.sim
+def test_make_controlled_env_wraps_every_preset_but_the_default():
+    pytest.importorskip("libero")
+    from tempovla.sim.controller import ControlledEnv, make_controlled_env
+    from tempovla.sim.env import LiberoEnv
+
+    bare = make_controlled_env("libero_object", 0)
+    wide = make_controlled_env("libero_object", 0, "wide")
+    try:
+        assert type(bare) is LiberoEnv
+        assert isinstance(wide, ControlledEnv) and wide.preset.name == "wide" and wide.action_limit() == 4.0
+    finally:
+        bare.close()
+        wide.close()
+    with pytest.raises(ValueError, match="did you mean 'wide'"):
+        make_controlled_env("libero_object", 0, "wid")

@@ -75,6 +75,11 @@ class EvalConfig:
         if not self.speeds and not self.schedulers:
             raise ValueError("nothing to evaluate: give at least one speed or scheduler")
 
+    @property
+    def conditions(self) -> list[str]:
+        """Every condition, in table order: ``fixed:<s>`` per speed, then the scheduler specs."""
+        return [f"fixed:{s:g}" for s in self.speeds] + list(self.schedulers)
+
 
 class TorchChunkPolicy:
     """Adapts a trained :class:`~tempovla.policy.model.TempoPolicy` to the rollout's chunk-policy call."""
@@ -122,7 +127,8 @@ def _run_job(job: dict) -> list[dict]:
     from tempovla.control.rollout import RolloutConfig, rollout
     from tempovla.control.schedulers import make_scheduler
     from tempovla.policy.train import load_policy
-    from tempovla.sim.env import MAX_STEPS, init_states, make_env
+    from tempovla.sim.controller import make_controlled_env
+    from tempovla.sim.env import MAX_STEPS, init_states
 
     run = job["run"]
     if ("policy", run) not in _WORKER:
@@ -132,11 +138,7 @@ def _run_job(job: dict) -> list[dict]:
     if key not in _WORKER:
         for old in [k for k in _WORKER if k[0] == "env"]:
             _WORKER.pop(old).close()
-        _WORKER[key] = make_env(job["suite"], job["task"], images=job["images"])
-        if job["controller"] != "default":
-            from tempovla.sim.controller import ControlledEnv
-
-            _WORKER[key] = ControlledEnv(_WORKER[key], job["controller"])
+        _WORKER[key] = make_controlled_env(job["suite"], job["task"], job["controller"], images=job["images"])
     env = _WORKER[key]
     skey = ("states", job["suite"], job["task"])
     if skey not in _WORKER:  # building LIBERO's benchmark object is slow and chatty: once per task and process
@@ -263,7 +265,7 @@ def policy_conditions(run: str | os.PathLike, config: EvalConfig) -> list[str]:
     """The conditions one run is evaluated under: all of them, or a single-speed policy's own training speed only."""
     from tempovla.policy.train import run_config
 
-    conditions = [f"fixed:{s:g}" for s in config.speeds] + list(config.schedulers)
+    conditions = config.conditions
     _, tcfg = run_config(Path(run))
     if config.single_speed_everywhere or len(tcfg.speeds) > 1:
         return conditions
@@ -291,11 +293,12 @@ def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = T
         if not 0 <= t < n_tasks(config.suite):
             raise ValueError(f"task index {t} is out of range for {config.suite} (0..{n_tasks(config.suite) - 1})")
     object_keys = {t: object_keys_of(config.suite, t) for t in tasks} if config.schedulers else {t: [] for t in tasks}
-    conditions = [f"fixed:{s:g}" for s in config.speeds] + list(config.schedulers)
+    conditions = config.conditions
     jobs = []
     for name, run in policies.items():
+        run_conditions = policy_conditions(run, config)
         for task in tasks:
-            for cond in policy_conditions(run, config):
+            for cond in run_conditions:
                 jobs.append(
                     {
                         "policy": name,

@@ -82,15 +82,12 @@ def record_episode(
     from tempovla.control.schedulers import make_scheduler
     from tempovla.eval.evaluate import TorchChunkPolicy, episode_seed
     from tempovla.policy.train import load_policy
-    from tempovla.sim.env import MAX_STEPS, init_states, make_env
+    from tempovla.sim.controller import make_controlled_env
+    from tempovla.sim.env import MAX_STEPS, init_states
 
     policy = TorchChunkPolicy(load_policy(run))
     policy.reseed(episode_seed(seed, task, episode))
-    env = make_env(suite, task, images=True, camera_size=camera_size)
-    if controller != "default":
-        from tempovla.sim.controller import ControlledEnv
-
-        env = ControlledEnv(env, controller)
+    env = make_controlled_env(suite, task, controller, images=True, camera_size=camera_size)
     filming = _Filming(env)
     try:
         states = init_states(suite, task)

@@ -175,6 +175,19 @@ class ControlledEnv:
         self.control_gap["n"] += 1
 
 
+def make_controlled_env(
+    suite: str, task: int, controller: str | ControllerPreset = "default", **env_kwargs: Any
+) -> Any:
+    """``make_env(suite, task, **env_kwargs)`` executed with a controller preset: the bare env for the default preset
+    (nothing to change), a :class:`ControlledEnv` for any other. The one place an evaluation, a replay or a video
+    builds the simulator it runs a preset on."""
+    from tempovla.sim.env import make_env
+
+    preset = controller_preset(controller)  # a bad name fails before a simulator is built
+    env = make_env(suite, task, **env_kwargs)
+    return env if preset.name == "default" else ControlledEnv(env, preset)
+
+
 def step_gap(
     action: np.ndarray,
     pos0: np.ndarray,

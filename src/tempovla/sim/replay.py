@@ -184,14 +184,11 @@ def _replay_unit(
     cfg: ReplayConfig, file_index: int, path: str, suite: str, task: int, eps: list[Any], ep_offset: int
 ) -> list[dict[str, Any]]:
     from tempovla.retime import ActionLayout, motion_error, retime, segment
-    from tempovla.sim.env import MAX_STEPS, make_env
+    from tempovla.sim.controller import make_controlled_env
+    from tempovla.sim.env import MAX_STEPS
 
     layout = ActionLayout.preset("libero")
-    env = make_env(suite, task)
-    if cfg.controller != "default":
-        from tempovla.sim.controller import ControlledEnv
-
-        env = ControlledEnv(env, cfg.controller)
+    env = make_controlled_env(suite, task, cfg.controller)
     rows: list[dict[str, Any]] = []
     try:
         for ep_index, ep in enumerate(eps, start=ep_offset):
@@ -231,7 +228,7 @@ def _replay_unit(
                         }
                     )
                     env.close()
-                    env = make_env(suite, task)
+                    env = make_controlled_env(suite, task, cfg.controller)
                 rows.append(row)
     finally:
         env.close()
