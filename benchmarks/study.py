@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
+
+from tempovla.eval.demo import run_cli, wait_all
 
 #: policy name -> (training speeds, conditioning); every block evaluates each policy at its own training speeds.
 BLOCKS: dict[str, dict[str, tuple[str, str]]] = {
@@ -43,21 +43,6 @@ BLOCKS: dict[str, dict[str, tuple[str, str]]] = {
     # controller co-tuning (beyond the paper): a {0.5 ... 3} policy, run again with --controller wide / matched
     "cotune": {"to_3x": ("0.5,0.75,1,1.5,2,2.5,3", "text")},
 }
-
-
-def tempovla(args: list[str], log: Path) -> subprocess.Popen:
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
-    log.parent.mkdir(parents=True, exist_ok=True)
-    return subprocess.Popen(
-        [sys.executable, "-m", "tempovla.cli", *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env
-    )
-
-
-def wait(procs: list[tuple[str, subprocess.Popen, Path]]) -> None:
-    for name, proc, log in procs:
-        if proc.wait() != 0:
-            tail = "\n".join(log.read_text().strip().splitlines()[-5:])
-            raise SystemExit(f"{name} failed (log {log}):\n{tail}")
 
 
 def trained(run: Path, steps: int) -> bool:
@@ -94,11 +79,12 @@ def main() -> None:
         if cfg.is_file() and Path(json.loads(cfg.read_text())["train"]["data"]).resolve() != data.resolve():
             raise SystemExit(f"{cfg.parent} was trained on other data than {data}: choose another --out")
     print(f"generating {args.demos} demos per task into {data}", flush=True)
-    wait([("generate", tempovla(gen, out / "logs" / "generate.log"), out / "logs" / "generate.log")])
+    log = out / "logs" / "generate.log"
+    wait_all({"generate": (run_cli(gen, log), log)})
 
     suffix = "" if args.controller == "default" else f"_{args.controller}"
     for i in range(0, len(jobs), args.parallel):
-        procs = []
+        procs = {}
         for block, name, speeds, cond in jobs[i : i + args.parallel]:
             run = out / block / name
             if trained(run, args.steps):
@@ -112,11 +98,11 @@ def main() -> None:
             cmd += ["--resume", str(run)] if saved else ["--out", str(run)]
             log = out / "logs" / f"train_{block}_{name}.log"
             print(f"training {block}/{name} on speeds {speeds} ({cond})", flush=True)
-            procs.append((f"train {block}/{name}", tempovla(cmd, log), log))
-        wait(procs)
+            procs[f"train {block}/{name}"] = (run_cli(cmd, log), log)
+        wait_all(procs)
 
     for i in range(0, len(jobs), args.parallel):
-        procs = []
+        procs = {}
         batch = jobs[i : i + args.parallel]
         for block, name, speeds, _ in batch:
             result = out / block / f"{name}{suffix}.json"
@@ -129,8 +115,8 @@ def main() -> None:
             cmd += ["--scheduler", "phase"] if args.phase else []
             log = out / "logs" / f"eval_{block}_{name}{suffix}.log"
             print(f"evaluating {block}/{name} at {speeds}", flush=True)
-            procs.append((f"eval {block}/{name}", tempovla(cmd, log), log))
-        wait(procs)
+            procs[f"eval {block}/{name}"] = (run_cli(cmd, log), log)
+        wait_all(procs)
 
     lines = [f"# tempovla study ({args.suite}, tasks {args.tasks})", "", f"Command: `{' '.join(sys.argv)}`", ""]
     for block in blocks:
@@ -151,4 +137,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except RuntimeError as exc:  # a failed stage: its name, its log and the log's tail, without a traceback
+        raise SystemExit(str(exc)) from None

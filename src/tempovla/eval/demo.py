@@ -42,7 +42,8 @@ class DemoConfig:
         )
 
 
-def _run_cli(args: list[str], log: Path) -> subprocess.Popen:
+def run_cli(args: list[str], log: Path) -> subprocess.Popen:
+    """Start ``tempovla ARGS`` in a child process, one BLAS thread, offline, output into ``log``."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
     log.parent.mkdir(parents=True, exist_ok=True)
     return subprocess.Popen(
@@ -50,11 +51,12 @@ def _run_cli(args: list[str], log: Path) -> subprocess.Popen:
     )
 
 
-def _wait(procs: dict[str, subprocess.Popen], logs: dict[str, Path]) -> None:
-    for name, proc in procs.items():
+def wait_all(procs: dict[str, tuple[subprocess.Popen, Path]]) -> None:
+    """Wait for every ``{name: (process, log)}``; the first failure raises with the tail of its log."""
+    for name, (proc, log) in procs.items():
         if proc.wait() != 0:
-            tail = logs[name].read_text().strip().splitlines()[-5:]
-            raise RuntimeError(f"demo stage {name!r} failed (log {logs[name]}):\n" + "\n".join(tail))
+            tail = log.read_text().strip().splitlines()[-5:]
+            raise RuntimeError(f"stage {name!r} failed (log {log}):\n" + "\n".join(tail))
 
 
 def run_demo(cfg: DemoConfig) -> dict:
@@ -74,30 +76,10 @@ def run_demo(cfg: DemoConfig) -> dict:
     data = out / "data"
     tasks = ",".join(map(str, cfg.tasks))
     print(f"[1/3] generating {cfg.demos_per_task} demos x {len(cfg.tasks)} tasks of {cfg.suite} into {data}")
-    logs = {"generate": out / "logs" / "generate.log"}
-    _wait(
-        {
-            "generate": _run_cli(
-                [
-                    "generate",
-                    "--suite",
-                    cfg.suite,
-                    "--episodes-per-task",
-                    str(cfg.demos_per_task),
-                    "--tasks",
-                    tasks,
-                    "--out",
-                    str(data),
-                    "--workers",
-                    str(cfg.workers),
-                    "--seed",
-                    str(cfg.seed),
-                ],
-                logs["generate"],
-            )
-        },
-        logs,
-    )
+    gen = ["generate", "--suite", cfg.suite, "--episodes-per-task", str(cfg.demos_per_task), "--tasks", tasks]
+    gen += ["--out", str(data), "--workers", str(cfg.workers), "--seed", str(cfg.seed)]
+    log = out / "logs" / "generate.log"
+    wait_all({"generate": (run_cli(gen, log), log)})
     timings["generate_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -107,38 +89,17 @@ def run_demo(cfg: DemoConfig) -> dict:
         f"[2/3] training 'tempo' on speeds {speed_sets['tempo']} and the single-speed 'baseline' "
         f"({cfg.train_steps} steps each, in parallel)"
     )
-    procs, logs = {}, {}
+    procs = {}
     for name, run in runs.items():
         if (run / "config.json").is_file() and any((run / "checkpoints").glob(f"step_{cfg.train_steps:06d}")):
             print(f"      {name}: reusing {run}")
             continue
-        logs[name] = out / "logs" / f"train_{name}.log"
-        procs[name] = _run_cli(
-            [
-                "train",
-                "--preset",
-                cfg.preset,
-                "--data",
-                str(data),
-                "--speeds",
-                speed_sets[name],
-                "--conditioning",
-                cfg.conditioning,
-                "--threads",
-                "1",
-                "--no-progress",
-                "--steps",
-                str(cfg.train_steps),
-                "--batch-size",
-                str(cfg.batch_size),
-                "--seed",
-                str(cfg.seed),
-                "--out",
-                str(run),
-            ],
-            logs[name],
-        )
-    _wait(procs, logs)
+        cmd = ["train", "--preset", cfg.preset, "--data", str(data), "--speeds", speed_sets[name]]
+        cmd += ["--conditioning", cfg.conditioning, "--threads", "1", "--no-progress", "--steps", str(cfg.train_steps)]
+        cmd += ["--batch-size", str(cfg.batch_size), "--seed", str(cfg.seed), "--out", str(run)]
+        log = out / "logs" / f"train_{name}.log"
+        procs[name] = (run_cli(cmd, log), log)
+    wait_all(procs)
     timings["train_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
