@@ -34,9 +34,13 @@ def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: i
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     # macro_block_size=1 keeps odd sizes as they are instead of resizing with a warning
-    with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7, macro_block_size=1) as writer:
-        for frame in frames:
-            writer.append_data(np.ascontiguousarray(frame, dtype=np.uint8))
+    try:
+        with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7, macro_block_size=1) as w:
+            for frame in frames:
+                w.append_data(np.ascontiguousarray(frame, dtype=np.uint8))
+    except BaseException:  # an interrupted or failed encode leaves nothing behind, not even the temporary
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)
     return path
 
