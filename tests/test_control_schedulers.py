@@ -28,8 +28,11 @@ def test_phase_is_fast_far_slow_near_and_slow_while_the_gripper_moves():
     assert ph.speed(at(eef=(0, 0, 0.5))) == ph.fast
     assert ph.speed(at(eef=(0, 0, 0.10))) == ph.medium
     assert ph.speed(at(eef=(0, 0, 0.03))) == ph.slow
-    assert ph.speed(at(eef=(0, 0, 0.5), grip=0.02)) == ph.slow  # closing: contact, whatever the distance
-    assert ph.speed(at(eef=(0, 0, 0.5), grip=0.02)) == ph.fast  # closed and still: transit again
+    assert ph.speed(at(eef=(0, 0, 0.12), grip=0.02)) == ph.slow  # closing within `far` of an object: contact
+    assert ph.speed(at(eef=(0, 0, 0.12), grip=0.02)) == ph.medium  # closed and still: the distance decides again
+    ph.reset()
+    ph.speed(at(eef=(0, 0, 0.5), grip=0.04))
+    assert ph.speed(at(eef=(0, 0, 0.5), grip=0.08)) == ph.fast  # opening in free space (episode start) is transit
 
 
 def test_phase_options_set_the_tiers():

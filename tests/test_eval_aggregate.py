@@ -79,3 +79,11 @@ def test_a_single_speed_baseline_runs_at_its_training_speed_only(tmp_path):
     assert policy_conditions(base, everywhere) == ["fixed:0.5", "fixed:1"]
     with pytest.raises(ValueError, match="trained on speed 1 only"):
         policy_conditions(base, EvalConfig(speeds=(0.5, 1.5)))
+
+
+def test_first_episode_moves_the_initial_states_and_is_checked():
+    from tempovla.eval.evaluate import EvalConfig
+
+    assert EvalConfig(first_episode=20).first_episode == 20
+    with pytest.raises(ValueError, match="first_episode must be >= 0, got -1"):
+        EvalConfig(first_episode=-1)

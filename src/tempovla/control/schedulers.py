@@ -134,7 +134,9 @@ class PhaseScheduler:
 
     The end-effector's distance to the nearest object of interest decides the tier: beyond ``far`` metres ``fast``,
     within ``near`` metres ``slow``, in between ``medium``. A gripper that is opening or closing (its finger width
-    changed by more than ``grip_eps`` since the last chunk) always gets ``slow``: that is the moment of contact.
+    changed by more than ``grip_eps`` since the last chunk) within ``far`` of an object gets ``slow``: that is the
+    moment of contact. In free space it is not (a policy opens its fingers on the way to the first grasp, and
+    slowing the whole transit for it cost about a tenth of the speed-up).
     An object the closed gripper holds (the nearest one, within ``near`` of the hand while the fingers are narrower
     than ``open_width``) is not an obstacle: it travels with the hand, so carrying it to the target is transit.
 
@@ -173,10 +175,10 @@ class PhaseScheduler:
         if not keys:
             return self.medium
         dists = [float(np.linalg.norm(np.asarray(obs[k], dtype=np.float64) - eef)) for k in keys]
+        if moving_grip and min(dists) <= self.far:  # grasping or releasing (the held object counts)
+            return self.slow
         if grip < self.open_width and min(dists) <= self.near:  # the nearest object is in the hand
             dists.remove(min(dists))
-        if moving_grip:
-            return self.slow
         if not dists:  # only the held object is near: carrying it
             return self.fast
         dist = min(dists)

@@ -36,6 +36,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         speeds=tuple(parse_speeds(args.speeds)) if args.speeds else (),
         schedulers=tuple(args.scheduler or ()),
         episodes_per_task=args.episodes_per_task,
+        first_episode=args.first_episode,
         tasks=tasks,
         execute_steps=args.execute_steps,
         max_steps=args.max_steps,
@@ -176,6 +177,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also evaluate a dynamic scheduler: phase, piecewise:0-40:1.5,40-:0.75, vlm (repeatable)",
     )
     p.add_argument("--episodes-per-task", type=int, default=10, help="episodes per task (default %(default)s)")
+    p.add_argument(
+        "--first-episode",
+        type=int,
+        default=0,
+        help="first fixed initial state (default 0; the generated demos start from states 0 .. D-1, so a value "
+        ">= D evaluates on initial states no demonstration saw)",
+    )
     p.add_argument("--tasks", help="comma-separated task indices (default: all)")
     p.add_argument("--execute-steps", type=int, default=5, help="actions executed per chunk, k (default %(default)s)")
     p.add_argument("--max-steps", type=int, help="step budget at 1x (default: the suite's LIBERO budget)")

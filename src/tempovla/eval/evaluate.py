@@ -34,7 +34,11 @@ class EvalConfig:
         suite: LIBERO suite.
         speeds: fixed commanded speeds (each a row).
         schedulers: scheduler specs evaluated as "dynamic" rows (e.g. ``("phase",)``).
-        episodes_per_task: episodes per task, on the suite's fixed initial states ``0 .. N-1``.
+        episodes_per_task: episodes per task, on the suite's fixed initial states ``first_episode ..
+            first_episode + N - 1``.
+        first_episode: the first fixed initial state. The generated demonstrations start from states ``0 .. D-1``
+            (``tempovla generate``), so ``first_episode >= D`` evaluates on initial states no demonstration saw,
+            and a disjoint range gives held-out episodes for tuning a scheduler.
         tasks: task indices (default: all of the suite's tasks).
         execute_steps: actions executed per chunk (k).
         max_steps: step budget at 1x (default: the suite's LIBERO budget); scaled by 1 / speed.
@@ -51,6 +55,7 @@ class EvalConfig:
     speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
     schedulers: tuple[str, ...] = ()
     episodes_per_task: int = 10
+    first_episode: int = 0
     tasks: tuple[int, ...] | None = None
     execute_steps: int = 5
     max_steps: int | None = None
@@ -70,6 +75,8 @@ class EvalConfig:
                 raise ValueError(f"commanded speeds must be positive and finite, got {s!r}")
         if self.episodes_per_task < 1:
             raise ValueError(f"episodes_per_task must be >= 1, got {self.episodes_per_task}")
+        if self.first_episode < 0:
+            raise ValueError(f"first_episode must be >= 0, got {self.first_episode}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         if not self.speeds and not self.schedulers:
@@ -306,7 +313,7 @@ def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = T
                         "suite": config.suite,
                         "task": task,
                         "condition": cond,
-                        "episodes": list(range(config.episodes_per_task)),
+                        "episodes": list(range(config.first_episode, config.first_episode + config.episodes_per_task)),
                         "execute_steps": config.execute_steps,
                         "max_steps": config.max_steps,
                         "seed": config.seed,
