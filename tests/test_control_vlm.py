@@ -144,3 +144,13 @@ def test_edited_prompt_file_is_used(server, tmp_path):
     assert server.requests[0]["body"]["messages"][0]["content"] == (
         "Go 0.75, 1, 1.25, 1.5 for put the soup in the basket; history none yet; step 0."
     )
+
+
+def test_a_prompt_file_that_does_not_format_is_refused_when_built(tmp_path):
+    bad = tmp_path / "prompt.txt"
+    bad.write_text('Speeds {allowed}, JSON like {"speed": 1}\n')
+    with pytest.raises(ValueError, match="does not format"):
+        VLMScheduler(base_url="http://127.0.0.1:9", prompt_file=bad)
+    good = tmp_path / "good.txt"
+    good.write_text('Speeds {allowed}, JSON like {{"speed": 1}} for {instruction}\n')
+    assert "Speeds" in VLMScheduler(base_url="http://127.0.0.1:9", prompt_file=good)._template

@@ -87,3 +87,11 @@ def test_first_episode_moves_the_initial_states_and_is_checked():
     assert EvalConfig(first_episode=20).first_episode == 20
     with pytest.raises(ValueError, match="first_episode must be >= 0, got -1"):
         EvalConfig(first_episode=-1)
+
+
+def test_the_camera_renders_for_image_policies_and_the_vlm_only():
+    from tempovla.eval.evaluate import needs_camera
+
+    assert not needs_camera((), "fixed:1") and not needs_camera((), "phase")
+    assert needs_camera(("agentview_rgb",), "fixed:1")
+    assert needs_camera((), "vlm")

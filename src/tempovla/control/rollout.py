@@ -2,8 +2,8 @@
 
 The loop queries the policy for an H-step chunk at the speed the scheduler picks, executes the first ``execute_steps``
 actions (k = 5 in simulation; the paper re-queries every 10 steps on its real robot), and re-queries; the speed can
-change at every re-query. The step budget scales with 1 / speed (the paper raises the budget for slow speeds): with a
-scheduler, with 1 / its slowest speed.
+change at every re-query. The step budget is raised by 1 / speed for slow speeds (as the paper does; a speed above 1x
+keeps the 1x budget): with a scheduler, by 1 / its slowest speed.
 
 Per step the loop also measures the controller gap of the paper's Table 6: the distance between the end-effector
 motion requested of the OSC_POSE controller (action x 5 cm / 0.5 rad) and the motion realised in that step.

@@ -165,6 +165,14 @@ class VLMScheduler:
             self._template = path.read_text()
         else:
             self._template = default_prompt()
+        placeholders = dict.fromkeys(("instruction", "allowed", "history", "step", "state"), "")
+        try:  # a broken edited prompt fails here, not as a fault on every request of a run
+            self._template.format(**placeholders)
+        except (KeyError, IndexError, ValueError) as exc:
+            raise ValueError(
+                f"prompt template {str(self.prompt_file or 'vlm_speed.txt')!r} does not format: {exc!r} "
+                "(placeholders: {instruction} {allowed} {history} {step} {state}; write a literal brace as {{ or }})"
+            ) from None
         self.reset()
 
     # ------------------------------------------------------------------------------------------------ Scheduler API

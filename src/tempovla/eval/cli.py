@@ -174,7 +174,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--scheduler",
         action="append",
         metavar="SPEC",
-        help="also evaluate a dynamic scheduler: phase, piecewise:0-40:1.5,40-:0.75, vlm (repeatable)",
+        help="also evaluate a scheduler as a dynamic row: fixed:S, piecewise:0-40:1.5,40-:0.75, phase, vlm "
+        "(repeatable)",
     )
     p.add_argument("--episodes-per-task", type=int, default=10, help="episodes per task (default %(default)s)")
     p.add_argument(
@@ -203,7 +204,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "motion-trail figure into DIR",
     )
     g = p.add_argument_group("vlm scheduler")
-    g.add_argument("--vlm-base-url", help="OpenAI-compatible API root (default $TEMPOVLA_VLM_BASE_URL)")
+    g.add_argument(
+        "--vlm-base-url",
+        help="OpenAI-compatible API root (default $TEMPOVLA_VLM_BASE_URL, then $OPENAI_BASE_URL, then api.openai.com)",
+    )
     g.add_argument("--vlm-model", help="model name (default $TEMPOVLA_VLM_MODEL or gpt-4o)")
     g.add_argument("--vlm-every", type=int, help="ask every M chunks (default 2)")
     g.add_argument("--vlm-timeout", type=float, help="seconds before a request counts as a timeout")

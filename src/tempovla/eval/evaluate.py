@@ -1,6 +1,6 @@
 """Evaluate trained policies across commanded speeds and schedulers: the paper's Tables 2, 3 and 6.
 
-Results are plain dicts, ``{"config", "results": [...], "per_episode": [...]}``:
+Results are plain dicts, ``{"format", "version", "config", "results": [...], "per_episode": [...]}``:
 
 * one row per (policy, condition): ``policy``, ``speed`` (a number, or ``"dynamic"`` for a scheduler),
   ``success_rate`` in [0, 1], ``steps`` (mean over successes), ``model_ratio`` (Steps at 1x / Steps at s, as in the
@@ -25,6 +25,10 @@ from typing import Any
 
 import numpy as np
 
+#: Written into every results JSON, so a reader can tell the file and its layout version.
+RESULTS_FORMAT = "tempovla.eval"
+RESULTS_VERSION = 1
+
 
 @dataclass(frozen=True)
 class EvalConfig:
@@ -36,12 +40,14 @@ class EvalConfig:
         schedulers: scheduler specs evaluated as "dynamic" rows (e.g. ``("phase",)``).
         episodes_per_task: episodes per task, on the suite's fixed initial states ``first_episode ..
             first_episode + N - 1``.
-        first_episode: the first fixed initial state. The generated demonstrations start from states ``0 .. D-1``
-            (``tempovla generate``), so ``first_episode >= D`` evaluates on initial states no demonstration saw,
-            and a disjoint range gives held-out episodes for tuning a scheduler.
+        first_episode: the first fixed initial state. ``tempovla generate`` starts attempt ``a`` from state
+            ``a mod 50`` (each demo's ``init_state_index`` attribute records it), so with few failed attempts the
+            demos cover states ``0 .. D-1`` and ``first_episode >= D`` evaluates on initial states no demonstration
+            saw; a disjoint range gives held-out episodes for tuning a scheduler. Past the suite's 50 states the
+            episodes wrap around.
         tasks: task indices (default: all of the suite's tasks).
         execute_steps: actions executed per chunk (k).
-        max_steps: step budget at 1x (default: the suite's LIBERO budget); scaled by 1 / speed.
+        max_steps: step budget at 1x (default: the suite's LIBERO budget); raised by 1 / speed below 1x.
         workers: worker processes.
         seed: seeds the policy's sampling noise (per episode: seed, task, episode).
         num_inference_steps: Euler steps of the flow-matching sampler.
@@ -111,6 +117,12 @@ class TorchChunkPolicy:
         for key in self.image_keys:
             batch[f"images/{key}"] = obs[key]
         return self.model.sample_actions(batch, speed=speed, num_steps=self.num_steps, noise=noise)[0].numpy()
+
+
+def needs_camera(image_keys: Sequence[str], condition: str) -> bool:
+    """Whether a job renders the cameras: only when someone looks, an image policy or a VLM scheduler (rendering
+    costs a factor of about 10 in simulator speed on CPU)."""
+    return bool(image_keys) or condition.partition(":")[0] == "vlm"
 
 
 def episode_seed(seed: int, task: int, episode: int) -> int:
@@ -287,6 +299,7 @@ def policy_conditions(run: str | os.PathLike, config: EvalConfig) -> list[str]:
 
 def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = True) -> dict:
     """Evaluate named runs (``{"tempo": "runs/demo/tempo", ...}``) under ``config``; returns the results dict."""
+    from tempovla.policy.train import run_config
     from tempovla.sim.env import check_suite, n_tasks
 
     check_suite(config.suite)
@@ -304,6 +317,7 @@ def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = T
     jobs = []
     for name, run in policies.items():
         run_conditions = policy_conditions(run, config)
+        image_keys = run_config(run)[0].image_keys
         for task in tasks:
             for cond in run_conditions:
                 jobs.append(
@@ -317,7 +331,7 @@ def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = T
                         "execute_steps": config.execute_steps,
                         "max_steps": config.max_steps,
                         "seed": config.seed,
-                        "images": False,
+                        "images": needs_camera(image_keys, cond),
                         "num_inference_steps": config.num_inference_steps,
                         "object_keys": object_keys[task],
                         "vlm_options": dict(config.vlm_options),
@@ -346,6 +360,8 @@ def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = T
     ratios = {name: data_ratio_of_run(run, [s for s in config.speeds if s != 1.0]) for name, run in policies.items()}
     rows = aggregate(per_episode, list(policies), config.speeds, config.schedulers, ratios)
     return {
+        "format": RESULTS_FORMAT,
+        "version": RESULTS_VERSION,
         "config": {**asdict(config), "policies": {k: str(v) for k, v in policies.items()}},
         "results": rows,
         "per_episode": per_episode,

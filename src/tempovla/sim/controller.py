@@ -2,7 +2,7 @@
 
 The paper's realised speed saturates near 1.6x however fast the policy is told to go, because the fixed OSC_POSE
 controller at 20 Hz cannot realise large per-step targets in one control interval. This module changes only the
-execution side (the policy and its training data are untouched) with three knobs, each off by default and always
+execution side (the policy and its training data are untouched) with four knobs, each off by default and always
 reported in results:
 
 * ``substeps``: each policy action is executed as ``n`` controller steps at ``n x 20`` Hz, each requesting ``1/n`` of
