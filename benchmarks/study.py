@@ -58,6 +58,11 @@ def main() -> None:
     ap.add_argument("--preset", default="tiny")
     ap.add_argument("--steps", type=int, default=4000, help="training steps per policy")
     ap.add_argument("--episodes", type=int, default=4, help="evaluation episodes per task and speed")
+    ap.add_argument(
+        "--policies",
+        help="comma-separated policy names of the blocks to run (default: all; e.g. to leave out one whose "
+        "configuration another block already measured)",
+    )
     ap.add_argument("--phase", action="store_true", help="also evaluate each policy with the phase scheduler")
     ap.add_argument("--controller", default="default", help="execution-side controller preset for the evals")
     ap.add_argument("--parallel", type=int, default=2, help="trainings / evals run side by side")
@@ -73,7 +78,13 @@ def main() -> None:
     data = out / f"data_{args.suite}"
     gen = ["generate", "--suite", args.suite, "--episodes-per-task", str(args.demos), "--tasks", args.tasks]
     gen += ["--out", str(data), "--workers", str(args.parallel), "--seed", str(args.seed)]
-    jobs = [(b, name, speeds, cond) for b in blocks for name, (speeds, cond) in BLOCKS[b].items()]
+    chosen = {name: (b, name) for b in blocks for name in BLOCKS[b]}
+    wanted = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else list(chosen)
+    for name in wanted:
+        if name not in chosen:
+            raise SystemExit(f"unknown policy {name!r} for blocks {args.blocks!r}; expected one of {', '.join(chosen)}")
+    selected = {block: [n for n in BLOCKS[block] if n in wanted] for block in blocks}
+    jobs = [(b, name, *BLOCKS[b][name]) for b in blocks for name in selected[b]]
     for block, name, _, _ in jobs:  # a folder of another suite's study would be silently reused: refuse it
         cfg = out / block / name / "config.json"
         if cfg.is_file() and Path(json.loads(cfg.read_text())["train"]["data"]).resolve() != data.resolve():
@@ -121,14 +132,14 @@ def main() -> None:
     lines = [f"# tempovla study ({args.suite}, tasks {args.tasks})", "", f"Command: `{' '.join(sys.argv)}`", ""]
     for block in blocks:
         lines += [f"## {block}", ""]
-        for name in BLOCKS[block]:
+        for name in selected[block]:
             lines += [f"### {name}{suffix}", "", (out / block / f"{name}{suffix}.md").read_text().strip(), ""]
     lines.append(f"Wall time {time.perf_counter() - t0:.0f} s.")
     (out / f"STUDY{suffix}.md").write_text("\n".join(lines) + "\n")
     summary = {
         block: {
             name + suffix: json.loads((out / block / f"{name}{suffix}.json").read_text())["results"]
-            for name in BLOCKS[block]
+            for name in selected[block]
         }
         for block in blocks
     }
