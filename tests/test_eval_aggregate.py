@@ -95,3 +95,12 @@ def test_the_camera_renders_for_image_policies_and_the_vlm_only():
     assert not needs_camera((), "fixed:1") and not needs_camera((), "phase")
     assert needs_camera(("agentview_rgb",), "fixed:1")
     assert needs_camera((), "vlm")
+
+
+def test_a_dynamic_row_reports_the_share_of_steps_at_each_speed():
+    slow_then_fast = {**ep("a", "phase", True, 8), "step_speeds": [0.75] * 2 + [1.5] * 6}
+    all_fast = {**ep("a", "phase", False, 2), "step_speeds": [1.5, 1.5]}
+    rows = aggregate([ep("a", "fixed:1", True, 10), slow_then_fast, all_fast], ["a"], [1.0], ["phase"])
+    assert rows[1]["time_at_speed"] == {"0.75": 0.2, "1.5": 0.8}
+    assert "Time at each speed: 0.75x 20%, 1.5x 80%." in markdown_table({"results": rows})
+    assert aggregate([ep("a", "phase", True, 8)], ["a"], [], ["phase"])[0]["time_at_speed"] is None

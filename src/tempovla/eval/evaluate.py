@@ -265,6 +265,7 @@ def aggregate(
                 faults = [e["scheduler"].get("fault_count", 0) for e in eps]
                 row["scheduler_faults"] = int(sum(faults)) + sum(e["scheduler_errors"] for e in eps)
                 row["scheduler_blocked_s"] = float(sum(e["scheduler"].get("blocked_s", 0.0) for e in eps))
+                row["time_at_speed"] = time_at_speed(eps)
             rows.append(row)
         for row in rows:
             if row["policy"] == name and one_x_steps and row["steps"]:
@@ -272,6 +273,16 @@ def aggregate(
                 if row["speed"] == "dynamic":
                     row["realised_speedup"] = row["model_ratio"]
     return rows
+
+
+def time_at_speed(episodes: Sequence[dict]) -> dict[str, float] | None:
+    """Share of the executed steps at each commanded speed, over episodes (``{"1.5": 0.58, ...}``, slowest first);
+    None when the records carry no per-step speeds (``record_path=False``)."""
+    speeds = [s for e in episodes for s in e.get("step_speeds") or ()]
+    if not speeds:
+        return None
+    values, counts = np.unique(np.asarray(speeds, dtype=np.float64), return_counts=True)
+    return {f"{v:g}": float(c) / len(speeds) for v, c in zip(values, counts, strict=True)}
 
 
 def _mean(values) -> float | None:

@@ -38,9 +38,15 @@ def markdown_table(results: dict) -> str:
         lines.append(
             f"{r['policy']} with {r['condition']}: realised speed-up {_fmt(r.get('realised_speedup'))}x over "
             f"its 1x row, mean commanded speed {_fmt(r['mean_commanded_speed'])}, "
-            f"scheduler faults {r.get('scheduler_faults', 0)}."
+            f"scheduler faults {r.get('scheduler_faults', 0)}." + _time_at_speed_text(r.get("time_at_speed"))
         )
     return "\n".join(lines)
+
+
+def _time_at_speed_text(shares: dict[str, float] | None) -> str:
+    if not shares:
+        return ""
+    return " Time at each speed: " + ", ".join(f"{s}x {100 * v:.0f}%" for s, v in shares.items()) + "."
 
 
 def write_json_atomic(path: str | os.PathLike, obj) -> Path:
