@@ -78,8 +78,8 @@ def main() -> None:
     data = out / f"data_{args.suite}"
     gen = ["generate", "--suite", args.suite, "--episodes-per-task", str(args.demos), "--tasks", args.tasks]
     gen += ["--out", str(data), "--workers", str(args.parallel), "--seed", str(args.seed)]
-    chosen = {name: (b, name) for b in blocks for name in BLOCKS[b]}
-    wanted = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else list(chosen)
+    chosen = [name for b in blocks for name in BLOCKS[b]]
+    wanted = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else chosen
     for name in wanted:
         if name not in chosen:
             raise SystemExit(f"unknown policy {name!r} for blocks {args.blocks!r}; expected one of {', '.join(chosen)}")

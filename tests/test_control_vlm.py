@@ -154,3 +154,9 @@ def test_a_prompt_file_that_does_not_format_is_refused_when_built(tmp_path):
     good = tmp_path / "good.txt"
     good.write_text('Speeds {allowed}, JSON like {{"speed": 1}} for {instruction}\n')
     assert "Speeds" in VLMScheduler(base_url="http://127.0.0.1:9", prompt_file=good)._template
+
+
+def test_a_prompt_with_a_format_spec_on_the_step_is_accepted(tmp_path):
+    spec = tmp_path / "spec.txt"
+    spec.write_text("step {step:04d}: choose from {allowed}\n")
+    assert VLMScheduler(base_url="http://127.0.0.1:9", prompt_file=spec)._template.startswith("step {step:04d}")

@@ -81,7 +81,7 @@ def test_a_single_speed_baseline_runs_at_its_training_speed_only(tmp_path):
         policy_conditions(base, EvalConfig(speeds=(0.5, 1.5)))
 
 
-def test_first_episode_moves_the_initial_states_and_is_checked():
+def test_first_episode_is_kept_and_a_negative_one_is_refused():
     from tempovla.eval.evaluate import EvalConfig
 
     assert EvalConfig(first_episode=20).first_episode == 20

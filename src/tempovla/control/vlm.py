@@ -165,9 +165,9 @@ class VLMScheduler:
             self._template = path.read_text()
         else:
             self._template = default_prompt()
-        placeholders = dict.fromkeys(("instruction", "allowed", "history", "step", "state"), "")
-        try:  # a broken edited prompt fails here, not as a fault on every request of a run
-            self._template.format(**placeholders)
+        # a broken edited prompt fails here, not as a fault per request (values typed as prompt() has them)
+        try:
+            self._template.format(instruction="", allowed="", history="", step=0, state="")
         except (KeyError, IndexError, ValueError) as exc:
             raise ValueError(
                 f"prompt template {str(self.prompt_file or 'vlm_speed.txt')!r} does not format: {exc!r} "

@@ -182,8 +182,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--first-episode",
         type=int,
         default=0,
-        help="first fixed initial state (default 0; the generated demos start from states 0 .. D-1, so a value "
-        ">= D evaluates on initial states no demonstration saw)",
+        help="first fixed initial state (default 0; generation attempt a starts from state a mod 50, so the D demos "
+        "of a task cover states 0 .. D-1 plus one per failed attempt: check init_state_index for unseen states)",
     )
     p.add_argument("--tasks", help="comma-separated task indices (default: all)")
     p.add_argument("--execute-steps", type=int, default=5, help="actions executed per chunk, k (default %(default)s)")

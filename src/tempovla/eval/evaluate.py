@@ -276,8 +276,8 @@ def aggregate(
 
 
 def time_at_speed(episodes: Sequence[dict]) -> dict[str, float] | None:
-    """Share of the executed steps at each commanded speed, over episodes (``{"1.5": 0.58, ...}``, slowest first);
-    None when the records carry no per-step speeds (``record_path=False``)."""
+    """Share of the executed steps at each commanded speed, over episodes, slowest first
+    (``{"0.75": 0.25, ..., "1.5": 0.58}``); None when the records carry no per-step speeds (``record_path=False``)."""
     speeds = [s for e in episodes for s in e.get("step_speeds") or ()]
     if not speeds:
         return None
