@@ -23,6 +23,7 @@ from tempovla.data import read_episodes
 from tempovla.retime import ActionLayout, retime
 from tempovla.sim.controller import ControlledEnv, controller_preset, jerk, step_gap
 from tempovla.sim.env import make_env
+from tempovla.sim.replay import start_of
 
 HOLD_STEPS = 30
 
@@ -64,7 +65,8 @@ def main() -> None:
                 for i, ep in enumerate(eps):
                     r = retime(ep.actions, s, layout, rng=np.random.default_rng(i))
                     t0 = time.perf_counter()
-                    ce.reset(ep.states[0])
+                    start, settle = start_of(ep)
+                    ce.reset(start, settle_steps=settle)
                     ce.set_speed(s)
                     steps0 = ce.policy_steps
                     n_sub = preset.at_speed(s)[0]

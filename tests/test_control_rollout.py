@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tempovla.control.rollout import RolloutConfig, budget, quat_gap, rollout
+from tempovla.control.rollout import RolloutConfig, budget, quat_gap, rollout, step_budget
 from tempovla.control.schedulers import FixedScheduler, PiecewiseScheduler
 from tempovla.retime.rotations import rotvec_to_quat
 
@@ -21,11 +21,16 @@ def test_step_gap_is_zero_for_a_realised_request_and_measures_the_shortfall():
     assert pos == pytest.approx(0.0, abs=1e-12)
 
 
-def test_budget_scales_with_the_slowest_speed():
+def test_one_budget_rule_fixed_slow_speeds_get_more_every_dynamic_schedule_the_1x_budget():
     cfg = RolloutConfig(max_steps=100)
     assert budget(cfg, FixedScheduler(0.5)) == 200
+    assert budget(cfg, FixedScheduler(0.75)) == 134  # ceil(133.33)
     assert budget(cfg, FixedScheduler(1.5)) == 100
-    assert budget(cfg, PiecewiseScheduler(((0, 10, 1.5), (10, None, 0.25)))) == 400
+    # a schedule that can go as slow as 0.25x still gets the 1x budget: it is compared with the 1x row on equal steps
+    assert budget(cfg, PiecewiseScheduler(((0, 10, 1.5), (10, None, 0.25)))) == 100
+    assert budget(RolloutConfig(max_steps=100, scale_budget=False), FixedScheduler(0.5)) == 100
+    assert step_budget(280, 0.7) == 400  # 280 / 0.7 is 400.00000000000006 in floating point
+    assert step_budget(280, 0.75) == 374 and step_budget(280, None) == 280 and step_budget(220, 2.0) == 220
 
 
 class DownPolicy:
@@ -62,4 +67,4 @@ def test_a_failing_scheduler_never_stops_the_loop(libero_object_env):
     e, init = libero_object_env
     out = rollout(e, DownPolicy(), init, scheduler=BrokenScheduler(0.75), config=RolloutConfig(max_steps=10))
     assert out["scheduler_errors"] == 3 and out["error"] is None
-    assert out["chunk_speeds"] == [0.75, 0.75, 0.75] and out["steps"] == 14  # budget 10 / 0.75
+    assert out["chunk_speeds"] == [0.75, 0.75, 0.75] and out["steps"] == 14  # budget ceil(10 / 0.75)

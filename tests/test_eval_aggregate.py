@@ -1,10 +1,12 @@
+import math
+
 import pytest
 
-from tempovla.eval.evaluate import aggregate
+from tempovla.eval.metrics import aggregate, paired_ratio, wilson_interval
 from tempovla.eval.report import markdown_table
 
 
-def ep(policy, cond, success, steps, task=0, gap=0.01, speed=1.0, faults=0):
+def ep(policy, cond, success, steps, task=0, gap=0.01, speed=1.0, faults=0, episode=0, budget=None, seen=False):
     return {
         "policy": policy,
         "condition": cond,
@@ -12,7 +14,10 @@ def ep(policy, cond, success, steps, task=0, gap=0.01, speed=1.0, faults=0):
         "steps": steps,
         "suite": "libero_object",
         "task": task,
-        "episode": 0,
+        "episode": episode,
+        "init_state_index": episode,
+        "budget": budget,
+        "seen_in_training": seen,
         "controller_gap_pos": gap,
         "controller_gap_rot": 2 * gap,
         "clipped_fraction": 0.0,
@@ -23,30 +28,102 @@ def ep(policy, cond, success, steps, task=0, gap=0.01, speed=1.0, faults=0):
     }
 
 
+def test_wilson_interval_matches_the_closed_form():
+    # 7 of 10: p = 0.7, z = 1.96; the textbook Wilson interval is (0.3968, 0.8922)
+    lo, hi = wilson_interval(7, 10)
+    assert lo == pytest.approx(0.39678, abs=1e-4) and hi == pytest.approx(0.89224, abs=1e-4)
+    # 10 of 10 is not the degenerate (1, 1) of the normal approximation
+    lo, hi = wilson_interval(10, 10)
+    assert hi == pytest.approx(1.0, abs=1e-12) and lo == pytest.approx(10 / (10 + 1.959963984540054**2), abs=1e-12)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 0) == (0.0, 1.0)
+    # symmetric: k of n mirrors n - k of n
+    lo, hi = wilson_interval(3, 20)
+    lo2, hi2 = wilson_interval(17, 20)
+    assert lo == pytest.approx(1 - hi2) and hi == pytest.approx(1 - lo2)
+    with pytest.raises(ValueError, match="successes=11, n=10"):
+        wilson_interval(11, 10)
+
+
+def test_paired_ratio_uses_only_initial_states_that_succeed_at_both_speeds():
+    one = [
+        ep("a", "fixed:1", True, 100, episode=0),
+        ep("a", "fixed:1", True, 300, episode=1),
+        ep("a", "fixed:1", False, 280, episode=2),
+    ]
+    fast = [
+        ep("a", "fixed:1.5", True, 60, episode=0),
+        ep("a", "fixed:1.5", False, 280, episode=1),
+        ep("a", "fixed:1.5", True, 80, episode=2),
+    ]
+    # only state 0 succeeds at both: 100 / 60; the unpaired ratio would be 200 / 70
+    assert paired_ratio(one, fast) == (pytest.approx(100 / 60), 1)
+    assert paired_ratio(one, [ep("a", "fixed:1.5", False, 280)]) == (None, 0)
+    # the same episode index of another task is another pair
+    assert paired_ratio(one, [ep("a", "fixed:1.5", True, 50, task=1, episode=0)]) == (None, 0)
+
+
 def test_model_ratio_is_steps_at_1x_over_steps_at_s_on_successes():
     eps = [
-        ep("a", "fixed:1", True, 150),
-        ep("a", "fixed:1", True, 170),
-        ep("a", "fixed:1", False, 280),
-        ep("a", "fixed:1.5", True, 100),
-        ep("a", "fixed:1.5", False, 280),
-        ep("a", "phase", True, 120, speed=1.3, faults=2),
+        ep("a", "fixed:1", True, 150, episode=0, budget=280),
+        ep("a", "fixed:1", True, 170, episode=1, budget=280),
+        ep("a", "fixed:1", False, 280, episode=2, budget=280),
+        ep("a", "fixed:1.5", True, 100, episode=0, budget=280),
+        ep("a", "fixed:1.5", False, 280, episode=1, budget=280),
+        ep("a", "fixed:1.5", True, 90, episode=2, budget=280),
+        ep("a", "phase", True, 120, speed=1.3, faults=2, episode=1, budget=280),
+        ep("a", "phase", True, 100, speed=1.3, episode=2, budget=280),
     ]
     rows = aggregate(eps, ["a"], [1.0, 1.5], ["phase"], {"a": {1.5: 1.49}})
     one, fast, dyn = rows
     assert one["success_rate"] == pytest.approx(2 / 3) and one["steps"] == 160 and one["model_ratio"] == 1.0
-    assert fast["success_rate"] == 0.5 and fast["model_ratio"] == pytest.approx(1.6) and fast["data_ratio"] == 1.49
-    assert dyn["speed"] == "dynamic" and dyn["realised_speedup"] == pytest.approx(160 / 120)
-    assert dyn["scheduler_faults"] == 2
+    assert one["success_ci"] == list(wilson_interval(2, 3)) and one["budget"] == 280
+    assert fast["success_rate"] == pytest.approx(2 / 3) and fast["data_ratio"] == 1.49
+    assert fast["model_ratio"] == pytest.approx(160 / 95)  # the paper's: each mean over its own successes
+    assert fast["model_ratio_paired"] == pytest.approx(150 / 100) and fast["n_pairs"] == 1  # state 0 only
+    # the dynamic row's speed-up is paired against the 1x row: state 1 (170 / 120); state 2 failed at 1x
+    assert dyn["speed"] == "dynamic" and dyn["realised_speedup"] == pytest.approx(170 / 120) and dyn["n_pairs"] == 1
+    assert dyn["model_ratio"] == pytest.approx(160 / 110)
+    assert dyn["scheduler_faults"] == 2 and dyn["train_eval_overlap"] == 0
     assert one["per_suite"]["libero_object"]["episodes"] == 3
     table = markdown_table({"results": rows})
-    assert "| a | 1.5x | 50.0 | 2 | 100 | 1.60 (+0.11) | 1.49 |" in table
-    assert "realised speed-up 1.33x" in table
+    lo, hi = wilson_interval(2, 3)
+    assert (
+        f"| a | 1.5x | 66.7 [{100 * lo:.0f}, {100 * hi:.0f}] | 3 | 95 | 280 | 1.68 (+0.19) | 1.50 (1) | 1.49 |" in table
+    )
+    assert "realised speed-up 1.42x over its 1x row (paired, 1 initial states)" in table
+
+
+def test_rows_record_their_budget_and_overlap_with_the_training_data():
+    eps = [
+        ep("a", "fixed:0.75", True, 300, budget=374, episode=0, seen=True),
+        ep("a", "fixed:0.75", True, 310, budget=374, episode=1),
+    ]
+    (row,) = aggregate(eps, ["a"], [0.75], [])
+    assert row["budget"] == 374 and row["train_eval_overlap"] == 1
+    assert "| a | 0.75x * |" in markdown_table({"results": [row]})
+    assert "not held out: a fixed:0.75: 1 of 2 episodes" in markdown_table({"results": [row]})
+    unknown = aggregate([{**eps[0], "seen_in_training": None}], ["a"], [0.75], [])[0]
+    assert unknown["train_eval_overlap"] is None
+    mixed = aggregate([eps[0], {**eps[1], "budget": 400}], ["a"], [0.75], [])[0]
+    assert mixed["budget"] is None  # never one number for two budgets
 
 
 def test_no_success_at_1x_leaves_the_ratio_undefined():
     rows = aggregate([ep("a", "fixed:1", False, 280), ep("a", "fixed:2", True, 90)], ["a"], [1.0, 2.0], [])
     assert rows[0]["steps"] is None and rows[1]["model_ratio"] is None
+    assert rows[1]["model_ratio_paired"] is None and rows[1]["n_pairs"] == 0
+
+
+def test_the_eval_budget_rule_is_written_once_and_recorded():
+    from tempovla.control.rollout import BUDGET_RULE
+    from tempovla.eval.evaluate import EvalConfig, protocol
+
+    cfg = EvalConfig(suite="libero_object", speeds=(0.5, 0.75, 1.0, 2.0), schedulers=("phase",))
+    assert [cfg.budget(c) for c in cfg.conditions] == [560, math.ceil(280 / 0.75), 280, 280, 280]
+    assert EvalConfig(suite="libero_spatial", max_steps=100, speeds=(0.5,)).budget("fixed:0.5") == 200
+    proto = protocol(cfg)
+    assert proto["budget_rule"] == BUDGET_RULE and proto["budgets"]["phase"] == 280 and proto["settle_steps"] == 10
+    assert proto["settle_action"] == [0, 0, 0, 0, 0, 0, -1] and proto["settle_counted_in_steps"] is False
 
 
 def _run_dir(tmp_path, name, speeds):

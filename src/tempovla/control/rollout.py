@@ -2,8 +2,10 @@
 
 The loop queries the policy for an H-step chunk at the speed the scheduler picks, executes the first ``execute_steps``
 actions (k = 5 in simulation; the paper re-queries every 10 steps on its real robot), and re-queries; the speed can
-change at every re-query. The step budget is raised by 1 / speed for slow speeds (as the paper does; a speed above 1x
-keeps the 1x budget): with a scheduler, by 1 / its slowest speed.
+change at every re-query. The step budget follows one rule (:func:`step_budget`): a fixed speed s < 1 gets
+``ceil(B / s)`` (the paper's rule), a fixed s >= 1 and every dynamic schedule the 1x budget B, so a scheduler is never
+compared with a 1x row on more steps than that row had. Before the first policy step the episode runs LIBERO's 10
+no-op settle steps (:data:`~tempovla.sim.env.SETTLE_STEPS`, as openpi and LeRobot do); they are not counted.
 
 Per step the loop also measures the controller gap of the paper's Table 6: the distance between the end-effector
 motion requested of the OSC_POSE controller (action x 5 cm / 0.5 rad) and the motion realised in that step.
@@ -23,9 +25,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from tempovla.control.schedulers import ChunkContext, Scheduler
+from tempovla.control.schedulers import ChunkContext, FixedScheduler, Scheduler
 from tempovla.retime.rotations import quat_to_matrix
 from tempovla.sim.controller import step_gap
+from tempovla.sim.env import SETTLE_STEPS
+
+#: The step-budget rule, as recorded in results beside each row's budget.
+BUDGET_RULE = "fixed s < 1: ceil(B / s); fixed s >= 1 and dynamic schedules: B"
 
 
 class ChunkPolicy(Protocol):
@@ -40,21 +46,25 @@ class RolloutConfig:
 
     Args:
         execute_steps: actions executed per chunk before re-querying (k).
-        max_steps: step budget at 1x.
-        scale_budget: raise the budget to ``max_steps / slowest speed``.
+        max_steps: step budget B at 1x.
+        scale_budget: apply :func:`step_budget` (a fixed speed s < 1 gets ``ceil(B / s)``); False: B for everything.
         record_path: keep the end-effector path and per-step speeds (for plots and motion trails).
+        settle_steps: LIBERO's no-op settle steps after the reset, before the first policy step (not counted).
     """
 
     execute_steps: int = 5
     max_steps: int = 280
     scale_budget: bool = True
     record_path: bool = True
+    settle_steps: int = SETTLE_STEPS
 
     def __post_init__(self) -> None:
         if self.execute_steps < 1:
             raise ValueError(f"execute_steps must be >= 1, got {self.execute_steps}")
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.settle_steps < 0:
+            raise ValueError(f"settle_steps must be >= 0, got {self.settle_steps}")
 
 
 def quat_gap(action: np.ndarray, pos0, quat0, pos1, quat1, *, action_range: float = 1.0) -> tuple[float, float]:
@@ -62,8 +72,21 @@ def quat_gap(action: np.ndarray, pos0, quat0, pos1, quat1, *, action_range: floa
     return step_gap(action, pos0, quat_to_matrix(quat0), pos1, quat_to_matrix(quat1), action_range=action_range)
 
 
+def step_budget(max_steps: int, speed: float | None) -> int:
+    """The one budget rule (:data:`BUDGET_RULE`): ``ceil(B / s)`` for a fixed speed ``s < 1``, else ``B``.
+
+    ``speed`` is the fixed commanded speed, or None for a dynamic schedule.
+    """
+    if speed is not None and speed < 1.0:
+        return math.ceil(max_steps / speed - 1e-9)  # 280 / 0.7 is 400.00000000000006 in floating point
+    return int(max_steps)
+
+
 def budget(config: RolloutConfig, scheduler: Scheduler) -> int:
-    return math.ceil(config.max_steps / min(1.0, scheduler.min_speed())) if config.scale_budget else config.max_steps
+    """The step budget of one episode under ``scheduler`` (:func:`step_budget`; a FixedScheduler is a fixed speed)."""
+    if not config.scale_budget:
+        return config.max_steps
+    return step_budget(config.max_steps, scheduler.value if isinstance(scheduler, FixedScheduler) else None)
 
 
 def rollout(
@@ -96,7 +119,7 @@ def rollout(
     t0 = time.perf_counter()
     step = 0
     try:
-        obs = env.reset(init_state)
+        obs = env.reset(init_state, settle_steps=config.settle_steps) if config.settle_steps else env.reset(init_state)
         if config.record_path:
             path.append(np.asarray(obs["robot0_eef_pos"], float).tolist())
         while step < max_steps and not success:

@@ -45,9 +45,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         vlm_options=_vlm_options(args),
         controller=args.controller,
         single_speed_everywhere=args.single_speed_everywhere,
+        settle_steps=args.settle_steps,
+        backend=args.backend,
+        ray_address=args.ray_address,
     )
-    results = evaluate(_policies(args.run), config)
     out = Path(args.json)
+    log = episodes_log_path(out)
+    if args.resume and not log.is_file():
+        print(f"note: no episodes log at {log}; starting from the first episode")
+    results = evaluate(_policies(args.run), config, episodes_log=log, resume=args.resume)
     slim = {
         **results,
         "per_episode": [
@@ -67,8 +73,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         print("plots skipped: matplotlib is not installed (pip install 'tempovla[plot]')")
     if args.videos:
         record_videos(results, config, Path(args.videos))
-    print(f"wrote {out}, {out.with_suffix('.md')}")
+    print(f"wrote {out}, {out.with_suffix('.md')} (episodes: {log})")
     return 0
+
+
+def episodes_log_path(results_json: Path) -> Path:
+    """Where the episodes of a results JSON are logged as they finish: ``<stem>.episodes.jsonl`` beside it."""
+    return results_json.with_name(results_json.stem + ".episodes.jsonl")
 
 
 def record_videos(results: dict, config, folder: Path) -> list[dict]:
@@ -100,6 +111,7 @@ def record_videos(results: dict, config, folder: Path) -> list[dict]:
             execute_steps=config.execute_steps,
             max_steps=config.max_steps,
             controller=config.controller,
+            settle_steps=config.settle_steps,
             object_keys=object_keys_of(e["suite"], e["task"]) if condition in config.schedulers else (),
         )
         same = rec["success"] == e["success"] and rec["steps"] == e["steps"]
@@ -158,8 +170,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "eval",
         help="evaluate policies across commanded speeds and schedulers (paper Tables 2, 3, 6)",
-        description="Roll out each policy on the suite's fixed initial states at every speed and with "
-        "every scheduler; write the results JSON, a markdown table and plots.",
+        description="Roll out each policy on the suite's fixed initial states (held out: tempovla generate records "
+        "demos from fresh placements) at every speed and with every scheduler, under LIBERO's protocol (10 settle "
+        "steps, the suite's budget; a fixed speed s < 1 gets ceil(B / s), everything else B); write the results JSON, "
+        "a markdown table with 95%% intervals and paired Model Ratios, and plots. Each finished episode is appended "
+        "to <json stem>.episodes.jsonl, so --resume continues an interrupted sweep.",
     )
     p.add_argument(
         "--run",
@@ -182,13 +197,26 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--first-episode",
         type=int,
         default=0,
-        help="first fixed initial state (default 0; generation attempt a starts from state a mod 50, so the D demos "
-        "of a task cover states 0 .. D-1 plus one per failed attempt: check init_state_index for unseen states)",
+        help="first fixed initial state (default 0). Demos of tempovla generate start from fresh placements, so "
+        "every fixed state is unseen; data made with --init-states fixed is checked and any overlap is warned about",
     )
     p.add_argument("--tasks", help="comma-separated task indices (default: all)")
     p.add_argument("--execute-steps", type=int, default=5, help="actions executed per chunk, k (default %(default)s)")
-    p.add_argument("--max-steps", type=int, help="step budget at 1x (default: the suite's LIBERO budget)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default %(default)s)")
+    p.add_argument("--max-steps", type=int, help="step budget B at 1x (default: the suite's LIBERO budget)")
+    p.add_argument("--settle-steps", type=int, default=10, help="LIBERO's no-op settle steps (default %(default)s)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes, or local Ray CPUs (default %(default)s)")
+    p.add_argument(
+        "--backend",
+        default="process",
+        choices=("process", "ray"),
+        help="where episodes run: worker processes here, or Ray tasks (extra [ray]) (default %(default)s)",
+    )
+    p.add_argument("--ray-address", help="join this Ray cluster (default: start a local one with --workers CPUs)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip the episodes already in <json stem>.episodes.jsonl (same configuration only)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", default="default", help="execution-side controller preset (default %(default)s)")
     p.add_argument(

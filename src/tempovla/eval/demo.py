@@ -3,7 +3,8 @@
 1. generate a small libero_object dataset with the human-paced scripted experts (``tempovla generate``);
 2. train a speed-conditioned policy on {0.5, 0.75, 1, 1.25, 1.5} and a single-speed baseline, side by side in two
    processes (``tempovla train``);
-3. evaluate both across the speeds and with the ``phase`` scheduler ("dynamic") (``tempovla eval``'s engine);
+3. evaluate both across the speeds and with the ``phase`` scheduler ("dynamic") (``tempovla eval``'s engine), on
+   LIBERO's fixed initial states, which the generated demos (fresh placements) never started from;
 4. write the results JSON, the markdown table, the plots and a README-ready ``SUMMARY.md`` into ``--out``.
 
 Every stage is resumable: a finished dataset or run is reused when the command is run again with the same settings.
@@ -116,7 +117,9 @@ def run_demo(cfg: DemoConfig) -> dict:
         workers=cfg.workers,
         seed=cfg.seed,
     )
-    results = evaluate({k: str(v) for k, v in runs.items()}, ecfg)
+    results = evaluate(
+        {k: str(v) for k, v in runs.items()}, ecfg, episodes_log=out / "eval.episodes.jsonl", resume=True
+    )
     timings["eval_s"] = time.perf_counter() - t2
     timings["total_s"] = time.perf_counter() - t0
     results["demo"] = {"config": asdict(cfg), "timings": timings}
@@ -146,34 +149,62 @@ def run_demo(cfg: DemoConfig) -> dict:
 
 
 def target_checks(results: dict, cfg: DemoConfig, total_s: float, budget_s: float) -> list[tuple[str, bool]]:
-    """The demo's targets (issue text): (line, met) pairs for the speed-conditioned policy."""
+    """The demo's targets (issue text): (line, met) pairs for the speed-conditioned policy, read from held-out
+    episodes (an overlap with the training data fails the check) and paired Model Ratios."""
     rows = {(r["policy"], r["speed"]): r for r in results["results"]}
     checks: list[tuple[str, bool]] = []
+    seen = sum(r.get("train_eval_overlap") or 0 for r in results["results"] if r["policy"] == "tempo")
+    unknown = any(r.get("train_eval_overlap") is None for r in results["results"] if r["policy"] == "tempo")
+    checks.append(
+        (
+            "evaluated on held-out initial states: "
+            + ("unknown (training data not readable)" if unknown else f"{seen} episodes overlap the training data"),
+            not unknown and seen == 0,
+        )
+    )
     one = rows.get(("tempo", 1.0))
     rate = one["success_rate"] if one else 0.0
-    checks.append((f"success at 1x {100 * rate:.0f}% (target >= 60%)", rate >= 0.6))
+    ci = one["success_ci"] if one else (0.0, 0.0)
+    checks.append(
+        (f"success at 1x {100 * rate:.0f}% [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}] (target >= 60%)", rate >= 0.6)
+    )
     for s in cfg.speeds:
         r = rows.get(("tempo", s))
         if s == 1.0 or not 0.5 <= s <= 1.5 or r is None:
             continue
-        ratio = r["model_ratio"]
+        ratio = r["model_ratio_paired"]
         if ratio is None:
-            checks.append((f"{s:g}x: no successful episode, Model Ratio undefined (target within 15% of {s:g})", False))
+            checks.append(
+                (f"{s:g}x: no initial state succeeds at both 1x and {s:g}x, paired Model Ratio undefined", False)
+            )
             continue
         off = ratio / s - 1.0
         checks.append(
-            (f"{s:g}x: realised Model Ratio {ratio:.2f}, {100 * off:+.0f}% off (target within 15%)", abs(off) <= 0.15)
+            (
+                f"{s:g}x: paired Model Ratio {ratio:.2f} over {r['n_pairs']} pairs, {100 * off:+.0f}% off "
+                "(target within 15%)",
+                abs(off) <= 0.15,
+            )
         )
     dyn = rows.get(("tempo", "dynamic"))
     if dyn is None:
         checks.append(("dynamic (phase) row missing", False))
     else:
         speedup = dyn.get("realised_speedup")
+        ok_success = one is not None and dyn["success_rate"] >= rate - 0.10
         checks.append(
             (
-                f"dynamic (phase) row present: success {100 * dyn['success_rate']:.0f}%, realised speed-up "
-                f"{'-' if speedup is None else f'{speedup:.2f}x'}",
-                True,
+                f"dynamic (phase): success {100 * dyn['success_rate']:.0f}% vs 1x {100 * rate:.0f}% "
+                f"(target >= 1x minus 10 points), budget {dyn.get('budget')} "
+                f"(the 1x row's: {one.get('budget') if one else '-'})",
+                ok_success and one is not None and dyn.get("budget") == one.get("budget"),
+            )
+        )
+        checks.append(
+            (
+                f"dynamic (phase): realised speed-up {'-' if speedup is None else f'{speedup:.2f}x'} paired over "
+                f"{dyn.get('n_pairs', 0)} initial states (target >= 1.1x)",
+                speedup is not None and speedup >= 1.1,
             )
         )
     checks.append((f"wall time {total_s / 60:.1f} min (target <= {budget_s / 60:.0f} min)", total_s <= budget_s))
@@ -193,7 +224,8 @@ def summary_markdown(results: dict, cfg: DemoConfig, timings: dict) -> str:
         "",
         f"Suite {cfg.suite}, tasks {list(cfg.tasks)}, {cfg.demos_per_task} generated demos per task, "
         f"preset {cfg.preset!r} ({cfg.conditioning} conditioning), {cfg.train_steps} training steps per policy, "
-        f"{cfg.eval_episodes_per_task} evaluation episodes per task and condition. "
+        f"{cfg.eval_episodes_per_task} evaluation episodes per task and condition, on LIBERO's fixed initial states "
+        f"0-{cfg.eval_episodes_per_task - 1} (the demos start from fresh placements; 10 settle steps first). "
         f"Wall time {timings['total_s']:.0f} s (generate {timings['generate_s']:.0f} s, "
         f"train {timings['train_s']:.0f} s, eval {timings['eval_s']:.0f} s). "
         f"Command: `tempovla demo{' --quick' if quick else ''}`.",

@@ -1,23 +1,35 @@
 """Evaluate trained policies across commanded speeds and schedulers: the paper's Tables 2, 3 and 6.
 
-Results are plain dicts, ``{"format", "version", "config", "results": [...], "per_episode": [...]}``:
+The protocol, recorded in every results JSON (``protocol``):
 
-* one row per (policy, condition): ``policy``, ``speed`` (a number, or ``"dynamic"`` for a scheduler),
-  ``success_rate`` in [0, 1], ``steps`` (mean over successes), ``model_ratio`` (Steps at 1x / Steps at s, as in the
-  paper's Table 3), ``data_ratio`` (the realised VSTA ratio on the policy's own training data), ``controller_gap_pos``
-  (m), ``controller_gap_rot`` (rad), ``per_suite``, and for dynamic rows ``realised_speedup`` and the scheduler's
-  faults;
-* one record per episode (without the end-effector path, which only feeds the plots).
+* **initial states**: episode ``i`` of a task starts from LIBERO's fixed initial state ``i`` (the 50 per task that
+  openpi and LeRobot evaluate on); ``tempovla generate`` records demonstrations from fresh placements, so these states
+  are held out by construction. Each policy's training data is checked against the evaluated states: an episode whose
+  initial state a demonstration started from is flagged (``seen_in_training``), counted per row
+  (``train_eval_overlap``) and warned about;
+* **settle**: LIBERO's 10 no-op steps ``[0]*6 + [-1]`` after the reset, not counted in ``steps``;
+* **budgets**: the suite's LIBERO budget B at 1x (220 / 280 / 300 / 520); one rule
+  (:func:`tempovla.control.rollout.step_budget`): a fixed speed s < 1 gets ``ceil(B / s)``, a fixed s >= 1 and every
+  dynamic schedule get B;
+* **seeds**: the policy's sampling noise per episode from ``(seed, task, episode)``, LIBERO's env seed
+  (:data:`tempovla.sim.env.ENV_SEED`).
 
-Episodes run in worker processes (``workers``), each with one torch thread; every worker loads a policy once and keeps
-one simulator per task.
+Results are plain dicts, ``{"format", "version", "config", "protocol", "results": [...], "per_episode": [...]}``:
+one row per (policy, condition) (:mod:`tempovla.eval.metrics`: success with its Wilson interval, steps, the paper's
+Model Ratio and the paired one, Data Ratio, controller gap, overlap), and one record per episode (without the
+end-effector path, which only feeds the plots).
+
+Sweeps survive interruption: with ``episodes_log`` each finished episode is appended to a JSON-lines file (first line:
+the configuration) and flushed; ``resume=True`` skips the episodes already there and gives the same results as an
+uninterrupted run. Episodes run on a :mod:`~tempovla.eval.backends` backend: worker processes or a Ray cluster.
 """
 
 from __future__ import annotations
 
+import json
 import math
-import multiprocessing as mp
 import os
+import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,9 +37,16 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.eval.backends import BACKENDS, TorchChunkPolicy, episode_seed  # noqa: F401 - re-exported
+from tempovla.eval.metrics import aggregate, time_at_speed  # noqa: F401 - re-exported
+
 #: Written into every results JSON, so a reader can tell the file and its layout version.
 RESULTS_FORMAT = "tempovla.eval"
-RESULTS_VERSION = 1
+RESULTS_VERSION = 2
+#: The first line of an episodes log.
+LOG_FORMAT = "tempovla.eval.episodes"
+#: Config fields that decide where episodes run, not what they give: a resume may change them.
+EXECUTION_FIELDS = ("workers", "backend", "ray_address")
 
 
 @dataclass(frozen=True)
@@ -39,22 +58,23 @@ class EvalConfig:
         speeds: fixed commanded speeds (each a row).
         schedulers: scheduler specs evaluated as "dynamic" rows (e.g. ``("phase",)``).
         episodes_per_task: episodes per task, on the suite's fixed initial states ``first_episode ..
-            first_episode + N - 1``.
-        first_episode: the first fixed initial state. ``tempovla generate`` starts attempt ``a`` from state
-            ``a mod 50`` (each demo's ``init_state_index`` attribute records it), so with few failed attempts the
-            demos cover states ``0 .. D-1`` and ``first_episode >= D`` evaluates on initial states no demonstration
-            saw; a disjoint range gives held-out episodes for tuning a scheduler. Past the suite's 50 states the
-            episodes wrap around.
+            first_episode + N - 1`` (past the suite's 50 states the episodes wrap around).
+        first_episode: the first fixed initial state. Demonstrations from ``tempovla generate`` start from fresh
+            placements, so every fixed state is held out; data generated with ``--init-states fixed`` (or before the
+            held-out protocol) used states ``0 .. D-1`` and up: the overlap check reports them.
         tasks: task indices (default: all of the suite's tasks).
         execute_steps: actions executed per chunk (k).
-        max_steps: step budget at 1x (default: the suite's LIBERO budget); raised by 1 / speed below 1x.
-        workers: worker processes.
+        max_steps: step budget B at 1x (default: the suite's LIBERO budget); a fixed speed s < 1 gets ``ceil(B / s)``.
+        workers: worker processes (``process`` backend) or local Ray CPUs (``ray`` backend without an address).
         seed: seeds the policy's sampling noise (per episode: seed, task, episode).
         num_inference_steps: Euler steps of the flow-matching sampler.
         controller: execution-side controller preset (``tempovla.sim.controller``), reported in the results.
         single_speed_everywhere: also run single-speed policies (the baseline, trained on one speed) at the other
             speeds and schedulers. Off by default: such a policy has no speed input to follow, so, as in the paper's
             Table 3, it is evaluated at its training speed only.
+        settle_steps: LIBERO's no-op settle steps before the first policy step (the protocol: 10).
+        backend: ``"process"`` (worker processes on this machine) or ``"ray"`` (extra ``[ray]``).
+        ray_address: an existing Ray cluster to join (``ray`` backend); None starts a local one.
     """
 
     suite: str = "libero_object"
@@ -71,6 +91,9 @@ class EvalConfig:
     vlm_options: dict = field(default_factory=dict)
     controller: str = "default"
     single_speed_everywhere: bool = False
+    settle_steps: int = 10
+    backend: str = "process"
+    ray_address: str | None = None
 
     def __post_init__(self) -> None:
         from tempovla.sim.controller import controller_preset
@@ -85,6 +108,14 @@ class EvalConfig:
             raise ValueError(f"first_episode must be >= 0, got {self.first_episode}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.settle_steps < 0:
+            raise ValueError(f"settle_steps must be >= 0, got {self.settle_steps}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r}; backends: {', '.join(BACKENDS)}")
+        if self.ray_address and self.backend != "ray":
+            raise ValueError(f"ray_address {self.ray_address!r} needs backend 'ray', not {self.backend!r}")
         if not self.speeds and not self.schedulers:
             raise ValueError("nothing to evaluate: give at least one speed or scheduler")
 
@@ -93,98 +124,24 @@ class EvalConfig:
         """Every condition, in table order: ``fixed:<s>`` per speed, then the scheduler specs."""
         return [f"fixed:{s:g}" for s in self.speeds] + list(self.schedulers)
 
+    def base_budget(self) -> int:
+        """B, the step budget at 1x."""
+        from tempovla.sim.env import MAX_STEPS
 
-class TorchChunkPolicy:
-    """Adapts a trained :class:`~tempovla.policy.model.TempoPolicy` to the rollout's chunk-policy call."""
+        return self.max_steps or MAX_STEPS[self.suite]
 
-    def __init__(self, model: Any, *, num_inference_steps: int = 10, seed: int = 0) -> None:
-        import torch
+    def budget(self, condition: str) -> int:
+        """The step budget of a condition's episodes (the one rule, :func:`~tempovla.control.rollout.step_budget`)."""
+        from tempovla.control.rollout import step_budget
 
-        self.model = model
-        self.num_steps = num_inference_steps
-        self.generator = torch.Generator().manual_seed(seed)
-        self.image_keys = tuple(model.config.image_keys)
-
-    def reseed(self, seed: int) -> None:
-        self.generator.manual_seed(seed)
-
-    def __call__(self, obs, instruction: str, speed: float) -> np.ndarray:
-        import torch
-
-        c = self.model.config
-        noise = torch.randn(1, c.horizon, c.action_dim, generator=self.generator)
-        batch = {"state": obs["state"], "instruction": instruction}
-        for key in self.image_keys:
-            batch[f"images/{key}"] = obs[key]
-        return self.model.sample_actions(batch, speed=speed, num_steps=self.num_steps, noise=noise)[0].numpy()
+        kind, _, value = condition.partition(":")
+        return step_budget(self.base_budget(), float(value) if kind == "fixed" and value else None)
 
 
 def needs_camera(image_keys: Sequence[str], condition: str) -> bool:
     """Whether a job renders the cameras: only when someone looks, an image policy or a VLM scheduler (rendering
     costs a factor of about 10 in simulator speed on CPU)."""
     return bool(image_keys) or condition.partition(":")[0] == "vlm"
-
-
-def episode_seed(seed: int, task: int, episode: int) -> int:
-    """The policy's noise seed of one episode (tuples of ints hash the same in every process and run)."""
-    return hash((seed, task, episode)) % (2**31)
-
-
-# ---------------------------------------------------------------------------------------------------- worker side
-_WORKER: dict[str, Any] = {}
-
-
-def _worker_init() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-    _WORKER.clear()
-
-
-def _run_job(job: dict) -> list[dict]:
-    """Run the episodes of one (policy, task, condition) job in this process."""
-    from tempovla.control.rollout import RolloutConfig, rollout
-    from tempovla.control.schedulers import make_scheduler
-    from tempovla.policy.train import load_policy
-    from tempovla.sim.controller import make_controlled_env
-    from tempovla.sim.env import MAX_STEPS, init_states
-
-    run = job["run"]
-    if ("policy", run) not in _WORKER:
-        _WORKER[("policy", run)] = TorchChunkPolicy(load_policy(run), num_inference_steps=job["num_inference_steps"])
-    policy = _WORKER[("policy", run)]
-    key = ("env", job["suite"], job["task"], job["images"], job["controller"])
-    if key not in _WORKER:
-        for old in [k for k in _WORKER if k[0] == "env"]:
-            _WORKER.pop(old).close()
-        _WORKER[key] = make_controlled_env(job["suite"], job["task"], job["controller"], images=job["images"])
-    env = _WORKER[key]
-    skey = ("states", job["suite"], job["task"])
-    if skey not in _WORKER:  # building LIBERO's benchmark object is slow and chatty: once per task and process
-        _WORKER[skey] = init_states(job["suite"], job["task"])
-    states = _WORKER[skey]
-    spec = job["condition"]
-    scheduler = make_scheduler(spec, object_keys=job["object_keys"], **job["vlm_options"])
-    cfg = RolloutConfig(execute_steps=job["execute_steps"], max_steps=job["max_steps"] or MAX_STEPS[job["suite"]])
-    out = []
-    for ep in job["episodes"]:
-        policy.reseed(episode_seed(job["seed"], job["task"], ep))
-        rec = rollout(env, policy, states[ep % len(states)], scheduler=scheduler, config=cfg)
-        rec.update(
-            {
-                "policy": job["policy"],
-                "run": run,
-                "condition": spec,
-                "suite": job["suite"],
-                "task": job["task"],
-                "episode": ep,
-                "controller": job["controller"],
-            }
-        )
-        out.append(rec)
-    if hasattr(scheduler, "close"):
-        scheduler.close()
-    return out
 
 
 def object_keys_of(suite: str, task: int) -> list[str]:
@@ -196,7 +153,7 @@ def object_keys_of(suite: str, task: int) -> list[str]:
     return [f"{n}_pos" for n in names]
 
 
-# ------------------------------------------------------------------------------------------------------ aggregation
+# ------------------------------------------------------------------------------------------- training-data facts
 def data_ratio_of_run(run: str | os.PathLike, speeds: Sequence[float]) -> dict[float, float | None]:
     """The realised VSTA Data Ratio of each speed on the run's own training data (its re-timing mode and seed)."""
     from tempovla.data import read_episodes
@@ -216,78 +173,43 @@ def data_ratio_of_run(run: str | os.PathLike, speeds: Sequence[float]) -> dict[f
     return {row["speed"]: row["data_ratio"] for row in stats["speeds"]}
 
 
-def aggregate(
-    per_episode: list[dict],
-    policies: Sequence[str],
-    speeds: Sequence[float],
-    schedulers: Sequence[str],
-    data_ratios: dict[str, dict[float, float | None]] | None = None,
-) -> list[dict]:
-    """Rows of the results table from per-episode records (see the module docstring).
+def training_start_states(run: str | os.PathLike) -> dict[tuple[str, int], np.ndarray] | None:
+    """The states the run's training demonstrations started from, ``{(suite, task): (N, S)}``: a demo's
+    ``init_state`` (recorded before the settle steps) where it has one, else its ``states[0]``. None when the data
+    cannot be read here (moved, or on another machine): the overlap is then unknown, not zero."""
+    from tempovla.data import read_episodes
+    from tempovla.policy.train import run_config
 
-    ``data_ratios[policy][speed]`` is the realised VSTA ratio of that policy's training data (None: not known).
-    """
-    rows = []
-    for name in policies:
-        ratios = (data_ratios or {}).get(name, {})
-        conditions = [(f"fixed:{s:g}", float(s)) for s in speeds] + [(spec, "dynamic") for spec in schedulers]
-        one_x_steps = None
-        for cond, speed in conditions:
-            eps = [e for e in per_episode if e["policy"] == name and e["condition"] == cond]
-            if not eps:
-                continue
-            wins = [e for e in eps if e["success"]]
-            steps = float(np.mean([e["steps"] for e in wins])) if wins else None
-            if speed == 1.0:
-                one_x_steps = steps
-            per_suite = {}
-            for suite in sorted({e["suite"] for e in eps}):
-                se = [e for e in eps if e["suite"] == suite]
-                per_suite[suite] = {"success_rate": sum(e["success"] for e in se) / len(se), "episodes": len(se)}
-            row = {
-                "policy": name,
-                "condition": cond,
-                "speed": speed,
-                "episodes": len(eps),
-                "successes": len(wins),
-                "success_rate": len(wins) / len(eps),
-                "steps": steps,
-                "model_ratio": None,
-                "data_ratio": 1.0 if speed == 1.0 else ratios.get(speed) if speed != "dynamic" else None,
-                "controller_gap_pos": _mean(e["controller_gap_pos"] for e in eps),
-                "controller_gap_rot": _mean(e["controller_gap_rot"] for e in eps),
-                "clipped_fraction": _mean(e["clipped_fraction"] for e in eps),
-                "mean_commanded_speed": _mean(e["mean_speed"] for e in eps),
-                "errors": sum(e["error"] is not None for e in eps),
-                "per_suite": per_suite,
-            }
-            if speed == "dynamic":
-                faults = [e["scheduler"].get("fault_count", 0) for e in eps]
-                row["scheduler_faults"] = int(sum(faults)) + sum(e["scheduler_errors"] for e in eps)
-                row["scheduler_blocked_s"] = float(sum(e["scheduler"].get("blocked_s", 0.0) for e in eps))
-                row["time_at_speed"] = time_at_speed(eps)
-            rows.append(row)
-        for row in rows:
-            if row["policy"] == name and one_x_steps and row["steps"]:
-                row["model_ratio"] = one_x_steps / row["steps"]
-                if row["speed"] == "dynamic":
-                    row["realised_speedup"] = row["model_ratio"]
-    return rows
-
-
-def time_at_speed(episodes: Sequence[dict]) -> dict[str, float] | None:
-    """Share of the executed steps at each commanded speed, over episodes, slowest first
-    (``{"0.75": 0.25, ..., "1.5": 0.58}``); None when the records carry no per-step speeds (``record_path=False``)."""
-    speeds = [s for e in episodes for s in e.get("step_speeds") or ()]
-    if not speeds:
+    _, tcfg = run_config(Path(run))
+    try:
+        episodes = read_episodes(tcfg.data, load_obs=False)
+    except (ValueError, OSError):
         return None
-    values, counts = np.unique(np.asarray(speeds, dtype=np.float64), return_counts=True)
-    return {f"{v:g}": float(c) / len(speeds) for v, c in zip(values, counts, strict=True)}
+    groups: dict[tuple[str, int], list[np.ndarray]] = {}
+    for ep in episodes:
+        if "init_state" in ep.attrs:
+            start = np.asarray(ep.attrs["init_state"], dtype=np.float64)
+        elif ep.states is not None and len(ep.states):
+            start = np.asarray(ep.states[0], dtype=np.float64)
+        else:
+            continue
+        key = (str(ep.attrs.get("suite", "")), int(ep.attrs.get("task_index", -1)))
+        groups.setdefault(key, []).append(start)
+    return {k: np.stack(v) for k, v in groups.items() if len({len(x) for x in v}) == 1}
 
 
-def _mean(values) -> float | None:
-    vals = [v for v in values if v is not None]
-    return float(np.mean(vals)) if vals else None
+def seen_states(
+    train: dict[tuple[str, int], np.ndarray], suite: str, task: int, states: np.ndarray, atol: float = 1e-6
+) -> np.ndarray:
+    """Which rows of ``states`` (a task's fixed initial states) a training demonstration started from, ``(N,)`` bool.
+    Demos without a suite / task attribute are compared with every task."""
+    seen = np.zeros(len(states), dtype=bool)
+    for (s, t), starts in train.items():
+        if (s and s != suite) or (t >= 0 and t != task) or starts.shape[1] != states.shape[1]:
+            continue
+        diff = np.abs(states[:, None, :] - starts[None, :, :]).max(axis=2)
+        seen |= (diff <= atol).any(axis=1)
+    return seen
 
 
 # ----------------------------------------------------------------------------------------------------------- driver
@@ -308,10 +230,25 @@ def policy_conditions(run: str | os.PathLike, config: EvalConfig) -> list[str]:
     return [own]
 
 
-def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = True) -> dict:
-    """Evaluate named runs (``{"tempo": "runs/demo/tempo", ...}``) under ``config``; returns the results dict."""
-    from tempovla.policy.train import run_config
-    from tempovla.sim.env import check_suite, n_tasks
+def evaluate(
+    policies: dict[str, str],
+    config: EvalConfig,
+    *,
+    progress: bool = True,
+    episodes_log: str | os.PathLike | None = None,
+    resume: bool = False,
+) -> dict:
+    """Evaluate named runs (``{"tempo": "runs/demo/tempo", ...}``) under ``config``; returns the results dict.
+
+    Args:
+        policies: policy name -> ``tempovla train`` run folder.
+        config: what to evaluate, and where.
+        progress: draw a progress bar.
+        episodes_log: a JSON-lines file that each finished episode is appended to (flushed at once).
+        resume: skip the episodes already in ``episodes_log`` (written under the same configuration; another one is
+            refused with the differing field named). Without it an existing log is started over.
+    """
+    from tempovla.sim.env import check_suite, init_states, n_tasks
 
     check_suite(config.suite)
     if not policies:
@@ -319,61 +256,231 @@ def evaluate(policies: dict[str, str], config: EvalConfig, *, progress: bool = T
     for name, run in policies.items():
         if not (Path(run) / "config.json").is_file():
             raise ValueError(f"run {str(run)!r} of policy {name!r} has no config.json (is it a tempovla train run?)")
+    if resume and episodes_log is None:
+        raise ValueError("resume needs an episodes log to resume from")
     tasks = config.tasks if config.tasks is not None else tuple(range(n_tasks(config.suite)))
     for t in tasks:
         if not 0 <= t < n_tasks(config.suite):
             raise ValueError(f"task index {t} is out of range for {config.suite} (0..{n_tasks(config.suite) - 1})")
-    object_keys = {t: object_keys_of(config.suite, t) for t in tasks} if config.schedulers else {t: [] for t in tasks}
+    header = log_header(policies, config)
+    done = read_log(episodes_log, header) if resume else {}
+    jobs = build_jobs(policies, config, tasks, done)
+    total = sum(len(j["episodes"]) for j in jobs) + len(done)
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, initial=len(done), desc=f"eval {config.suite}", unit="ep", disable=not progress)
+    new: list[dict] = []
+    log = _open_log(episodes_log, header, append=resume)
+    try:
+
+        def on_records(records: list[dict]) -> None:
+            for rec in records:
+                if log is not None:
+                    log.write(json.dumps(rec, default=_json_default) + "\n")
+                    log.flush()
+                new.append(rec)
+            bar.update(len(records))
+
+        if jobs:
+            from tempovla.eval.backends import run_process, run_ray
+
+            if config.backend == "ray":
+                run_ray(jobs, config.workers, on_records, address=config.ray_address)
+            else:
+                run_process(jobs, config.workers, on_records)
+    finally:
+        bar.close()
+        if log is not None:
+            log.close()
     conditions = config.conditions
-    jobs = []
+    per_episode = list(done.values()) + new
+    per_episode.sort(
+        key=lambda e: (list(policies).index(e["policy"]), conditions.index(e["condition"]), e["task"], e["episode"])
+    )
+    # held-out check: which evaluated initial states did each policy's training demonstrations start from?
+    states = {t: init_states(config.suite, t) for t in tasks}
     for name, run in policies.items():
-        run_conditions = policy_conditions(run, config)
-        image_keys = run_config(run)[0].image_keys
-        for task in tasks:
-            for cond in run_conditions:
+        train = training_start_states(run)
+        seen = {t: seen_states(train, config.suite, t, states[t]) for t in tasks} if train is not None else None
+        for e in per_episode:
+            if e["policy"] == name:
+                e["seen_in_training"] = None if seen is None else bool(seen[e["task"]][e["init_state_index"]])
+        overlap = [e for e in per_episode if e["policy"] == name and e["seen_in_training"]]
+        if seen is None:
+            print(f"warning: the training data of {name!r} could not be read; held-out status unknown", file=sys.stderr)
+        elif overlap:
+            where = sorted({(e["task"], e["init_state_index"]) for e in overlap})
+            listed = ", ".join(f"task {t} state {i}" for t, i in where[:8]) + (" ..." if len(where) > 8 else "")
+            print(
+                f"warning: {len(overlap)} of the evaluated episodes of {name!r} start from initial states its training "
+                f"demonstrations started from ({listed}): not held out",
+                file=sys.stderr,
+            )
+    ratios = {name: data_ratio_of_run(run, [s for s in config.speeds if s != 1.0]) for name, run in policies.items()}
+    rows = aggregate(per_episode, list(policies), config.speeds, config.schedulers, ratios)
+    return {
+        "format": RESULTS_FORMAT,
+        "version": RESULTS_VERSION,
+        "config": header["config"],
+        "protocol": protocol(config),
+        "results": rows,
+        "per_episode": per_episode,
+    }
+
+
+def protocol(config: EvalConfig) -> dict[str, Any]:
+    """The evaluation protocol, as the results JSON records it (what another evaluator needs to compare with it)."""
+    from tempovla import __version__
+    from tempovla.control.rollout import BUDGET_RULE
+    from tempovla.sim.env import ENV_SEED, SETTLE_ACTION
+
+    return {
+        "initial_states": f"LIBERO's fixed initial states {config.first_episode}.."
+        f"{config.first_episode + config.episodes_per_task - 1} of each task (mod 50); per episode: init_state_index",
+        "settle_steps": config.settle_steps,
+        "settle_action": list(SETTLE_ACTION),
+        "settle_counted_in_steps": False,
+        "budget_1x": config.base_budget(),
+        "budget_rule": BUDGET_RULE,
+        "budgets": {cond: config.budget(cond) for cond in config.conditions},
+        "execute_steps": config.execute_steps,
+        "noise_seed": "hash((seed, task, episode)) % 2**31",
+        "seed": config.seed,
+        "env_seed": ENV_SEED,
+        "tempovla_version": __version__,
+    }
+
+
+# ------------------------------------------------------------------------------------------------------------ jobs
+def build_jobs(
+    policies: dict[str, str], config: EvalConfig, tasks: Sequence[int], done: dict[tuple, dict] | None = None
+) -> list[dict]:
+    """The jobs of a sweep, one per (task, policy, condition), each with the episodes not yet ``done``; in task order,
+    so that a worker keeps its simulator across the policies and conditions of one task."""
+    from tempovla.policy.train import run_config
+
+    done = done or {}
+    object_keys = {t: object_keys_of(config.suite, t) for t in tasks} if config.schedulers else {t: [] for t in tasks}
+    episodes = list(range(config.first_episode, config.first_episode + config.episodes_per_task))
+    run_conditions = {name: policy_conditions(run, config) for name, run in policies.items()}
+    image_keys = {name: run_config(run)[0].image_keys for name, run in policies.items()}
+    jobs = []
+    for task in tasks:
+        for name, run in policies.items():
+            for cond in run_conditions[name]:
+                todo = [ep for ep in episodes if episode_key(name, cond, task, ep, config.seed) not in done]
+                if not todo:
+                    continue
                 jobs.append(
                     {
                         "policy": name,
                         "run": str(run),
+                        "run_label": str(run),
                         "suite": config.suite,
                         "task": task,
                         "condition": cond,
-                        "episodes": list(range(config.first_episode, config.first_episode + config.episodes_per_task)),
+                        "episodes": todo,
                         "execute_steps": config.execute_steps,
-                        "max_steps": config.max_steps,
+                        "budget": config.budget(cond),
+                        "settle_steps": config.settle_steps,
                         "seed": config.seed,
-                        "images": needs_camera(image_keys, cond),
+                        "images": needs_camera(image_keys[name], cond),
                         "num_inference_steps": config.num_inference_steps,
                         "object_keys": object_keys[task],
                         "vlm_options": dict(config.vlm_options),
                         "controller": config.controller,
                     }
                 )
-    per_episode: list[dict] = []
-    total = len(jobs) * config.episodes_per_task
-    from tqdm import tqdm
+    return jobs
 
-    bar = tqdm(total=total, desc=f"eval {config.suite}", unit="ep", disable=not progress)
-    if config.workers == 1:
-        _worker_init()
-        for job in jobs:
-            recs = _run_job(job)
-            per_episode += recs
-            bar.update(len(recs))
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(config.workers, initializer=_worker_init) as pool:
-            for recs in pool.imap_unordered(_run_job, jobs):
-                per_episode += recs
-                bar.update(len(recs))
-    bar.close()
-    per_episode.sort(key=lambda e: (e["policy"], conditions.index(e["condition"]), e["task"], e["episode"]))
-    ratios = {name: data_ratio_of_run(run, [s for s in config.speeds if s != 1.0]) for name, run in policies.items()}
-    rows = aggregate(per_episode, list(policies), config.speeds, config.schedulers, ratios)
-    return {
-        "format": RESULTS_FORMAT,
-        "version": RESULTS_VERSION,
-        "config": {**asdict(config), "policies": {k: str(v) for k, v in policies.items()}},
-        "results": rows,
-        "per_episode": per_episode,
-    }
+
+def episode_key(policy: str, condition: str, task: int, episode: int, seed: int) -> tuple:
+    """What identifies an episode of a sweep (the resume log's key)."""
+    return policy, condition, int(task), int(episode), int(seed)
+
+
+# ------------------------------------------------------------------------------------------------ the episodes log
+def log_header(policies: dict[str, str], config: EvalConfig) -> dict[str, Any]:
+    """The first line of an episodes log: everything that decides the episodes' results."""
+    config_dict = {**asdict(config), "policies": {k: str(v) for k, v in policies.items()}}
+    config_dict["checkpoints"] = {k: checkpoint_fingerprint(v) for k, v in policies.items()}
+    return {"format": LOG_FORMAT, "version": RESULTS_VERSION, "config": json.loads(json.dumps(config_dict))}
+
+
+def checkpoint_fingerprint(run: str | os.PathLike) -> str:
+    """``<checkpoint>:<sha256 of its weights, 16 hex>`` of a run's latest checkpoint: a retrained run is another
+    policy, and its episodes must not be resumed into the old one's."""
+    import hashlib
+
+    from tempovla.policy.train import checkpoints
+
+    ckpts = checkpoints(Path(run))
+    if not ckpts:
+        raise ValueError(f"{run}: no checkpoint to evaluate")
+    digest = hashlib.sha256((ckpts[-1] / "model.safetensors").read_bytes()).hexdigest()[:16]
+    return f"{ckpts[-1].name}:{digest}"
+
+
+def read_log(path: str | os.PathLike, header: dict[str, Any]) -> dict[tuple, dict]:
+    """The finished episodes of a log written under ``header``'s configuration, by :func:`episode_key`.
+
+    A missing or empty log is no episode; a torn last line (the process was killed while writing it) is dropped; a
+    log of another configuration raises ``ValueError`` naming the first differing field.
+    """
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        return {}
+    lines = path.read_text().splitlines()
+    try:
+        saved = json.loads(lines[0])
+    except json.JSONDecodeError:
+        raise ValueError(f"{path}: the first line is not a JSON header; not an episodes log") from None
+    if saved.get("format") != LOG_FORMAT:
+        raise ValueError(f"{path}: not a tempovla episodes log (format {saved.get('format')!r})")
+    if saved.get("version") != header["version"]:
+        raise ValueError(
+            f"{path}: episodes log version {saved.get('version')!r}, this tempovla writes {header['version']}"
+        )
+    old, new = saved["config"], header["config"]
+    for key in sorted(set(old) | set(new)):
+        if key not in EXECUTION_FIELDS and old.get(key) != new.get(key):
+            raise ValueError(
+                f"cannot resume {path}: it was written with {key}={old.get(key)!r}, this run has {key}={new.get(key)!r}"
+            )
+    done: dict[tuple, dict] = {}
+    for i, line in enumerate(lines[1:], start=2):
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            if i == len(lines):
+                break  # torn by a kill mid-write: that episode runs again
+            raise ValueError(f"{path}: line {i} is not JSON") from None
+        done[episode_key(rec["policy"], rec["condition"], rec["task"], rec["episode"], rec["seed"])] = rec
+    return done
+
+
+def _open_log(path: str | os.PathLike | None, header: dict[str, Any], *, append: bool):
+    if path is None:
+        return None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if append and path.is_file() and path.stat().st_size > 0:
+        text = path.read_text()
+        f = path.open("a")
+        if not text.endswith("\n"):  # a torn last line: end it, so the next record starts on its own line
+            f.write("\n")
+        return f
+    f = path.open("w")
+    f.write(json.dumps(header) + "\n")
+    f.flush()
+    return f
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -13,13 +13,22 @@ def _fmt(value, spec: str = ".2f", none: str = "-") -> str:
     return none if value is None else format(value, spec)
 
 
+def _ci_text(row: dict) -> str:
+    ci = row.get("success_ci")
+    return f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]" if ci else ""
+
+
 def markdown_table(results: dict) -> str:
-    """One row per (policy, condition): success, steps, Model Ratio (with its gap to the Data Ratio), Data Ratio,
-    controller gap; dynamic rows show the realised speed-up and the scheduler's faults."""
+    """One row per (policy, condition): success with its Wilson 95% interval, steps, budget, the paper's Model Ratio
+    (with its gap to the Data Ratio), the paired Model Ratio over the initial states that succeed at both 1x and s
+    (with the number of pairs), Data Ratio, controller gap; dynamic rows show the realised (paired) speed-up and the
+    scheduler's faults. Rows with episodes whose initial state a training demonstration started from are marked."""
     lines = [
-        "| policy | speed | success (%) | episodes | steps | Model Ratio | Data Ratio | gap pos (m) | gap rot (rad) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| policy | speed | success (%) [95% CI] | episodes | steps | budget | Model Ratio | paired (pairs) "
+        "| Data Ratio | gap pos (m) | gap rot (rad) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    overlapping = []
     for r in results["results"]:
         speed = "dynamic (" + r["condition"] + ")" if r["speed"] == "dynamic" else f"{r['speed']:g}x"
         mr = r["model_ratio"]
@@ -27,18 +36,34 @@ def markdown_table(results: dict) -> str:
         mr_text = _fmt(mr)
         if mr is not None and dr is not None and r["speed"] != 1.0:
             mr_text += f" ({mr - dr:+.2f})"
+        paired = r.get("model_ratio_paired")
+        paired_text = "-" if paired is None else f"{paired:.2f} ({r.get('n_pairs', 0)})"
+        if r.get("train_eval_overlap"):
+            overlapping.append(r)
+            speed += " *"
         lines.append(
-            f"| {r['policy']} | {speed} | {100 * r['success_rate']:.1f} | {r['episodes']} | {_fmt(r['steps'], '.0f')} "
-            f"| {mr_text} | {_fmt(dr)} | {_fmt(r['controller_gap_pos'], '.4f')} "
-            f"| {_fmt(r['controller_gap_rot'], '.4f')} |"
+            f"| {r['policy']} | {speed} | {100 * r['success_rate']:.1f}{_ci_text(r)} | {r['episodes']} "
+            f"| {_fmt(r['steps'], '.0f')} | {_fmt(r.get('budget'), 'd')} | {mr_text} | {paired_text} | {_fmt(dr)} "
+            f"| {_fmt(r['controller_gap_pos'], '.4f')} | {_fmt(r['controller_gap_rot'], '.4f')} |"
         )
-    notes = [r for r in results["results"] if r["speed"] == "dynamic"]
-    for r in notes:
+    for r in (r for r in results["results"] if r["speed"] == "dynamic"):
         lines.append("")
         lines.append(
             f"{r['policy']} with {r['condition']}: realised speed-up {_fmt(r.get('realised_speedup'))}x over "
-            f"its 1x row, mean commanded speed {_fmt(r['mean_commanded_speed'])}, "
-            f"scheduler faults {r.get('scheduler_faults', 0)}." + _time_at_speed_text(r.get("time_at_speed"))
+            f"its 1x row (paired, {r.get('n_pairs', 0)} initial states), mean commanded speed "
+            f"{_fmt(r['mean_commanded_speed'])}, scheduler faults {r.get('scheduler_faults', 0)}."
+            + _time_at_speed_text(r.get("time_at_speed"))
+        )
+    if overlapping:
+        lines.append("")
+        lines.append(
+            "\\* not held out: "
+            + "; ".join(
+                f"{r['policy']} {r['condition']}: {r['train_eval_overlap']} of {r['episodes']} episodes start from "
+                "an initial state a training demonstration started from"
+                for r in overlapping
+            )
+            + "."
         )
     return "\n".join(lines)
 

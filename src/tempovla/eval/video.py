@@ -54,8 +54,8 @@ class _Filming:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.env, name)
 
-    def reset(self, init_state: np.ndarray) -> dict:
-        obs = self.env.reset(init_state)
+    def reset(self, init_state: np.ndarray, **kwargs: Any) -> dict:
+        obs = self.env.reset(init_state, **kwargs)
         self.frames = [obs[self.key]]
         return obs
 
@@ -79,12 +79,13 @@ def record_episode(
     controller: str = "default",
     camera_size: int = 256,
     object_keys: Sequence[str] = (),
+    settle_steps: int = 10,
 ) -> dict:
     """Re-run one evaluation episode with the camera on and write it as an mp4; returns the episode's record."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from tempovla.control.rollout import RolloutConfig, rollout
     from tempovla.control.schedulers import make_scheduler
-    from tempovla.eval.evaluate import TorchChunkPolicy, episode_seed
+    from tempovla.eval.backends import TorchChunkPolicy, episode_seed
     from tempovla.policy.train import load_policy
     from tempovla.sim.controller import make_controlled_env
     from tempovla.sim.env import MAX_STEPS, init_states
@@ -100,7 +101,9 @@ def record_episode(
             policy,
             states[episode % len(states)],
             scheduler=make_scheduler(condition, object_keys=list(object_keys)),
-            config=RolloutConfig(execute_steps=execute_steps, max_steps=max_steps or MAX_STEPS[suite]),
+            config=RolloutConfig(
+                execute_steps=execute_steps, max_steps=max_steps or MAX_STEPS[suite], settle_steps=settle_steps
+            ),
         )
         path = write_video(filming.frames, out)
     finally:

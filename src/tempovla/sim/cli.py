@@ -26,7 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g = subparsers.add_parser(
         "generate",
         help="generate LIBERO demonstrations with human-paced scripted experts",
-        description="Write one LIBERO/robomimic HDF5 file per task (successful episodes only); atomic and resumable.",
+        description="Write one LIBERO/robomimic HDF5 file per task (successful episodes only), each episode from a "
+        "fresh placement (LIBERO's samplers, seeded) after LIBERO's 10 settle steps; atomic and resumable.",
     )
     g.add_argument("--suite", required=True, help="libero_spatial, libero_object, libero_goal or libero_10")
     g.add_argument("--episodes-per-task", type=int, required=True, help="successful episodes to keep per task")
@@ -36,6 +37,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--workers", type=int, default=1, help="worker processes")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--max-attempts", type=int, default=None, help="attempts per task (default 3 * episodes + 10)")
+    g.add_argument(
+        "--init-states",
+        default="sampled",
+        choices=("sampled", "fixed"),
+        help="where episodes start: fresh placements from LIBERO's samplers (default; the 50 fixed states stay "
+        "held out for evaluation) or the fixed initial states (attempt a from state a mod 50)",
+    )
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=run_generate)
 
@@ -74,6 +82,7 @@ def run_generate(args: argparse.Namespace) -> int:
         workers=args.workers,
         seed=args.seed,
         max_attempts=args.max_attempts,
+        init_states=args.init_states,
     )
     summaries = generate(cfg, show_progress=not args.no_progress)
     return 0 if all(s["kept"] == cfg.episodes_per_task for s in summaries) else 1

@@ -140,8 +140,9 @@ class ControlledEnv:
         ctrl.output_max, ctrl.output_min = r * scale, -r * scale
         ctrl.action_scale = None  # robosuite recomputes the scaling from the ranges on the next action
 
-    def reset(self, init_state: np.ndarray) -> dict[str, np.ndarray]:
-        obs = self.env.reset(init_state)
+    def reset(self, init_state: np.ndarray, *, settle_steps: int = 0) -> dict[str, np.ndarray]:
+        # the settle steps run on LIBERO's own controller (robosuite rebuilds it at reset), as in LIBERO's protocol
+        obs = self.env.reset(init_state, settle_steps=settle_steps)
         self.control_gap = {"pos": 0.0, "rot": 0.0, "n": 0}
         self._apply()
         return obs

@@ -7,7 +7,11 @@ The wrapper does three things on top of LIBERO's own ``ControlEnv``:
 * it builds a flat float32 state vector (end-effector pose, gripper, every object's pose, articulated joints) so a
   state-observation policy can evaluate hundreds of episodes in minutes; cameras are rendered only on request;
 * it resets deterministically: a soft reset (``sim.reset()``, which also clears MuJoCo's warm start) followed by the
-  stored initial state, so an episode does not depend on what the process simulated before.
+  stored initial state, so an episode does not depend on what the process simulated before;
+* it follows LIBERO's evaluation protocol (openpi, LeRobot): ``reset(state, settle_steps=SETTLE_STEPS)`` runs 10 no-op
+  steps ``[0]*6 + [-1]`` so the objects settle before the first policy step (they are not counted as episode steps);
+* it draws fresh initial states from LIBERO's own placement samplers (:meth:`LiberoEnv.sample_init_state`) from a seed,
+  so demonstrations never start from the 50 fixed states that evaluation uses.
 
 Heavy imports (libero, robosuite, mujoco) happen inside :func:`make_env`, never at module import.
 """
@@ -31,6 +35,12 @@ MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "l
 ACTION_POS_SCALE = 0.05
 ACTION_ROT_SCALE = 0.5
 CONTROL_FREQ = 20
+#: LIBERO's evaluation protocol (openpi ``examples/libero/main.py``, LeRobot ``envs/libero.py``): after the initial
+#: state is set, 10 steps of the no-op action let the objects settle before the policy acts.
+SETTLE_STEPS = 10
+SETTLE_ACTION = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0)
+#: The seed of LIBERO's environment RNG in every env this wrapper builds (recorded in results).
+ENV_SEED = 0
 INSTALL_HINT = "the LIBERO simulator is not installed; install it with: pip install -e '.[sim]'"
 
 
@@ -152,7 +162,7 @@ class LiberoEnv:
             ignore_done=True,
         )
         self._env = ControlEnv(**self._kwargs)
-        self._env.seed(0)
+        self._env.seed(ENV_SEED)
         self.raw = self._env.env
         self.sim = self.raw.sim
         self.state_keys = self._state_layout()
@@ -183,8 +193,17 @@ class LiberoEnv:
         }
 
     # ---------------------------------------------------------------------------------------------------- episodes
-    def reset(self, init_state: np.ndarray) -> dict[str, np.ndarray]:
-        """Reset to a stored MuJoCo state (one row of :func:`init_states` or ``states[0]`` of a demo)."""
+    def reset(self, init_state: np.ndarray, *, settle_steps: int = 0) -> dict[str, np.ndarray]:
+        """Reset to a stored MuJoCo state (one row of :func:`init_states`, a demo's ``init_state``, or ``states[0]``).
+
+        Args:
+            init_state: the flattened MuJoCo state.
+            settle_steps: no-op steps (:data:`SETTLE_ACTION`) run after the state is set, as LIBERO's evaluation
+                does (:data:`SETTLE_STEPS`); 0 keeps the state exactly as stored, so a demo's ``states[0]`` replays
+                bit for bit.
+        """
+        if settle_steps < 0:
+            raise ValueError(f"settle_steps must be >= 0, got {settle_steps}")
         self._env.reset()
         # robosuite's Panda gripper integrates its command in ``current_action``, which only a hard reset (a model
         # rebuild) clears; without this the previous episode's last gripper command leaks into the next episode.
@@ -193,9 +212,22 @@ class LiberoEnv:
         obs = self._env.set_init_state(np.asarray(init_state, dtype=np.float64))
         if hasattr(robot.controller, "reset_goal"):
             robot.controller.reset_goal()
-        # LIBERO's own evaluation waits for objects to settle with a few no-op steps; we keep the state exactly as
-        # stored so a demo's states[0] replays the episode bit for bit.
-        return self._obs(obs)
+        out = self._obs(obs)
+        for _ in range(settle_steps):
+            out, _, _, _ = self.step(np.asarray(SETTLE_ACTION))
+        return out
+
+    def sample_init_state(self, seed: int) -> np.ndarray:
+        """A fresh initial state drawn by LIBERO's own placement samplers (objects, fixtures, drawer and door
+        joints), a pure function of ``seed``: what ``env.reset()`` samples, with numpy's global RNG (which LIBERO's
+        and robosuite's samplers read) seeded first. ``(S,)`` float64, a row like those of :func:`init_states`."""
+        state = np.random.get_state()  # noqa: NPY002 - LIBERO's samplers read numpy's global RNG
+        try:
+            np.random.seed(int(seed) % 2**32)  # noqa: NPY002
+            self._env.reset()
+            return self.get_sim_state()
+        finally:
+            np.random.set_state(state)  # noqa: NPY002 - leave the process's global RNG as it was
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
         """Apply one 7-dim action (clipped to [-1, 1] by the controller)."""

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from tempovla.sim.env import LiberoEnv
+from tempovla.sim.env import SETTLE_STEPS, LiberoEnv
 from tempovla.sim.pace import HUMAN_PACE, EpisodePace, PaceConfig
 
 #: The default top-down gripper orientation (world frame): gripper x-axis (the finger closing axis) along world +y,
@@ -455,20 +455,23 @@ def run_expert(
     *,
     pace: PaceConfig = HUMAN_PACE,
     max_steps: int = 600,
+    settle_steps: int = SETTLE_STEPS,
 ) -> ExpertResult:
-    """Reset ``env`` to ``init_state`` and record one human-paced expert demonstration.
+    """Reset ``env`` to ``init_state``, let it settle, and record one human-paced expert demonstration.
 
     Args:
         env: the task's environment.
-        init_state: MuJoCo state to start from (one of the task's fixed initial states).
+        init_state: MuJoCo state to start from (a freshly sampled placement, or one of the task's fixed states).
         rng: the episode's generator; the demonstration is a pure function of it and ``init_state``.
         pace: pacing distribution.
         max_steps: hard cap on the episode length.
+        settle_steps: LIBERO's no-op settle steps before recording starts (as its evaluation runs them before the
+            policy's first step); ``states[0]`` is the state after them.
 
     Returns:
         The recorded episode; ``success`` tells whether the task's goal held at the end.
     """
-    obs = env.reset(init_state)
+    obs = env.reset(init_state, settle_steps=settle_steps)
     expert = Expert(env, rng, pace=pace, max_steps=max_steps)
     expert.obs = obs
     reason = ""

@@ -7,12 +7,18 @@ Output: one robomimic / LIBERO-format HDF5 file per task, ``<out>/<suite>_task<k
     data/demo_i/actions         (T, 7) float64
     data/demo_i/obs/<key>       (T, ...) state (float32 flat vector), robot0_eef_pos, ..., <object>_pos / _quat, and
                                 agentview_rgb / eye_in_hand_rgb (uint8) with --images
-    data/demo_i/states          (T, S) float64 MuJoCo states before each action (states[0] = the initial state)
+    data/demo_i/states          (T, S) float64 MuJoCo states before each action (states[0]: after the settle steps)
     data/demo_i/rewards, dones  (T,)
+    data/demo_i                 attrs: init_state (S,) the state the episode started from, before the settle steps;
+                                       init_source ("sampled" or "fixed"), init_state_index (-1 when sampled),
+                                       placement_seed, settle_steps, attempt
 
-Only successful episodes are kept. Episode ``a`` of task ``k`` (its *attempt* index) starts from fixed initial state
-``a mod 50`` and draws its pace from ``default_rng([seed, k, a])``, so every episode is a pure function of
-``(seed, task, attempt)`` and the dataset does not depend on ``--workers`` or on interruptions.
+Held out by construction: LIBERO's 50 fixed initial states per task are evaluation states, so by default episode ``a``
+of task ``k`` (its *attempt* index) starts from a fresh placement that LIBERO's own samplers draw with numpy seeded by
+:func:`placement_seed` ``(seed, k, a)``; ``init_states="fixed"`` (``--init-states fixed``) starts it from fixed state
+``a mod 50`` instead. Either way the episode first runs LIBERO's 10 no-op settle steps (as the evaluation does before
+the policy acts; not recorded), then draws its pace from ``default_rng([seed, k, a])``: every episode is a pure
+function of ``(seed, task, attempt)`` and the dataset does not depend on ``--workers`` or on interruptions.
 
 Atomic and resumable: each finished attempt is written to ``<out>/.partial/task<k>/attempt_<a>.npz`` (temporary name,
 then rename); when a task has its episodes, the task file is assembled from those shards into a temporary name and
@@ -37,6 +43,8 @@ from typing import Any
 import numpy as np
 
 FORMAT_VERSION = 1
+#: Where an episode's initial state comes from: fresh placements (default) or LIBERO's fixed evaluation states.
+INIT_STATE_SOURCES = ("sampled", "fixed")
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,9 @@ class GenerateConfig:
         seed: base seed.
         max_attempts: attempts per task before giving up (None = ``3 * episodes_per_task + 10``).
         max_steps: step cap of one expert episode.
+        init_states: ``"sampled"`` (fresh placements from LIBERO's samplers, the default: the fixed states stay
+            unseen for evaluation) or ``"fixed"`` (the task's fixed initial states, attempt ``a`` from ``a mod 50``).
+        settle_steps: LIBERO's no-op settle steps before recording starts.
     """
 
     suite: str
@@ -64,11 +75,17 @@ class GenerateConfig:
     seed: int = 0
     max_attempts: int | None = None
     max_steps: int = 600
+    init_states: str = "sampled"
+    settle_steps: int = 10
 
     def __post_init__(self) -> None:
         from tempovla.sim.env import check_suite
 
         check_suite(self.suite)
+        if self.init_states not in INIT_STATE_SOURCES:
+            raise ValueError(f"--init-states must be one of {', '.join(INIT_STATE_SOURCES)}, got {self.init_states!r}")
+        if self.settle_steps < 0:
+            raise ValueError(f"settle_steps must be >= 0, got {self.settle_steps}")
         if self.episodes_per_task < 1:
             raise ValueError(f"--episodes-per-task must be >= 1, got {self.episodes_per_task}")
         if self.workers < 1:
@@ -92,6 +109,11 @@ def episode_rng(seed: int, task: int, attempt: int) -> np.random.Generator:
     return np.random.default_rng([seed, task, attempt])
 
 
+def placement_seed(seed: int, task: int, attempt: int) -> int:
+    """The 32-bit seed of one episode's fresh placement (independent of its pace generator)."""
+    return int(np.random.SeedSequence([seed, task, attempt, 7919]).generate_state(1)[0])
+
+
 # ------------------------------------------------------------------------------------------------------------ shards
 def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
@@ -100,12 +122,16 @@ def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
     os.replace(tmp, path)
 
 
-def _shard_arrays(result: Any, attempt: int, init_index: int) -> dict[str, np.ndarray]:
+def _shard_arrays(
+    result: Any, attempt: int, init_index: int, init_state: np.ndarray, seed: int
+) -> dict[str, np.ndarray]:
     arrays: dict[str, np.ndarray] = {
         "success": np.array(result.success),
         "reason": np.array(result.reason),
         "attempt": np.array(attempt),
         "init_index": np.array(init_index),
+        "init_state": np.asarray(init_state, dtype=np.float64),
+        "placement_seed": np.array(seed, dtype=np.int64),
     }
     if result.success:
         arrays["actions"] = result.actions
@@ -147,10 +173,18 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
             else:
                 if env is None:
                     env = make_env(cfg.suite, task, images=cfg.images)
-                init_index = attempt % len(starts)
+                if cfg.init_states == "fixed":
+                    init_index, pseed = attempt % len(starts), -1
+                else:
+                    init_index, pseed = -1, placement_seed(cfg.seed, task, attempt)
                 try:
+                    start = starts[init_index] if init_index >= 0 else env.sample_init_state(pseed)
                     result = run_expert(
-                        env, starts[init_index], episode_rng(cfg.seed, task, attempt), max_steps=cfg.max_steps
+                        env,
+                        start,
+                        episode_rng(cfg.seed, task, attempt),
+                        max_steps=cfg.max_steps,
+                        settle_steps=cfg.settle_steps,
                     )
                 except Exception as exc:  # noqa: BLE001 - a simulator fault costs one attempt, not the run
                     env.close()
@@ -167,7 +201,7 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
                     )
                 else:
                     ok, reason = result.success, result.reason or "goal not reached"
-                    _atomic_savez(shard, _shard_arrays(result, attempt, init_index))
+                    _atomic_savez(shard, _shard_arrays(result, attempt, init_index, start, pseed))
             attempts += 1
             if ok:
                 kept.append(attempt)
@@ -239,6 +273,10 @@ def _assemble(
                 g.attrs["num_samples"] = n
                 g.attrs["attempt"] = int(attempt)
                 g.attrs["init_state_index"] = int(z["init_index"])
+                g.attrs["init_source"] = "fixed" if int(z["init_index"]) >= 0 else "sampled"
+                g.attrs["init_state"] = z["init_state"]
+                g.attrs["placement_seed"] = int(z["placement_seed"])
+                g.attrs["settle_steps"] = cfg.settle_steps
         data.attrs["env_args"] = json.dumps(env_args, sort_keys=True)
         data.attrs["tempovla_format"] = FORMAT_VERSION
         data.attrs["suite"] = cfg.suite
@@ -250,6 +288,8 @@ def _assemble(
         data.attrs["num_demos"] = len(kept)
         data.attrs["total"] = total
         data.attrs["state_keys"] = state_keys
+        data.attrs["init_states"] = cfg.init_states
+        data.attrs["settle_steps"] = cfg.settle_steps
         data.attrs["generator"] = json.dumps(
             {k: v for k, v in asdict(cfg).items() if k not in ("out", "workers")}, sort_keys=True
         )
@@ -257,7 +297,18 @@ def _assemble(
 
 
 #: Generator settings that decide a task file's content; resuming under other values would mix two datasets.
-RESUME_KEYS = ("suite", "episodes_per_task", "seed", "images", "max_attempts", "max_steps")
+RESUME_KEYS = (
+    "suite",
+    "episodes_per_task",
+    "seed",
+    "images",
+    "max_attempts",
+    "max_steps",
+    "init_states",
+    "settle_steps",
+)
+#: What a file written before a key existed was generated with (files of format 1 before the held-out protocol).
+RESUME_DEFAULTS = {"init_states": "fixed", "settle_steps": 0}
 
 
 def _check_resumable(cfg: GenerateConfig, task: int, name: str) -> None:
@@ -268,7 +319,7 @@ def _check_resumable(cfg: GenerateConfig, task: int, name: str) -> None:
     import h5py
 
     with h5py.File(final, "r") as f:
-        saved = json.loads(f["data"].attrs.get("generator", "{}"))
+        saved = {**RESUME_DEFAULTS, **json.loads(f["data"].attrs.get("generator", "{}"))}
     asked = asdict(cfg)
     diff = [f"{k}={saved[k]!r} (asked {asked[k]!r})" for k in RESUME_KEYS if k in saved and saved[k] != asked[k]]
     if diff:

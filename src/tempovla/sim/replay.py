@@ -1,8 +1,9 @@
 """Open-loop replay of re-timed demonstrations (``tempovla replay``; paper Table 1 and the controller gap of Table 6).
 
 For every demonstration and every speed s: re-time the actions with the core (:func:`tempovla.retime.retime`), reset
-the simulator to the stored initial state (``states[0]``), execute the re-timed actions open-loop, then hold still
-until the task succeeds or the step budget ``ceil(MAX_STEPS[suite] / s)`` is spent. Reported per speed:
+the simulator to where the demonstration started (:func:`start_of`: its ``init_state`` and LIBERO's settle steps when
+it was recorded after them, else ``states[0]``), execute the re-timed actions open-loop, then hold still until the
+task succeeds or the step budget ``ceil(MAX_STEPS[suite] / s)`` is spent. Reported per speed:
 
 * ``data_ratio``: source steps / re-timed steps, summed over episodes (the paper's Data Ratio);
 * ``successes``, ``episodes``, ``success_rate`` (in [0, 1]);
@@ -29,7 +30,17 @@ from typing import Any
 import numpy as np
 
 #: Extra still steps after the last action, at most, for a released object to settle (scaled by 1/s too).
-SETTLE_STEPS = 30
+HOLD_STEPS = 30
+
+
+def start_of(episode: Any) -> tuple[np.ndarray, int]:
+    """``(state, settle steps)`` that reproduce the start of a demonstration exactly: a demo recorded after LIBERO's
+    settle steps (``tempovla generate`` keeps its ``init_state`` and ``settle_steps``) is replayed from that state
+    with the same settle; any other from ``states[0]`` as stored."""
+    attrs = episode.attrs
+    if "init_state" in attrs and int(attrs.get("settle_steps", 0)) > 0:
+        return np.asarray(attrs["init_state"], dtype=np.float64), int(attrs["settle_steps"])
+    return np.asarray(episode.states[0], dtype=np.float64), 0
 
 
 @dataclass(frozen=True)
@@ -121,15 +132,18 @@ def load_units(path: Path, episodes: int | None = None) -> list[tuple[str, int, 
     return [(suite, task, group[:episodes] if episodes else group) for (suite, task), group in groups.items()]
 
 
-def replay_actions(env: Any, init_state: np.ndarray, actions: np.ndarray, budget: int) -> dict[str, Any]:
-    """Execute ``actions`` open-loop from ``init_state``, then hold still until success or ``budget`` steps.
+def replay_actions(
+    env: Any, init_state: np.ndarray, actions: np.ndarray, budget: int, *, settle_steps: int = 0
+) -> dict[str, Any]:
+    """Execute ``actions`` open-loop from ``init_state`` (after ``settle_steps`` no-op steps, not counted), then hold
+    still until success or ``budget`` steps.
 
     Returns:
         ``success``, ``steps`` (executed), ``gap_pos`` / ``gap_rot`` (sums over the action steps) and ``n_gap``.
     """
     from tempovla.sim.controller import step_gap
 
-    env.reset(init_state)
+    env.reset(init_state, settle_steps=settle_steps)
     gap_pos = gap_rot = 0.0
     success = False
     steps = 0
@@ -152,7 +166,7 @@ def replay_actions(env: Any, init_state: np.ndarray, actions: np.ndarray, budget
     if not success:
         still = np.zeros(7)
         still[6] = actions[-1, 6] if len(actions) else -1.0
-        settle = min(budget - steps, SETTLE_STEPS)
+        settle = min(budget - steps, HOLD_STEPS)
         for _ in range(max(settle, 0)):
             env.step(still)
             steps += 1
@@ -209,11 +223,12 @@ def _replay_unit(
                 }
                 budget = math.ceil(MAX_STEPS[suite] / speed)
                 # the demo itself may be longer than the suite's budget; never cut a replay short of its own length
-                budget = max(budget, len(r.actions) + math.ceil(SETTLE_STEPS / speed))
+                budget = max(budget, len(r.actions) + math.ceil(HOLD_STEPS / speed))
                 if hasattr(env, "set_speed"):
                     env.set_speed(speed)
                 try:
-                    res = replay_actions(env, ep.states[0], r.actions, budget)
+                    start, settle = start_of(ep)
+                    res = replay_actions(env, start, r.actions, budget, settle_steps=settle)
                     row.update(res)
                     row["reason"] = "" if res["success"] else "goal not reached"
                 except Exception as exc:  # noqa: BLE001 - one broken episode must not end the run

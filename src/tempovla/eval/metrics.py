@@ -1,0 +1,151 @@
+"""The paper's metrics from per-episode records: pure functions, numpy and the standard library only.
+
+A row per (policy, condition), from the episodes of that cell:
+
+* ``success_rate`` in [0, 1] with ``success_ci``, its Wilson 95% score interval (:func:`wilson_interval`);
+* ``steps``: mean episode length over the successes;
+* ``model_ratio``: the paper's Model Ratio, ``Steps_1x / Steps_s`` with each mean over that cell's own successes;
+* ``model_ratio_paired`` and ``n_pairs``: the same ratio over the (suite, task, initial state) pairs that succeed at
+  both 1x and s (:func:`paired_ratio`). Two cells' successes are different episode sets, and the harder initial states
+  succeed less often at some speeds than at others; pairing takes that difference out of the ratio;
+* ``data_ratio``: the realised VSTA ratio of the policy's training data at s (given, not computed here);
+* ``budget``: the step budget of the row's episodes (the rule: :func:`tempovla.control.rollout.step_budget`);
+* ``train_eval_overlap``: episodes whose initial state a training demonstration started from (None: not known);
+* for dynamic rows ``realised_speedup``, the paired ratio against the same policy's 1x row (and its ``n_pairs``),
+  ``mean_commanded_speed``, ``time_at_speed`` and the scheduler's faults.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+
+import numpy as np
+
+#: z of a two-sided 95% interval.
+Z95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion, ``(low, high)`` in [0, 1]; ``(0, 1)`` when ``n == 0``.
+
+    Unlike the normal approximation it stays inside [0, 1] and is not degenerate at 0 or n successes
+    (10 of 10 gives about (0.72, 1.0), not (1.0, 1.0)).
+    """
+    if n < 0 or not 0 <= successes <= n:
+        raise ValueError(f"need 0 <= successes <= n, got successes={successes}, n={n}")
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def pair_key(episode: Mapping) -> tuple:
+    """What makes two episodes of different conditions a pair: the same suite, task and initial state."""
+    return episode["suite"], episode["task"], episode.get("init_state_index", episode["episode"])
+
+
+def paired_ratio(reference: Sequence[Mapping], other: Sequence[Mapping]) -> tuple[float | None, int]:
+    """``(mean reference steps / mean other steps, n_pairs)`` over the pairs (:func:`pair_key`) that succeed in both;
+    ``(None, 0)`` when no pair does."""
+    ref = {pair_key(e): e["steps"] for e in reference if e["success"]}
+    both = [(ref[pair_key(e)], e["steps"]) for e in other if e["success"] and pair_key(e) in ref]
+    if not both:
+        return None, 0
+    a, b = np.asarray(both, dtype=np.float64).T
+    return float(a.mean() / b.mean()), len(both)
+
+
+def time_at_speed(episodes: Sequence[Mapping]) -> dict[str, float] | None:
+    """Share of the executed steps at each commanded speed, over episodes, slowest first
+    (``{"0.75": 0.25, ..., "1.5": 0.58}``); None when the records carry no per-step speeds (``record_path=False``)."""
+    speeds = [s for e in episodes for s in e.get("step_speeds") or ()]
+    if not speeds:
+        return None
+    values, counts = np.unique(np.asarray(speeds, dtype=np.float64), return_counts=True)
+    return {f"{v:g}": float(c) / len(speeds) for v, c in zip(values, counts, strict=True)}
+
+
+def _mean(values: Iterable) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _budget(eps: Sequence[Mapping]) -> int | None:
+    budgets = {e["budget"] for e in eps if e.get("budget") is not None}
+    return budgets.pop() if len(budgets) == 1 else None
+
+
+def aggregate(
+    per_episode: list[dict],
+    policies: Sequence[str],
+    speeds: Sequence[float],
+    schedulers: Sequence[str],
+    data_ratios: Mapping[str, Mapping[float, float | None]] | None = None,
+) -> list[dict]:
+    """Rows of the results table from per-episode records (see the module docstring), in table order: per policy,
+    the fixed speeds, then the schedulers; cells without episodes are left out.
+
+    ``data_ratios[policy][speed]`` is the realised VSTA ratio of that policy's training data (None: not known).
+    """
+    rows = []
+    for name in policies:
+        ratios = (data_ratios or {}).get(name, {})
+        conditions = [(f"fixed:{s:g}", float(s)) for s in speeds] + [(spec, "dynamic") for spec in schedulers]
+        cells = {
+            cond: [e for e in per_episode if e["policy"] == name and e["condition"] == cond] for cond, _ in conditions
+        }
+        one_x = cells.get("fixed:1", [])
+        one_x_wins = [e["steps"] for e in one_x if e["success"]]
+        one_x_steps = float(np.mean(one_x_wins)) if one_x_wins else None
+        for cond, speed in conditions:
+            eps = cells[cond]
+            if not eps:
+                continue
+            wins = [e for e in eps if e["success"]]
+            steps = float(np.mean([e["steps"] for e in wins])) if wins else None
+            lo, hi = wilson_interval(len(wins), len(eps))
+            paired, n_pairs = paired_ratio(one_x, eps) if one_x else (None, 0)
+            seen = [e.get("seen_in_training") for e in eps]
+            per_suite = {}
+            for suite in sorted({e["suite"] for e in eps}):
+                se = [e for e in eps if e["suite"] == suite]
+                n_ok = sum(e["success"] for e in se)
+                per_suite[suite] = {
+                    "success_rate": n_ok / len(se),
+                    "success_ci": list(wilson_interval(n_ok, len(se))),
+                    "episodes": len(se),
+                }
+            row = {
+                "policy": name,
+                "condition": cond,
+                "speed": speed,
+                "episodes": len(eps),
+                "successes": len(wins),
+                "success_rate": len(wins) / len(eps),
+                "success_ci": [lo, hi],
+                "steps": steps,
+                "model_ratio": one_x_steps / steps if one_x_steps and steps else None,
+                "model_ratio_paired": paired,
+                "n_pairs": n_pairs,
+                "data_ratio": 1.0 if speed == 1.0 else ratios.get(speed) if speed != "dynamic" else None,
+                "budget": _budget(eps),
+                "train_eval_overlap": None if any(s is None for s in seen) else int(sum(seen)),
+                "controller_gap_pos": _mean(e["controller_gap_pos"] for e in eps),
+                "controller_gap_rot": _mean(e["controller_gap_rot"] for e in eps),
+                "clipped_fraction": _mean(e["clipped_fraction"] for e in eps),
+                "mean_commanded_speed": _mean(e["mean_speed"] for e in eps),
+                "errors": sum(e["error"] is not None for e in eps),
+                "per_suite": per_suite,
+            }
+            if speed == "dynamic":
+                faults = [e["scheduler"].get("fault_count", 0) for e in eps]
+                row["realised_speedup"] = paired
+                row["scheduler_faults"] = int(sum(faults)) + sum(e["scheduler_errors"] for e in eps)
+                row["scheduler_blocked_s"] = float(sum(e["scheduler"].get("blocked_s", 0.0) for e in eps))
+                row["time_at_speed"] = time_at_speed(eps)
+            rows.append(row)
+    return rows

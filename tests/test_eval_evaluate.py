@@ -1,0 +1,222 @@
+"""``evaluate()`` on the real simulator with a real (tiny, briefly trained) policy: the protocol, held-out checks,
+kill-and-resume, and the Ray backend against the process backend, episode by episode."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
+pytest.importorskip("torch", reason="needs the policy extra: pip install -e '.[policy]'")
+
+from tempovla.eval.evaluate import EvalConfig, evaluate, seen_states, training_start_states
+
+pytestmark = [pytest.mark.sim, pytest.mark.policy]
+
+#: What may differ between two runs of the same episode: wall-clock timings.
+TIMING = ("wall_s", "policy_s", "scheduler_s", "run")
+TINY_MODEL = dict(d_model=32, num_heads=4, prefix_layers=1, expert_layers=1, mod_hidden=16, max_text_tokens=16)
+
+
+def comparable(records: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in records]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two expert demos of libero_object task 0 from fresh placements (the default)."""
+    from tempovla.sim.generate import GenerateConfig, generate
+
+    out = tmp_path_factory.mktemp("eval_data")
+    generate(GenerateConfig("libero_object", 2, str(out), tasks=(0,), seed=7, max_attempts=6), show_progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def run(data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real speed-conditioned policy trained for 3 steps on those demos (the plumbing is tested, not skill)."""
+    from tempovla.policy.config import ModelConfig, TrainConfig
+    from tempovla.policy.train import train
+
+    root = tmp_path_factory.mktemp("eval_run")
+    cfg = TrainConfig(data=str(data), speeds=(0.5, 1.0, 1.5), steps=3, batch_size=8, warmup_steps=1, log_every=1)
+    train(cfg, ModelConfig(**TINY_MODEL), root / "run", progress=False)
+    return root / "run"
+
+
+CONFIG = EvalConfig(
+    suite="libero_object",
+    speeds=(0.5, 1.0),
+    schedulers=("phase",),
+    episodes_per_task=2,
+    first_episode=3,
+    tasks=(0,),
+    max_steps=15,
+)
+
+
+@pytest.fixture(scope="module")
+def process_results(run: Path) -> dict:
+    return evaluate({"tempo": str(run)}, CONFIG, progress=False)
+
+
+def test_the_protocol_is_followed_and_recorded(process_results: dict) -> None:
+    res = process_results
+    assert res["format"] == "tempovla.eval" and res["version"] == 2
+    assert res["protocol"]["settle_steps"] == 10 and res["protocol"]["budgets"] == {
+        "fixed:0.5": 30,
+        "fixed:1": 15,
+        "phase": 15,
+    }
+    eps = res["per_episode"]
+    assert len(eps) == 6 and {e["init_state_index"] for e in eps} == {3, 4}
+    for e in eps:
+        # the settle steps are not counted: an untrained policy fails and spends exactly its budget
+        assert e["steps"] == e["budget"] == CONFIG.budget(e["condition"])
+        assert e["seen_in_training"] is False and e["seed"] == 0 and e["error"] is None
+    rows = {r["condition"]: r for r in res["results"]}
+    assert set(rows) == {"fixed:0.5", "fixed:1", "phase"}
+    assert rows["phase"]["budget"] == rows["fixed:1"]["budget"] == 15 and rows["fixed:0.5"]["budget"] == 30
+    assert all(r["train_eval_overlap"] == 0 and r["success_ci"][0] <= r["success_rate"] for r in rows.values())
+    assert res["config"]["checkpoints"]["tempo"].startswith("step_000003:")
+
+
+def test_two_worker_processes_give_the_same_episodes(run: Path, process_results: dict) -> None:
+    from dataclasses import replace
+
+    two = evaluate({"tempo": str(run)}, replace(CONFIG, workers=2), progress=False)
+    assert comparable(two["per_episode"]) == comparable(process_results["per_episode"])
+
+
+def test_the_ray_backend_gives_the_same_episodes_as_the_process_backend(run: Path, process_results: dict) -> None:
+    pytest.importorskip("ray", reason="needs the ray extra: pip install -e '.[ray]'")
+    from dataclasses import replace
+
+    res = evaluate({"tempo": str(run)}, replace(CONFIG, backend="ray", workers=2), progress=False)
+    assert comparable(res["per_episode"]) == comparable(process_results["per_episode"])
+    assert res["results"] == process_results["results"] or [
+        {k: v for k, v in r.items() if k != "scheduler_blocked_s"} for r in res["results"]
+    ] == [{k: v for k, v in r.items() if k != "scheduler_blocked_s"} for r in process_results["results"]]
+
+
+def test_episodes_from_the_training_states_are_flagged(tmp_path: Path) -> None:
+    """Data recorded from the fixed states (--init-states fixed) overlaps the evaluation: found by comparing states."""
+    from tempovla.sim.env import init_states
+    from tempovla.sim.generate import GenerateConfig, generate
+
+    generate(
+        GenerateConfig("libero_object", 1, str(tmp_path / "fixed"), tasks=(0,), init_states="fixed", max_attempts=3),
+        show_progress=False,
+    )
+    run = tmp_path / "run"
+    run.mkdir()
+    _fake_run(run, tmp_path / "fixed")
+    starts = training_start_states(run)
+    fixed = init_states("libero_object", 0)
+    seen = seen_states(starts, "libero_object", 0, fixed)
+    # the one kept demo started from one fixed state (attempt a uses state a mod 50), and from no other
+    assert seen.sum() == 1 and seen[: seen.argmax() + 1].sum() == 1
+    assert not seen_states(starts, "libero_object", 1, init_states("libero_object", 1)).any()  # another task
+
+
+def test_sampled_placements_are_fresh_and_reproducible(data: Path) -> None:
+    from tempovla.data import read_episodes
+    from tempovla.sim.env import init_states
+
+    eps = read_episodes(data, load_obs=False)
+    starts = np.stack([np.asarray(e.attrs["init_state"]) for e in eps])
+    fixed = init_states("libero_object", 0)
+    assert [e.attrs["init_source"] for e in eps] == ["sampled", "sampled"]
+    assert np.abs(starts[:, None, :] - fixed[None]).max(axis=2).min() > 1e-3  # far from every fixed state
+    assert np.abs(starts[0] - starts[1]).max() > 1e-3  # and from each other
+    assert all(e.attrs["settle_steps"] == 10 for e in eps)
+    # states[0] is after the settle: the objects have moved (dropped onto the table) since the sampled state
+    assert all(not np.array_equal(e.states[0], np.asarray(e.attrs["init_state"])) for e in eps)
+
+
+def _fake_run(run: Path, data: Path) -> None:
+    from tempovla.policy.config import CHECKPOINT_VERSION, ModelConfig, TrainConfig
+    from tempovla.policy.train import FORMAT
+
+    cfg = {
+        "format": FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "model": ModelConfig(state_dim=4).to_dict(),
+        "train": TrainConfig(data=str(data), speeds=(1.0,)).to_dict(),
+    }
+    (run / "config.json").write_text(json.dumps(cfg))
+
+
+# ---------------------------------------------------------------------------------------------------- kill + resume
+def _eval_cmd(run: Path, out: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "tempovla.cli",
+        "eval",
+        "--run",
+        f"tempo={run}",
+        "--suite",
+        "libero_object",
+        "--tasks",
+        "0",
+        "--speeds",
+        "1,1.5",
+        "--episodes-per-task",
+        "4",
+        "--max-steps",
+        "12",
+        "--json",
+        str(out),
+        *extra,
+    ]
+
+
+def _records(log: Path) -> list[dict]:
+    lines = log.read_text().splitlines()[1:]
+    out = []
+    for line in lines:
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass  # the line the kill tore
+    return out
+
+
+def test_a_killed_sweep_resumes_to_the_uninterrupted_results(run: Path, tmp_path: Path) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
+    straight = tmp_path / "straight.json"
+    subprocess.run(_eval_cmd(run, straight), check=True, capture_output=True, env=env)
+
+    broken = tmp_path / "broken.json"
+    log = tmp_path / "broken.episodes.jsonl"
+    proc = subprocess.Popen(_eval_cmd(run, broken), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    deadline = time.time() + 300
+    while time.time() < deadline and (not log.is_file() or len(_records(log)) < 3):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    finished = len(_records(log))
+    assert 3 <= finished < 8 and not broken.exists(), "the kill must land mid-sweep"
+
+    resumed = subprocess.run(_eval_cmd(run, broken, "--resume"), check=True, capture_output=True, env=env, text=True)
+    a, b = json.loads(straight.read_text()), json.loads(broken.read_text())
+    assert comparable(a["per_episode"]) == comparable(b["per_episode"]) and len(a["per_episode"]) == 8
+    assert [r["success_rate"] for r in a["results"]] == [r["success_rate"] for r in b["results"]]
+    # the resumed process ran only the missing episodes: the log holds each episode once
+    keys = [(r["condition"], r["episode"]) for r in _records(log)]
+    assert len(keys) == len(set(keys)) == 8, resumed.stderr
+
+    other = subprocess.run(_eval_cmd(run, broken, "--resume", "--seed", "1"), capture_output=True, text=True, env=env)
+    assert other.returncode == 2
+    assert other.stderr.strip().splitlines()[-1] == (
+        f"tempovla eval: error: cannot resume {log}: it was written with seed=0, this run has seed=1"
+    )
