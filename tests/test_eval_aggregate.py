@@ -181,3 +181,38 @@ def test_a_dynamic_row_reports_the_share_of_steps_at_each_speed():
     assert rows[1]["time_at_speed"] == {"0.75": 0.2, "1.5": 0.8}
     assert "Time at each speed: 0.75x 20%, 1.5x 80%." in markdown_table({"results": rows})
     assert aggregate([ep("a", "phase", True, 8)], ["a"], [], ["phase"])[0]["time_at_speed"] is None
+
+
+def test_pairs_are_episodes_so_states_reused_past_50_are_not_merged():
+    one = [ep("a", "fixed:1", True, 100, episode=0), ep("a", "fixed:1", True, 200, episode=50)]
+    fast = [ep("a", "fixed:1.5", True, 50, episode=0), ep("a", "fixed:1.5", True, 150, episode=50)]
+    for e in one + fast:
+        e["init_state_index"] = 0  # episodes 0 and 50 share fixed state 0, with other noise seeds
+    assert paired_ratio(one, fast) == (pytest.approx(150 / 100), 2)
+
+
+def test_a_condition_given_twice_is_refused():
+    from tempovla.eval.evaluate import EvalConfig
+
+    with pytest.raises(ValueError, match="condition 'fixed:0.5' is given twice"):
+        EvalConfig(speeds=(0.5, 1.0), schedulers=("fixed:0.5",))
+
+
+def test_a_log_torn_twice_still_resumes(tmp_path):
+    import json
+
+    from tempovla.eval.evaluate import LOG_FORMAT, RESULTS_VERSION, _open_log, read_log
+
+    header = {"format": LOG_FORMAT, "version": RESULTS_VERSION, "config": {"seed": 0}}
+    path = tmp_path / "x.episodes.jsonl"
+    rec = {"policy": "a", "condition": "fixed:1", "task": 0, "episode": 0, "seed": 0}
+    path.write_text(json.dumps(header) + "\n" + json.dumps(rec) + "\n" + '{"policy": "a", "cond')  # killed mid-write
+    for episode in (1, 2):
+        assert set(read_log(path, header)) == {("a", "fixed:1", 0, e, 0) for e in range(episode)}
+        with _open_log(path, header, append=True) as f:  # the resumed run appends, and is killed mid-write again
+            f.write(json.dumps({**rec, "episode": episode}) + "\n" + '{"torn')
+    assert set(read_log(path, header)) == {("a", "fixed:1", 0, e, 0) for e in range(3)}
+    with pytest.raises(ValueError, match="written with seed=0, this run has seed=1"):
+        read_log(path, {**header, "config": {"seed": 1}})
+    with pytest.raises(ValueError, match="not a tempovla episodes log"):
+        read_log(tmp_path / "y.jsonl", header) if (tmp_path / "y.jsonl").write_text('{"format": "x"}\n') else None

@@ -126,3 +126,21 @@ def test_workers_give_the_same_bytes(tmp_path: Path) -> None:
     generate(GenerateConfig("libero_object", 1, str(one), tasks=(2, 3), seed=5, workers=1), show_progress=False)
     generate(GenerateConfig("libero_object", 1, str(two), tasks=(2, 3), seed=5, workers=2), show_progress=False)
     assert _digest(one) == _digest(two) and len(_digest(one)) == 2
+
+
+def test_a_finished_attempt_of_another_kind_is_not_reused(tmp_path: Path) -> None:
+    from tempovla.sim.generate import _check_shard
+
+    old = tmp_path / "attempt_00000.npz"
+    np.savez(old, success=np.array(True), reason=np.array(""), attempt=np.array(0), init_index=np.array(0))
+    cfg = GenerateConfig("libero_object", 1, str(tmp_path))
+    with np.load(old) as z, pytest.raises(ValueError, match="written by an older tempovla"):
+        _check_shard(cfg, old, z)
+    sampled = tmp_path / "attempt_00001.npz"
+    np.savez(sampled, success=np.array(True), init_index=np.array(-1), init_state=np.zeros(3))
+    with np.load(sampled) as z:
+        _check_shard(cfg, sampled, z)  # made as this run makes them
+        with pytest.raises(ValueError, match=r"init_states='sampled' \(asked 'fixed'\)"):
+            _check_shard(GenerateConfig("libero_object", 1, str(tmp_path), init_states="fixed"), sampled, z)
+    with pytest.raises(ValueError, match="--init-states must be one of sampled, fixed, got 'random'"):
+        GenerateConfig("libero_object", 1, str(tmp_path), init_states="random")

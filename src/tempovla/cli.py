@@ -113,6 +113,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"tempovla {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except ImportError as exc:
+        if "pip install" not in str(exc):  # only a missing extra (our hints name the install) is the user's to fix
+            raise
+        print(f"tempovla {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"tempovla {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -100,8 +100,9 @@ def rollout(
 ) -> dict:
     """Run one episode; returns a plain dict (JSON-ready except ``path``, a list of lists).
 
-    ``env`` needs ``reset(init_state) -> obs``, ``step(action) -> (obs, reward, done, info)``, ``check_success()`` and
-    ``language_instruction``; observations carry ``robot0_eef_pos`` and ``robot0_eef_quat``.
+    ``env`` needs ``reset(init_state, settle_steps=n) -> obs`` (``reset(init_state)`` when ``config.settle_steps`` is
+    0), ``step(action) -> (obs, reward, done, info)``, ``check_success()`` and ``language_instruction``; observations
+    carry ``robot0_eef_pos`` and ``robot0_eef_quat``.
     """
     instruction = instruction if instruction is not None else env.language_instruction
     scheduler.reset()

@@ -173,7 +173,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Roll out each policy on the suite's fixed initial states (held out: tempovla generate records "
         "demos from fresh placements) at every speed and with every scheduler, under LIBERO's protocol (10 settle "
         "steps, the suite's budget; a fixed speed s < 1 gets ceil(B / s), everything else B); write the results JSON, "
-        "a markdown table with 95%% intervals and paired Model Ratios, and plots. Each finished episode is appended "
+        "a markdown table with 95% intervals and paired Model Ratios, and plots. Each finished episode is appended "
         "to <json stem>.episodes.jsonl, so --resume continues an interrupted sweep.",
     )
     p.add_argument(

@@ -61,7 +61,7 @@ def wait_all(procs: dict[str, tuple[subprocess.Popen, Path]]) -> None:
 
 
 def run_demo(cfg: DemoConfig) -> dict:
-    from tempovla.eval.evaluate import EvalConfig, evaluate
+    from tempovla.eval.evaluate import EvalConfig, evaluate, log_header, read_log
     from tempovla.eval.report import (
         markdown_table,
         plot_dynamic_speeds,
@@ -117,9 +117,14 @@ def run_demo(cfg: DemoConfig) -> dict:
         workers=cfg.workers,
         seed=cfg.seed,
     )
-    results = evaluate(
-        {k: str(v) for k, v in runs.items()}, ecfg, episodes_log=out / "eval.episodes.jsonl", resume=True
-    )
+    policies = {k: str(v) for k, v in runs.items()}
+    log = out / "eval.episodes.jsonl"
+    try:
+        read_log(log, log_header(policies, ecfg))
+    except ValueError as exc:  # retrained runs or other settings: those episodes are of another evaluation
+        print(f"      starting the evaluation over ({exc})")
+        log.unlink()
+    results = evaluate(policies, ecfg, episodes_log=log, resume=True)
     timings["eval_s"] = time.perf_counter() - t2
     timings["total_s"] = time.perf_counter() - t0
     results["demo"] = {"config": asdict(cfg), "timings": timings}

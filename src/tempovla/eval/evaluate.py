@@ -118,6 +118,11 @@ class EvalConfig:
             raise ValueError(f"ray_address {self.ray_address!r} needs backend 'ray', not {self.backend!r}")
         if not self.speeds and not self.schedulers:
             raise ValueError("nothing to evaluate: give at least one speed or scheduler")
+        seen: set[str] = set()
+        for cond in self.conditions:
+            if cond in seen:
+                raise ValueError(f"condition {cond!r} is given twice (as a speed and as a scheduler?); give it once")
+            seen.add(cond)
 
     @property
     def conditions(self) -> list[str]:
@@ -173,8 +178,8 @@ def data_ratio_of_run(run: str | os.PathLike, speeds: Sequence[float]) -> dict[f
     return {row["speed"]: row["data_ratio"] for row in stats["speeds"]}
 
 
-def training_start_states(run: str | os.PathLike) -> dict[tuple[str, int], np.ndarray] | None:
-    """The states the run's training demonstrations started from, ``{(suite, task): (N, S)}``: a demo's
+def training_start_states(run: str | os.PathLike) -> dict[tuple[str, int, int], np.ndarray] | None:
+    """The states the run's training demonstrations started from, ``{(suite, task, S): (N, S)}``: a demo's
     ``init_state`` (recorded before the settle steps) where it has one, else its ``states[0]``. None when the data
     cannot be read here (moved, or on another machine): the overlap is then unknown, not zero."""
     from tempovla.data import read_episodes
@@ -193,18 +198,19 @@ def training_start_states(run: str | os.PathLike) -> dict[tuple[str, int], np.nd
             start = np.asarray(ep.states[0], dtype=np.float64)
         else:
             continue
-        key = (str(ep.attrs.get("suite", "")), int(ep.attrs.get("task_index", -1)))
+        # grouped by state width too: a folder may mix files of other robots or scenes, none of them dropped
+        key = (str(ep.attrs.get("suite", "")), int(ep.attrs.get("task_index", -1)), len(start))
         groups.setdefault(key, []).append(start)
-    return {k: np.stack(v) for k, v in groups.items() if len({len(x) for x in v}) == 1}
+    return {k: np.stack(v) for k, v in groups.items()}
 
 
 def seen_states(
-    train: dict[tuple[str, int], np.ndarray], suite: str, task: int, states: np.ndarray, atol: float = 1e-6
+    train: dict[tuple[str, int, int], np.ndarray], suite: str, task: int, states: np.ndarray, atol: float = 1e-6
 ) -> np.ndarray:
     """Which rows of ``states`` (a task's fixed initial states) a training demonstration started from, ``(N,)`` bool.
     Demos without a suite / task attribute are compared with every task."""
     seen = np.zeros(len(states), dtype=bool)
-    for (s, t), starts in train.items():
+    for (s, t, _), starts in train.items():
         if (s and s != suite) or (t >= 0 and t != task) or starts.shape[1] != states.shape[1]:
             continue
         diff = np.abs(states[:, None, :] - starts[None, :, :]).max(axis=2)
@@ -465,11 +471,11 @@ def _open_log(path: str | os.PathLike | None, header: dict[str, Any], *, append:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if append and path.is_file() and path.stat().st_size > 0:
-        text = path.read_text()
-        f = path.open("a")
-        if not text.endswith("\n"):  # a torn last line: end it, so the next record starts on its own line
-            f.write("\n")
-        return f
+        text = path.read_bytes()
+        if not text.endswith(b"\n"):  # a torn last line (killed mid-write): cut it, its episode runs again
+            with path.open("r+b") as f:
+                f.truncate(text.rfind(b"\n") + 1)
+        return path.open("a")
     f = path.open("w")
     f.write(json.dumps(header) + "\n")
     f.flush()

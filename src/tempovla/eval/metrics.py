@@ -5,9 +5,10 @@ A row per (policy, condition), from the episodes of that cell:
 * ``success_rate`` in [0, 1] with ``success_ci``, its Wilson 95% score interval (:func:`wilson_interval`);
 * ``steps``: mean episode length over the successes;
 * ``model_ratio``: the paper's Model Ratio, ``Steps_1x / Steps_s`` with each mean over that cell's own successes;
-* ``model_ratio_paired`` and ``n_pairs``: the same ratio over the (suite, task, initial state) pairs that succeed at
-  both 1x and s (:func:`paired_ratio`). Two cells' successes are different episode sets, and the harder initial states
-  succeed less often at some speeds than at others; pairing takes that difference out of the ratio;
+* ``model_ratio_paired`` and ``n_pairs``: the same ratio over the (suite, task, episode) pairs, the same initial
+  state and noise seed, that succeed at both 1x and s (:func:`paired_ratio`). Two cells' successes are different
+  episode sets, and the harder initial states succeed less often at some speeds than at others; pairing takes that
+  difference out of the ratio;
 * ``data_ratio``: the realised VSTA ratio of the policy's training data at s (given, not computed here);
 * ``budget``: the step budget of the row's episodes (the rule: :func:`tempovla.control.rollout.step_budget`);
 * ``train_eval_overlap``: episodes whose initial state a training demonstration started from (None: not known);
@@ -44,8 +45,10 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
 
 
 def pair_key(episode: Mapping) -> tuple:
-    """What makes two episodes of different conditions a pair: the same suite, task and initial state."""
-    return episode["suite"], episode["task"], episode.get("init_state_index", episode["episode"])
+    """What makes two episodes of different conditions a pair: the same suite, task and episode index, that is the
+    same initial state and the same policy-noise seed (past a task's 50 states, episodes 50 apart share a state but
+    not a seed, and are different pairs)."""
+    return episode["suite"], episode["task"], episode["episode"]
 
 
 def paired_ratio(reference: Sequence[Mapping], other: Sequence[Mapping]) -> tuple[float | None, int]:

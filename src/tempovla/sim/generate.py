@@ -170,6 +170,7 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
             if shard.exists():
                 with np.load(shard) as z:
                     ok, reason = bool(z["success"]), str(z["reason"])
+                    _check_shard(cfg, shard, z)
             else:
                 if env is None:
                     env = make_env(cfg.suite, task, images=cfg.images)
@@ -325,6 +326,22 @@ def _check_resumable(cfg: GenerateConfig, task: int, name: str) -> None:
     if diff:
         raise ValueError(
             f"{final} was generated with {', '.join(diff)}: choose another --out, or delete that file to regenerate it"
+        )
+
+
+def _check_shard(cfg: GenerateConfig, shard: Path, z: Any) -> None:
+    """A finished attempt is reused only if it was made the way this run makes them (one line otherwise)."""
+    if "init_index" in z.files and "init_state" not in z.files and bool(z["success"]):
+        raise ValueError(
+            f"{shard} was written by an older tempovla (before fresh placements and settle steps); "
+            f"delete {shard.parent} to regenerate that task"
+        )
+    fixed = int(z["init_index"]) >= 0 if "init_index" in z.files else None
+    if fixed is not None and "init_state" in z.files and fixed != (cfg.init_states == "fixed"):
+        made = "fixed" if fixed else "sampled"
+        raise ValueError(
+            f"{shard} was made with init_states={made!r} (asked {cfg.init_states!r}): choose another --out, or "
+            f"delete {shard.parent} to regenerate that task"
         )
 
 
