@@ -166,6 +166,7 @@ class LiberoEnv:
         self.raw = self._env.env
         self.sim = self.raw.sim
         self.state_keys = self._state_layout()
+        self._fast_physics()  # robosuite's repeated sub-step physics taken away; results bit for bit the same
 
     # --------------------------------------------------------------------------------------------------- properties
     @property
@@ -307,6 +308,67 @@ class LiberoEnv:
             obs["agentview_rgb"] = np.ascontiguousarray(raw["agentview_image"][::-1]).astype(np.uint8)
             obs["eye_in_hand_rgb"] = np.ascontiguousarray(raw["robot0_eye_in_hand_image"][::-1]).astype(np.uint8)
         return obs
+
+    def _fast_physics(self, on: bool = True) -> None:
+        """Take away the physics robosuite repeats in every 2 ms sub-step; every result stays the same, bit for bit.
+
+        Per sub-step robosuite runs ``sim.forward()``, then the controller's ``update()``, whose own ``sim.forward()``
+        recomputes the very same state (nothing is written in between), then ``sim.step()``, whose ``mj_step``
+        computes the position and velocity stages a third time although only ``ctrl`` has changed since. With ``on``
+        the controller's repeated forward is skipped and that ``sim.step()`` runs MuJoCo's own split of ``mj_step``
+        (``mj_step1`` / ``mj_step2``: the position and velocity checks, then actuation, acceleration, constraints and
+        integration) on the stages already computed: the same numbers, about a third less time per step.
+        ``on=False`` puts robosuite's own methods back (the baseline of ``benchmarks/bench_eval.py``;
+        ``tests/test_sim_env_fast.py`` checks both give identical observations and states).
+        """
+        import mujoco
+
+        raw, sim = self.raw, self.sim
+        for obj, name in ((sim, "forward"), (sim, "step"), (raw, "_pre_action")):
+            vars(obj).pop(name, None)
+        if not on:
+            return
+        m, d = sim.model._model, sim.data._data
+        qpos, qvel = d.qpos, d.qvel  # views on mjData's fixed buffers
+        bad = mujoco.mjMAXVAL**2
+        pre_action = raw._pre_action  # the class's own, now that the instance's is gone
+        skip = fresh = False
+
+        def forward() -> None:
+            nonlocal skip, fresh
+            if skip:  # the controller's update, on the state robosuite's loop has just forwarded
+                skip = False
+                return
+            fresh = False
+            mujoco.mj_forward(m, d)
+
+        def step(with_udd: bool = True) -> None:
+            nonlocal fresh
+            # mj_step's mj_checkPos / mj_checkVel reset the data on a value that is NaN or beyond mjMAXVAL, and the
+            # forwarded stages would be stale: a sum of squares under mjMAXVAL**2 rules that out (anything else, a
+            # false alarm included, takes plain mj_step, which does the checks and the full pipeline itself)
+            if fresh and qpos @ qpos + qvel @ qvel <= bad:
+                fresh = False
+                mujoco.mj_step2(m, d)
+            else:
+                fresh = False
+                mujoco.mj_step(m, d)
+
+        def _pre_action(action: np.ndarray, policy_step: bool = False) -> None:
+            nonlocal skip, fresh
+            # robosuite's step loop calls this right after sim.forward() and calls sim.step() right after it; it
+            # only writes ctrl (and the controller's own Python state), so positions and velocities stay forwarded
+            if raw.sim is not sim:  # a rebuilt simulator (hard reset): robosuite's own path
+                pre_action(action, policy_step)
+                return
+            skip = True
+            try:
+                pre_action(action, policy_step)
+            finally:
+                skip = False
+            fresh = True
+
+        sim.forward, sim.step, raw._pre_action = forward, step, _pre_action
 
 
 def make_env(suite: str, task_index: int, *, images: bool = False, camera_size: int = 128) -> LiberoEnv:
