@@ -194,7 +194,7 @@ def test_pairs_are_episodes_so_states_reused_past_50_are_not_merged():
 def test_a_condition_given_twice_is_refused():
     from tempovla.eval.evaluate import EvalConfig
 
-    with pytest.raises(ValueError, match="condition 'fixed:0.5' is given twice"):
+    with pytest.raises(ValueError, match=r"condition 'fixed:0\.5' is given twice"):
         EvalConfig(speeds=(0.5, 1.0), schedulers=("fixed:0.5",))
 
 
