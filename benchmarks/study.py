@@ -4,7 +4,9 @@ Table 6 (extreme speeds), and the phase scheduler against fixed speeds.
 Every block is one ``tempovla generate`` (shared, resumable), one ``tempovla train`` per policy (two at a time) and
 one ``tempovla eval`` per policy at the speeds it was trained on; the results JSON of each eval lands in
 ``OUT/<block>/<policy>.json`` and a combined markdown table in ``OUT/STUDY.md``. Finished runs and evals are reused,
-so an interrupted study picks up where it stopped.
+and an eval interrupted mid-sweep resumes from its episodes log, so an interrupted study picks up where it stopped.
+Evaluation follows the held-out protocol of ``tempovla eval`` (fixed initial states that the generated demos never
+started from, LIBERO's settle steps and budgets).
 
 Usage (the figures in docs/RESULTS.md come from this command line, written beside each table):
 
@@ -66,6 +68,13 @@ def main() -> None:
     ap.add_argument("--phase", action="store_true", help="also evaluate each policy with the phase scheduler")
     ap.add_argument("--controller", default="default", help="execution-side controller preset for the evals")
     ap.add_argument("--parallel", type=int, default=2, help="trainings / evals run side by side")
+    ap.add_argument(
+        "--backend",
+        default="process",
+        choices=("process", "ray"),
+        help="where the evals' episodes run (tempovla eval --backend); with ray, --ray-address joins a cluster",
+    )
+    ap.add_argument("--ray-address", help="an existing Ray cluster for the evals (with --backend ray)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="runs/study")
     args = ap.parse_args()
@@ -122,6 +131,9 @@ def main() -> None:
             cmd = ["eval", "--run", f"{name}={out / block / name}", "--suite", args.suite, "--speeds", speeds]
             cmd += ["--tasks", args.tasks, "--episodes-per-task", str(args.episodes), "--seed", str(args.seed)]
             cmd += ["--controller", args.controller, "--json", str(result)]
+            # an eval killed mid-sweep continues from its episodes log (<json stem>.episodes.jsonl)
+            cmd += ["--resume", "--backend", args.backend]
+            cmd += ["--ray-address", args.ray_address] if args.ray_address else []
             cmd += ["--workers", str(max(1, args.parallel // len(batch)))]  # a lone eval gets every core
             cmd += ["--scheduler", "phase"] if args.phase else []
             log = out / "logs" / f"eval_{block}_{name}{suffix}.log"
