@@ -94,7 +94,8 @@ def _json_default(o):
 
 
 def plot_speed_curves(results: dict, path: str | os.PathLike) -> Path:
-    """Success rate and Model Ratio against the commanded speed, one line per policy, with the ideal diagonal."""
+    """Success rate (with its 95% interval) and Model Ratio (the paper's and the paired one) against the commanded
+    speed, one line per policy, with the ideal diagonal."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -104,10 +105,20 @@ def plot_speed_curves(results: dict, path: str | os.PathLike) -> Path:
     for name in dict.fromkeys(r["policy"] for r in results["results"]):
         rows = [r for r in results["results"] if r["policy"] == name and r["speed"] != "dynamic"]
         s = [r["speed"] for r in rows]
-        ax_sr.plot(s, [100 * r["success_rate"] for r in rows], "o-", label=name)
+        sr = [100 * r["success_rate"] for r in rows]
+        # the Wilson 95% interval as error bars: with 20 episodes a cell's interval spans some 40 points
+        cis = [r.get("success_ci") or (r["success_rate"], r["success_rate"]) for r in rows]
+        err = [
+            [v - 100 * lo for v, (lo, _) in zip(sr, cis, strict=True)],
+            [100 * hi - v for v, (_, hi) in zip(sr, cis, strict=True)],
+        ]
+        ax_sr.errorbar(s, sr, yerr=err, fmt="o-", capsize=3, label=f"{name} (95% interval)")
         mr = [(r["speed"], r["model_ratio"]) for r in rows if r["model_ratio"] is not None]
         if mr:
             ax_mr.plot(*zip(*mr, strict=True), "o-", label=f"{name} (Model Ratio)")
+        paired = [(r["speed"], r["model_ratio_paired"]) for r in rows if r.get("model_ratio_paired") is not None]
+        if paired:
+            ax_mr.plot(*zip(*paired, strict=True), "s--", ms=4, alpha=0.8, label=f"{name} (paired Model Ratio)")
         dr = [(r["speed"], r["data_ratio"]) for r in rows if r["data_ratio"] is not None]
         if dr:
             ax_mr.plot(*zip(*dr, strict=True), "x:", alpha=0.6, label=f"{name} (Data Ratio)")
