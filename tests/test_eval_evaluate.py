@@ -107,7 +107,7 @@ def test_the_ray_backend_gives_the_same_episodes_as_the_process_backend(run: Pat
     ] == [{k: v for k, v in r.items() if k != "scheduler_blocked_s"} for r in process_results["results"]]
 
 
-def test_episodes_from_the_training_states_are_flagged(tmp_path: Path) -> None:
+def test_episodes_from_the_training_states_are_flagged(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """Data recorded from the fixed states (--init-states fixed) overlaps the evaluation: found by comparing states."""
     from tempovla.sim.env import init_states
     from tempovla.sim.generate import GenerateConfig, generate
@@ -125,6 +125,18 @@ def test_episodes_from_the_training_states_are_flagged(tmp_path: Path) -> None:
     # the one kept demo started from one fixed state (attempt a uses state a mod 50), and from no other
     assert seen.sum() == 1 and seen[: seen.argmax() + 1].sum() == 1
     assert not seen_states(starts, "libero_object", 1, init_states("libero_object", 1)).any()  # another task
+    # evaluating on that state is warned about before the sweep runs, and an evaluation beside it is not
+    from tempovla.eval.evaluate import check_held_out
+
+    index = int(seen.argmax())
+    cfg = EvalConfig(suite="libero_object", speeds=(1.0,), tasks=(0,), first_episode=index, episodes_per_task=2)
+    flags = check_held_out({"leaky": str(run)}, cfg, (0,))
+    assert flags["leaky"][0][index] and capsys.readouterr().err.strip() == (
+        f"warning: 1 of the evaluated initial states of 'leaky' are states its training demonstrations started "
+        f"from (task 0 state {index}): those episodes are not held out"
+    )
+    check_held_out({"leaky": str(run)}, EvalConfig(speeds=(1.0,), tasks=(0,), first_episode=index + 1), (0,))
+    assert capsys.readouterr().err == ""
 
 
 def test_sampled_placements_are_fresh_and_reproducible(data: Path) -> None:

@@ -254,7 +254,7 @@ def evaluate(
         resume: skip the episodes already in ``episodes_log`` (written under the same configuration; another one is
             refused with the differing field named). Without it an existing log is started over.
     """
-    from tempovla.sim.env import check_suite, init_states, n_tasks
+    from tempovla.sim.env import check_suite, n_tasks
 
     check_suite(config.suite)
     if not policies:
@@ -268,6 +268,7 @@ def evaluate(
     for t in tasks:
         if not 0 <= t < n_tasks(config.suite):
             raise ValueError(f"task index {t} is out of range for {config.suite} (0..{n_tasks(config.suite) - 1})")
+    held_out = check_held_out(policies, config, tasks)  # before the sweep: a leaky evaluation is warned about first
     header = log_header(policies, config)
     done = read_log(episodes_log, header) if resume else {}
     jobs = build_jobs(policies, config, tasks, done)
@@ -303,25 +304,9 @@ def evaluate(
     per_episode.sort(
         key=lambda e: (list(policies).index(e["policy"]), conditions.index(e["condition"]), e["task"], e["episode"])
     )
-    # held-out check: which evaluated initial states did each policy's training demonstrations start from?
-    states = {t: init_states(config.suite, t) for t in tasks}
-    for name, run in policies.items():
-        train = training_start_states(run)
-        seen = {t: seen_states(train, config.suite, t, states[t]) for t in tasks} if train is not None else None
-        for e in per_episode:
-            if e["policy"] == name:
-                e["seen_in_training"] = None if seen is None else bool(seen[e["task"]][e["init_state_index"]])
-        overlap = [e for e in per_episode if e["policy"] == name and e["seen_in_training"]]
-        if seen is None:
-            print(f"warning: the training data of {name!r} could not be read; held-out status unknown", file=sys.stderr)
-        elif overlap:
-            where = sorted({(e["task"], e["init_state_index"]) for e in overlap})
-            listed = ", ".join(f"task {t} state {i}" for t, i in where[:8]) + (" ..." if len(where) > 8 else "")
-            print(
-                f"warning: {len(overlap)} of the evaluated episodes of {name!r} start from initial states its training "
-                f"demonstrations started from ({listed}): not held out",
-                file=sys.stderr,
-            )
+    for e in per_episode:
+        seen = held_out[e["policy"]]
+        e["seen_in_training"] = None if seen is None else bool(seen[e["task"]][e["init_state_index"]])
     ratios = {name: data_ratio_of_run(run, [s for s in config.speeds if s != 1.0]) for name, run in policies.items()}
     rows = aggregate(per_episode, list(policies), config.speeds, config.schedulers, ratios)
     return {
@@ -332,6 +317,36 @@ def evaluate(
         "results": rows,
         "per_episode": per_episode,
     }
+
+
+def check_held_out(
+    policies: dict[str, str], config: EvalConfig, tasks: Sequence[int]
+) -> dict[str, dict[int, np.ndarray] | None]:
+    """Per policy and task, which of the task's fixed initial states its training demonstrations started from
+    (None: the data cannot be read here); the evaluated ones among them are printed as a warning on stderr."""
+    from tempovla.sim.env import init_states
+
+    states = {t: init_states(config.suite, t) for t in tasks}
+    episodes = range(config.first_episode, config.first_episode + config.episodes_per_task)
+    out: dict[str, dict[int, np.ndarray] | None] = {}
+    for name, run in policies.items():
+        train = training_start_states(run)
+        if train is None:
+            out[name] = None
+            print(f"warning: the training data of {name!r} could not be read; held-out status unknown", file=sys.stderr)
+            continue
+        out[name] = {t: seen_states(train, config.suite, t, states[t]) for t in tasks}
+        where = sorted(
+            {(t, ep % len(states[t])) for t in tasks for ep in episodes if out[name][t][ep % len(states[t])]}
+        )
+        if where:
+            listed = ", ".join(f"task {t} state {i}" for t, i in where[:8]) + (" ..." if len(where) > 8 else "")
+            print(
+                f"warning: {len(where)} of the evaluated initial states of {name!r} are states its training "
+                f"demonstrations started from ({listed}): those episodes are not held out",
+                file=sys.stderr,
+            )
+    return out
 
 
 def protocol(config: EvalConfig) -> dict[str, Any]:
