@@ -17,14 +17,13 @@ Specs accepted by :func:`make_scheduler` (and ``--scheduler`` on the command lin
 
 from __future__ import annotations
 
-import difflib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
-from tempovla.retime.core import check_speed
+from tempovla.common import check_speed, did_you_mean, format_speed
 
 SCHEDULER_KINDS = ("fixed", "piecewise", "phase", "vlm")
 
@@ -72,7 +71,7 @@ class FixedScheduler:
 
     def __post_init__(self) -> None:
         self.value = check_speed(self.value, "fixed scheduler speed")
-        self.name = self.name or f"fixed:{self.value:g}"
+        self.name = self.name or f"fixed:{format_speed(self.value)}"
         self.fallback = self.value
 
     def speed(self, ctx: ChunkContext) -> float:
@@ -249,6 +248,5 @@ def make_scheduler(spec: str, *, object_keys: Sequence[str] = (), **vlm_options)
         from tempovla.control.vlm import VLMScheduler
 
         return VLMScheduler(**vlm_options)
-    close = difflib.get_close_matches(kind, SCHEDULER_KINDS, n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    hint = did_you_mean(kind, SCHEDULER_KINDS)
     raise ValueError(f"unknown scheduler {spec!r}{hint}; expected one of fixed:S, piecewise:RANGES, phase, vlm")

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.common import atomic_path
+
 EPISODE_SUFFIXES = (".hdf5", ".h5", ".npz")
 
 
@@ -188,9 +190,7 @@ def write_episodes(
     import h5py
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             data = f.create_group("data")
             total = 0
@@ -208,8 +208,4 @@ def write_episodes(
             for key, value in (attrs or {}).items():
                 data.attrs[key] = json.dumps(value) if isinstance(value, dict | list) else value
             data.attrs["total"] = total
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path

@@ -20,20 +20,19 @@ def _policies(runs: list[str]) -> dict[str, str]:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from tempovla.cli import parse_speeds
+    from tempovla.common import parse_speeds, write_json_atomic
     from tempovla.eval.evaluate import EvalConfig, evaluate
     from tempovla.eval.report import (
         markdown_table,
         plot_dynamic_speeds,
         plot_motion_trails,
         plot_speed_curves,
-        write_json_atomic,
     )
 
     tasks = tuple(int(t) for t in args.tasks.split(",")) if args.tasks else None
     config = EvalConfig(
         suite=args.suite,
-        speeds=tuple(parse_speeds(args.speeds)) if args.speeds else (),
+        speeds=parse_speeds(args.speeds) if args.speeds else (),
         schedulers=tuple(args.scheduler or ()),
         episodes_per_task=args.episodes_per_task,
         first_episode=args.first_episode,

@@ -19,6 +19,8 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from tempovla.common import format_speed
+
 
 @dataclass(frozen=True)
 class DemoConfig:
@@ -61,13 +63,13 @@ def wait_all(procs: dict[str, tuple[subprocess.Popen, Path]]) -> None:
 
 
 def run_demo(cfg: DemoConfig) -> dict:
+    from tempovla.common import write_json_atomic
     from tempovla.eval.evaluate import EvalConfig, evaluate, log_header, read_log
     from tempovla.eval.report import (
         markdown_table,
         plot_dynamic_speeds,
         plot_motion_trails,
         plot_speed_curves,
-        write_json_atomic,
     )
 
     out = Path(cfg.out)
@@ -104,10 +106,8 @@ def run_demo(cfg: DemoConfig) -> dict:
     timings["train_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
-    print(
-        f"[3/3] evaluating 'tempo' at {', '.join(f'{s:g}x' for s in cfg.speeds)} and with the phase scheduler, "
-        "the single-speed 'baseline' at 1x"
-    )
+    at = ", ".join(f"{format_speed(s)}x" for s in cfg.speeds)
+    print(f"[3/3] evaluating 'tempo' at {at} and with the phase scheduler, the single-speed 'baseline' at 1x")
     ecfg = EvalConfig(
         suite=cfg.suite,
         speeds=cfg.speeds,
@@ -178,15 +178,14 @@ def target_checks(results: dict, cfg: DemoConfig, total_s: float, budget_s: floa
         if s == 1.0 or not 0.5 <= s <= 1.5 or r is None:
             continue
         ratio = r["model_ratio_paired"]
+        x = f"{format_speed(s)}x"
         if ratio is None:
-            checks.append(
-                (f"{s:g}x: no initial state succeeds at both 1x and {s:g}x, paired Model Ratio undefined", False)
-            )
+            checks.append((f"{x}: no initial state succeeds at both 1x and {x}, paired Model Ratio undefined", False))
             continue
         off = ratio / s - 1.0
         checks.append(
             (
-                f"{s:g}x: paired Model Ratio {ratio:.2f} over {r['n_pairs']} pairs, {100 * off:+.0f}% off "
+                f"{x}: paired Model Ratio {ratio:.2f} over {r['n_pairs']} pairs, {100 * off:+.0f}% off "
                 "(target within 15%)",
                 abs(off) <= 0.15,
             )

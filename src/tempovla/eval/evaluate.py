@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.common import format_speed, json_default
 from tempovla.eval.backends import BACKENDS, TorchChunkPolicy, episode_seed  # noqa: F401 - re-exported
 from tempovla.eval.metrics import aggregate, time_at_speed  # noqa: F401 - re-exported
 
@@ -127,7 +128,7 @@ class EvalConfig:
     @property
     def conditions(self) -> list[str]:
         """Every condition, in table order: ``fixed:<s>`` per speed, then the scheduler specs."""
-        return [f"fixed:{s:g}" for s in self.speeds] + list(self.schedulers)
+        return [f"fixed:{format_speed(s)}" for s in self.speeds] + list(self.schedulers)
 
     def base_budget(self) -> int:
         """B, the step budget at 1x."""
@@ -227,10 +228,11 @@ def policy_conditions(run: str | os.PathLike, config: EvalConfig) -> list[str]:
     _, tcfg = run_config(Path(run))
     if config.single_speed_everywhere or len(tcfg.speeds) > 1:
         return conditions
-    own = f"fixed:{tcfg.speeds[0]:g}"
+    speed = format_speed(tcfg.speeds[0])
+    own = f"fixed:{speed}"
     if own not in conditions:
         raise ValueError(
-            f"run {str(run)!r} was trained on speed {tcfg.speeds[0]:g} only and that speed is not among the evaluated "
+            f"run {str(run)!r} was trained on speed {speed} only and that speed is not among the evaluated "
             f"ones ({', '.join(conditions)}); add it, or pass single_speed_everywhere (--single-speed-everywhere)"
         )
     return [own]
@@ -282,7 +284,7 @@ def evaluate(
         def on_records(records: list[dict]) -> None:
             for rec in records:
                 if log is not None:
-                    log.write(json.dumps(rec, default=_json_default) + "\n")
+                    log.write(json.dumps(rec, default=json_default) + "\n")
                     log.flush()
                 new.append(rec)
             bar.update(len(records))
@@ -480,13 +482,3 @@ def _open_log(path: str | os.PathLike | None, header: dict[str, Any], *, append:
     f.write(json.dumps(header) + "\n")
     f.flush()
     return f
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -23,6 +23,8 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from tempovla.common import format_speed
+
 #: z of a two-sided 95% interval.
 Z95 = 1.959963984540054
 
@@ -69,7 +71,7 @@ def time_at_speed(episodes: Sequence[Mapping]) -> dict[str, float] | None:
     if not speeds:
         return None
     values, counts = np.unique(np.asarray(speeds, dtype=np.float64), return_counts=True)
-    return {f"{v:g}": float(c) / len(speeds) for v, c in zip(values, counts, strict=True)}
+    return {format_speed(v): float(c) / len(speeds) for v, c in zip(values, counts, strict=True)}
 
 
 def _mean(values: Iterable) -> float | None:
@@ -97,7 +99,8 @@ def aggregate(
     rows = []
     for name in policies:
         ratios = (data_ratios or {}).get(name, {})
-        conditions = [(f"fixed:{s:g}", float(s)) for s in speeds] + [(spec, "dynamic") for spec in schedulers]
+        fixed = [(f"fixed:{format_speed(s)}", float(s)) for s in speeds]
+        conditions = fixed + [(spec, "dynamic") for spec in schedulers]
         cells = {
             cond: [e for e in per_episode if e["policy"] == name and e["condition"] == cond] for cond, _ in conditions
         }

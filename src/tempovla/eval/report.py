@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
+
+from tempovla.common import format_speed, write_json_atomic  # noqa: F401 - write_json_atomic re-exported
 
 
 def _fmt(value, spec: str = ".2f", none: str = "-") -> str:
@@ -30,7 +31,7 @@ def markdown_table(results: dict) -> str:
     ]
     overlapping = []
     for r in results["results"]:
-        speed = "dynamic (" + r["condition"] + ")" if r["speed"] == "dynamic" else f"{r['speed']:g}x"
+        speed = "dynamic (" + r["condition"] + ")" if r["speed"] == "dynamic" else f"{format_speed(r['speed'])}x"
         mr = r["model_ratio"]
         dr = r["data_ratio"]
         mr_text = _fmt(mr)
@@ -72,25 +73,6 @@ def _time_at_speed_text(shares: dict[str, float] | None) -> str:
     if not shares:
         return ""
     return " Time at each speed: " + ", ".join(f"{s}x {100 * v:.0f}%" for s, v in shares.items()) + "."
-
-
-def write_json_atomic(path: str | os.PathLike, obj) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=_json_default))
-    os.replace(tmp, path)
-    return path
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def plot_speed_curves(results: dict, path: str | os.PathLike) -> Path:

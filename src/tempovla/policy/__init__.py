@@ -16,7 +16,7 @@ _EXPORTS = {
     "TextPrefix": "tempovla.policy.conditioning",
     "SpeedModulation": "tempovla.policy.conditioning",
     "SoftPromptBank": "tempovla.policy.conditioning",
-    "format_speed": "tempovla.policy.conditioning",
+    "format_speed": "tempovla.common",
     "TextEncoder": "tempovla.policy.text",
     "TempoPolicy": "tempovla.policy.model",
     "VSTADataset": "tempovla.policy.dataset",

@@ -19,19 +19,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from tempovla.policy.config import OUT_OF_RANGE, check_speed, did_you_mean
+from tempovla.common import check_speed, format_speed, unknown_choice
+from tempovla.policy.config import OUT_OF_RANGE
 
 log = logging.getLogger(__name__)
-
-
-def format_speed(speed: float) -> str:
-    """The canonical spelling of a speed in a prompt: ``0.75``, ``1``, ``1.25``, ``1.5`` (no trailing zeros).
-
-    Rounded to 4 decimals first, so ``0.7500000001`` and ``0.75`` give the same prompt (and the same cached features).
-    """
-    s = check_speed(speed)
-    text = f"{round(s, 4):.4f}".rstrip("0").rstrip(".")
-    return text
 
 
 @dataclass(frozen=True)
@@ -119,7 +110,7 @@ class SoftPromptBank(nn.Module):
     ) -> None:
         super().__init__()
         if out_of_range not in OUT_OF_RANGE:
-            raise did_you_mean(out_of_range, OUT_OF_RANGE, "out_of_range policy")
+            raise unknown_choice(out_of_range, OUT_OF_RANGE, "out_of_range policy")
         values = sorted({check_speed(a, "soft-prompt anchor") for a in anchors})
         if not values:
             raise ValueError("a soft-prompt bank needs at least one anchor speed")

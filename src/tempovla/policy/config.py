@@ -7,12 +7,11 @@ Nothing here imports torch: the CLI builds these before the heavy stack is loade
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from tempovla.retime.core import check_speed
+from tempovla.common import parse_speeds, unknown_choice
 
 #: The three ways the speed enters the policy (TempoVLA Section 3.3).
 CONDITIONINGS = ("text", "modulation", "soft_prompt")
@@ -21,28 +20,6 @@ OUT_OF_RANGE = ("error", "clamp")
 TIME_SAMPLINGS = ("beta", "uniform")
 #: Bumped whenever the checkpoint layout changes; a checkpoint of another version is refused.
 CHECKPOINT_VERSION = 1
-
-
-def did_you_mean(value: str, choices: tuple[str, ...] | list[str], what: str) -> ValueError:
-    """A one-line ``ValueError`` for an unknown name, with a difflib suggestion."""
-    close = difflib.get_close_matches(value, list(choices), n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
-    return ValueError(f"unknown {what} {value!r}{hint}; expected one of {', '.join(choices)}")
-
-
-def parse_speeds(text: str | tuple[float, ...] | list[float]) -> tuple[float, ...]:
-    """``"0.5,0.75,1"`` (or a sequence) as a sorted tuple of distinct valid speeds."""
-    items = [t for t in text.split(",") if t.strip()] if isinstance(text, str) else list(text)
-    if not items:
-        raise ValueError(f"no speeds given in {text!r}")
-    values = set()
-    for item in items:
-        try:
-            values.add(check_speed(item.strip() if isinstance(item, str) else item))
-        except ValueError:
-            raise ValueError(f"speed {item!r} in {text!r} is not a finite number > 0") from None
-    speeds = tuple(sorted(values))
-    return speeds
 
 
 @dataclass(frozen=True)
@@ -94,11 +71,11 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         if self.conditioning not in CONDITIONINGS:
-            raise did_you_mean(self.conditioning, CONDITIONINGS, "conditioning")
+            raise unknown_choice(self.conditioning, CONDITIONINGS, "conditioning")
         if self.out_of_range not in OUT_OF_RANGE:
-            raise did_you_mean(self.out_of_range, OUT_OF_RANGE, "out_of_range policy")
+            raise unknown_choice(self.out_of_range, OUT_OF_RANGE, "out_of_range policy")
         if self.time_sampling not in TIME_SAMPLINGS:
-            raise did_you_mean(self.time_sampling, TIME_SAMPLINGS, "time sampling")
+            raise unknown_choice(self.time_sampling, TIME_SAMPLINGS, "time sampling")
         for name in (
             "action_dim",
             "horizon",
@@ -119,7 +96,7 @@ class ModelConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.d_model % self.num_heads:
             raise ValueError(f"d_model {self.d_model} is not divisible by num_heads {self.num_heads}")
-        object.__setattr__(self, "speed_anchors", parse_speeds(self.speed_anchors))
+        object.__setattr__(self, "speed_anchors", tuple(sorted(parse_speeds(self.speed_anchors))))
         object.__setattr__(self, "image_keys", tuple(self.image_keys))
 
     def to_dict(self) -> dict[str, Any]:
@@ -175,7 +152,7 @@ class TrainConfig:
     save_every: int = 0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "speeds", parse_speeds(self.speeds))
+        object.__setattr__(self, "speeds", tuple(sorted(parse_speeds(self.speeds))))
         for name in ("steps", "batch_size", "log_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -193,7 +170,7 @@ class TrainConfig:
         if self.min_lr > self.lr:
             raise ValueError(f"min_lr {self.min_lr} is above lr {self.lr}")
         if self.retime_mode not in ("exact", "paper"):
-            raise did_you_mean(self.retime_mode, ("exact", "paper"), "re-timing mode")
+            raise unknown_choice(self.retime_mode, ("exact", "paper"), "re-timing mode")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -244,4 +221,4 @@ def preset(name: str) -> Preset:
     try:
         return PRESETS[name]
     except KeyError:
-        raise did_you_mean(name, tuple(PRESETS), "preset") from None
+        raise unknown_choice(name, tuple(PRESETS), "preset") from None

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from tempovla.common import format_speed, parse_speeds
 from tempovla.policy.dataset import Demo
 from tempovla.retime import ActionLayout, retime
 
@@ -123,7 +124,7 @@ def format_table(result: dict[str, Any], title: str = "") -> str:
     ]
     for r in result["per_speed"]:
         lines.append(
-            f"| {r['speed']:g} | {r['magnitude']:.4f} | {r['ratio']:.3f} | {r['data_ratio']:.3f} | "
+            f"| {format_speed(r['speed'])} | {r['magnitude']:.4f} | {r['ratio']:.3f} | {r['data_ratio']:.3f} | "
             f"{100 * r['error']:.1f}% |"
         )
     return "\n".join(lines)
@@ -141,7 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
-        from tempovla.policy.config import TrainConfig, parse_speeds
+        from tempovla.policy.config import TrainConfig
 
         model_cfg, train_cfg = run_config(Path(args.run))
         if args.data:
@@ -151,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             _, held, layout = prepare_data(train_cfg, model_cfg)
             if not held:
                 raise ValueError(f"{args.run}: trained without --holdout; pass --data with held-out demonstrations")
-        speeds = parse_speeds(args.speeds) if args.speeds else train_cfg.speeds
+        speeds = tuple(sorted(parse_speeds(args.speeds))) if args.speeds else train_cfg.speeds
         policy = load_policy(Path(args.run))
         result = speed_magnitudes(policy, held, speeds, layout, num_obs=args.num_obs, seed=args.seed)
     except ValueError as exc:

@@ -29,6 +29,7 @@ from typing import Any
 
 import torch
 
+from tempovla.common import write_json_atomic
 from tempovla.policy.config import CHECKPOINT_VERSION, ModelConfig, TrainConfig
 
 FORMAT = "tempovla.policy"
@@ -59,12 +60,6 @@ def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict[str, 
 
 
 # ---------------------------------------------------------------------------------------------------------- file I/O
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-
-
 def _read_json(path: Path) -> dict[str, Any]:
     try:
         return json.loads(path.read_text())
@@ -125,7 +120,7 @@ def save_checkpoint(
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     save_file(state, str(tmp / "model.safetensors"), metadata={"format": FORMAT, "version": str(CHECKPOINT_VERSION)})
     save_file(_optimizer_tensors(model, optimizer), str(tmp / "optimizer.safetensors"))
-    _write_json_atomic(
+    write_json_atomic(
         tmp / "meta.json",
         {
             "format": FORMAT,
@@ -134,6 +129,8 @@ def save_checkpoint(
             "model": model_cfg.to_dict(),
             "train": train_cfg.to_dict(),
         },
+        indent=2,
+        sort_keys=True,
     )
     if final.exists():
         shutil.rmtree(final)
@@ -300,7 +297,7 @@ def train(
         run.mkdir(parents=True, exist_ok=True)
         if (run / "config.json").exists():
             raise ValueError(f"{run}: already holds a run; pass --resume {run} to continue it or pick another --out")
-        _write_json_atomic(
+        write_json_atomic(
             run / "config.json",
             {
                 "format": FORMAT,
@@ -308,6 +305,8 @@ def train(
                 "model": model_cfg.to_dict(),
                 "train": train_cfg.to_dict(),
             },
+            indent=2,
+            sort_keys=True,
         )
         (run / "log.jsonl").write_text("")
 

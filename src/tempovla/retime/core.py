@@ -36,6 +36,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from tempovla.common import check_speed
 from tempovla.retime.layout import ADDITIVE_KINDS, ActionLayout
 from tempovla.retime.rotations import check_rotation, from_quat, from_rotvec, slerp, to_quat, to_rotvec
 from tempovla.retime.segment import segment
@@ -73,20 +74,6 @@ class Retimed:
     def data_ratio(self) -> float:
         """Realised speed, source length over output length (the paper's Data Ratio)."""
         return float(self.bounds[-1]) / len(self.actions)
-
-
-def check_speed(speed: float, what: str = "speed") -> float:
-    """``speed`` as a float, or a one-line ``ValueError`` naming it when it is not a finite number > 0.
-
-    The one speed check of the library: re-timing, policies, schedulers and the robot-side client all use it.
-    """
-    try:
-        value = float(speed)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a number, got {speed!r}") from None
-    if not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{what} must be a positive finite number, got {speed!r}")
-    return value
 
 
 def speed_fraction(speed: float, max_denominator: int = DEFAULT_MAX_DENOMINATOR) -> Fraction:

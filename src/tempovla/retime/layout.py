@@ -16,8 +16,9 @@ Each part belongs to an ``arm`` (0 for single-arm robots) so that bimanual data 
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass, field
+
+from tempovla.common import did_you_mean
 
 #: Part kinds whose values add up when consecutive actions are composed.
 ADDITIVE_KINDS = ("translation", "rotation", "joint_velocity")
@@ -125,8 +126,7 @@ class ActionLayout:
         try:
             return _PRESETS[name]
         except KeyError:
-            close = difflib.get_close_matches(name, _PRESETS, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            hint = did_you_mean(name, _PRESETS)
             raise ValueError(f"unknown action layout {name!r}{hint}; presets: {', '.join(sorted(_PRESETS))}") from None
 
     @staticmethod

@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from tempovla.common import parse_speeds
+
 
 def _int_list(text: str) -> tuple[int, ...]:
     try:
@@ -14,11 +16,11 @@ def _int_list(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
-def _float_list(text: str) -> tuple[float, ...]:
+def _speeds(text: str) -> tuple[float, ...]:
     try:
-        return tuple(float(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+        return parse_speeds(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -54,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "Data Ratio, success, motion error, controller gap and clipping per speed.",
     )
     r.add_argument("dataset", help="an HDF5 file or a folder of them")
-    r.add_argument("--speeds", type=_float_list, default=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0))
+    r.add_argument("--speeds", type=_speeds, default=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0))
     r.add_argument("--mode", default="exact", help="exact or paper")
     r.add_argument("--episodes", type=int, default=None, help="at most this many demonstrations per file")
     r.add_argument("--seed", type=int, default=0)

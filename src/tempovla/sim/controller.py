@@ -21,12 +21,12 @@ and stiffer gains produce larger torques and jerk (:func:`jerk` measures it on a
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
+from tempovla.common import did_you_mean
 from tempovla.retime.rotations import matrix_to_quat, quat_to_rotvec
 from tempovla.sim.env import ACTION_POS_SCALE, ACTION_ROT_SCALE
 
@@ -92,8 +92,7 @@ def controller_preset(name: str | ControllerPreset) -> ControllerPreset:
     if isinstance(name, ControllerPreset):
         return name
     if name not in CONTROLLER_PRESETS:
-        close = difflib.get_close_matches(name, CONTROLLER_PRESETS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        hint = did_you_mean(name, CONTROLLER_PRESETS)
         raise ValueError(f"unknown controller preset {name!r}{hint}; presets: {', '.join(CONTROLLER_PRESETS)}")
     return CONTROLLER_PRESETS[name]
 

@@ -18,7 +18,6 @@ Heavy imports (libero, robosuite, mujoco) happen inside :func:`make_env`, never 
 
 from __future__ import annotations
 
-import difflib
 import json
 import os
 from dataclasses import dataclass
@@ -26,6 +25,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tempovla.common import did_you_mean
 
 #: The four LIBERO suites the testbed supports (paper Section 4).
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -60,8 +61,7 @@ def configure_libero() -> Path:
 def check_suite(suite: str) -> str:
     """Return ``suite`` if supported, else raise ``ValueError`` listing the valid names."""
     if suite not in SUITES:
-        close = difflib.get_close_matches(suite, SUITES, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        hint = did_you_mean(suite, SUITES)
         raise ValueError(f"unknown suite {suite!r}{hint}; valid suites: {', '.join(SUITES)}")
     return suite
 

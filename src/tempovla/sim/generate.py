@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
 import queue as queue_mod
 import re
 import shutil
@@ -41,6 +40,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tempovla.common import atomic_path, write_json_atomic
 
 FORMAT_VERSION = 1
 #: Where an episode's initial state comes from: fresh placements (default) or LIBERO's fixed evaluation states.
@@ -116,10 +117,8 @@ def placement_seed(seed: int, task: int, attempt: int) -> int:
 
 # ------------------------------------------------------------------------------------------------------------ shards
 def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, **arrays)
-    os.replace(tmp, path)
 
 
 def _shard_arrays(
@@ -228,10 +227,7 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
         "file": final.name,
         "seconds": round(time.time() - t0, 1),
     }
-    summary_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = summary_path.with_name(summary_path.name + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=1, sort_keys=True))
-    os.replace(tmp, summary_path)
+    write_json_atomic(summary_path, summary, sort_keys=True)
     shutil.rmtree(shard_dir, ignore_errors=True)
     if progress is not None:
         progress.put(("done", task, len(kept)))
@@ -251,10 +247,9 @@ def _assemble(
     """Write the task file from its successful shards, in attempt order, atomically and deterministically."""
     import h5py
 
-    tmp = final.with_name(final.name + ".tmp")
     total = 0
     # track_times=False everywhere: HDF5 would otherwise stamp creation times and break bit-identical outputs
-    with h5py.File(tmp, "w", track_order=True) as f:
+    with atomic_path(final) as tmp, h5py.File(tmp, "w", track_order=True) as f:
         data = f.create_group("data", track_order=True)
         for i, attempt in enumerate(kept):
             with np.load(shard_dir / f"attempt_{attempt:05d}.npz") as z:
@@ -294,7 +289,6 @@ def _assemble(
         data.attrs["generator"] = json.dumps(
             {k: v for k, v in asdict(cfg).items() if k not in ("out", "workers")}, sort_keys=True
         )
-    os.replace(tmp, final)
 
 
 #: Generator settings that decide a task file's content; resuming under other values would mix two datasets.

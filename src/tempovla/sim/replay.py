@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.common import format_speed
+
 #: Extra still steps after the last action, at most, for a released object to settle (scaled by 1/s too).
 HOLD_STEPS = 30
 
@@ -322,7 +324,7 @@ def format_table(result: dict[str, Any]) -> str:
     ]
     for s in result["speeds"]:
         lines.append(
-            f"| {s['speed']:g} | {s['data_ratio']:.2f} | {s['successes']}/{s['episodes']} | "
+            f"| {format_speed(s['speed'])} | {s['data_ratio']:.2f} | {s['successes']}/{s['episodes']} | "
             f"{100 * s['success_rate']:.1f} | {s['motion_error']:.1e} | {s['controller_gap_pos']:.4f} | "
             f"{s['controller_gap_rot']:.4f} | {100 * s['clipped_fraction']:.2f} |"
         )

@@ -17,10 +17,10 @@ import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.processor import EnvTransition, ProcessorStep, ProcessorStepRegistry, TransitionKey
 
-from tempovla.policy.conditioning import TextPrefix, format_speed
-from tempovla.policy.config import CONDITIONINGS, OUT_OF_RANGE, did_you_mean, parse_speeds
+from tempovla.common import check_speed, format_speed, parse_speeds, unknown_choice
+from tempovla.policy.conditioning import TextPrefix
+from tempovla.policy.config import CONDITIONINGS, OUT_OF_RANGE
 from tempovla.retime import MODES, ActionLayout
-from tempovla.retime.core import check_speed
 
 #: The batch / observation key of the commanded speed.
 OBS_SPEED = "observation.speed"
@@ -62,20 +62,20 @@ class TempoOptions:
     def validate_tempo(self) -> None:
         """One-line ``ValueError`` naming the first bad speed option."""
         if self.conditioning not in CONDITIONINGS:
-            raise did_you_mean(self.conditioning, CONDITIONINGS, "conditioning")
-        self.speeds = list(parse_speeds(self.speeds))
+            raise unknown_choice(self.conditioning, CONDITIONINGS, "conditioning")
+        self.speeds = sorted(parse_speeds(self.speeds))
         check_speed(self.default_speed, "default_speed")
         TextPrefix(self.text_template)
         if self.soft_prompt_tokens < 1:
             raise ValueError(f"soft_prompt_tokens must be >= 1, got {self.soft_prompt_tokens}")
         if self.out_of_range not in OUT_OF_RANGE:
-            raise did_you_mean(self.out_of_range, OUT_OF_RANGE, "out_of_range policy")
+            raise unknown_choice(self.out_of_range, OUT_OF_RANGE, "out_of_range policy")
         if self.modulation_hidden < 1:
             raise ValueError(f"modulation_hidden must be >= 1, got {self.modulation_hidden}")
         if self.vsta_layout not in ActionLayout.preset_names():
-            raise did_you_mean(self.vsta_layout, ActionLayout.preset_names(), "vsta_layout")
+            raise unknown_choice(self.vsta_layout, ActionLayout.preset_names(), "vsta_layout")
         if self.vsta_mode not in MODES:
-            raise did_you_mean(self.vsta_mode, MODES, "vsta_mode")
+            raise unknown_choice(self.vsta_mode, MODES, "vsta_mode")
 
 
 def speed_tensor(speed: Any, batch_size: int, what: str = "speed") -> torch.Tensor:

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from lerobot_policy_tempo.common import OBS_SPEED
-from tempovla.policy.config import parse_speeds
+from tempovla.common import parse_speeds
 from tempovla.retime import MODES, ActionLayout, retime, segment
 from tempovla.retime.core import validate_actions
 
@@ -57,7 +57,7 @@ class VSTADataset(torch.utils.data.Dataset):
         if mode not in MODES:
             raise ValueError(f"unknown re-timing mode {mode!r}; expected one of {', '.join(MODES)}")
         self.base = base
-        self.speeds = parse_speeds(list(speeds))
+        self.speeds = tuple(sorted(parse_speeds(list(speeds))))
         self.layout = ActionLayout.preset(layout) if isinstance(layout, str) else layout
         self.mode = mode
         self.seed = seed
