@@ -1,7 +1,8 @@
 """A real OpenAI-compatible chat-completions HTTP server on loopback, for testing the VLM scheduler client.
 
-Its behaviour is set per test: ``answer`` (the content to return), ``delay`` (seconds before answering), ``status``
-(an HTTP error code instead of an answer), ``raw`` (a non-JSON body), ``refusal`` (an OpenAI-style refusal).
+Its behaviour is set per test: ``answer`` (the content to return), ``script`` (contents to return in order, one per
+request, before falling back to ``answer``), ``delay`` (seconds before answering), ``status`` (an HTTP error code
+instead of an answer), ``raw`` (a non-JSON body), ``refusal`` (an OpenAI-style refusal).
 Every request is recorded with its headers and JSON body.
 """
 
@@ -16,6 +17,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 class ChatServer:
     def __init__(self) -> None:
         self.answer: str = "1"
+        self.script: list[str] = []
         self.delay: float = 0.0
         self.status: int | None = None
         self.raw: bytes | None = None
@@ -41,7 +43,8 @@ class ChatServer:
                 if server.raw is not None:
                     payload = server.raw
                 else:
-                    message = {"role": "assistant", "content": None if server.refusal else server.answer}
+                    answer = server.script.pop(0) if server.script else server.answer
+                    message = {"role": "assistant", "content": None if server.refusal else answer}
                     if server.refusal:
                         message["refusal"] = "I can't help with that."
                     payload = json.dumps(

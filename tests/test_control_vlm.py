@@ -115,16 +115,101 @@ def test_grammar_constraint_is_sent_when_asked(server):
 
 
 @pytest.mark.parametrize(
-    ("text", "value"), [("1.25", 1.25), (" 1.5x ", 1.5), ('"0.75"', 0.75), ('{"speed": 1}', 1.0), ("1.", 1.0)]
+    ("text", "value"),
+    [
+        # a bare number
+        ("1.25", 1.25),
+        (" 1.5x ", 1.5),
+        ('"0.75"', 0.75),
+        ("`1.25`", 1.25),
+        ("1.", 1.0),
+        # JSON: a one-key object, or a speed field among others (a response_format structured output)
+        ('{"speed": 1}', 1.0),
+        ('{"answer": 1.25}', 1.25),
+        ('{"phase": "free-space transit", "speed": 1.5}', 1.5),
+        ('{"phase":"grasp","speed":0.75}', 0.75),
+        ('{"Speed": "1.25x", "reason": "aligning above the bowl"}', 1.25),
+        ('{"decision": {"phase": "transit", "speed": 1.5}}', 1.5),
+        ('```json\n{"phase": "release", "speed": 0.75}\n```', 0.75),
+        # a sentence naming one allowed speed (repeating it is still one)
+        ("Phase: free-space transit. Speed: 1.5x", 1.5),
+        ("speed 1.25 please", 1.25),
+        ("I will go with 1.5\u00d7.", 1.5),
+        ("Speed: 0.75x. I chose 0.75 because the gripper is closing.", 0.75),
+        ("gpt-4o picks 1.25", 1.25),  # a digit inside a word is not a number
+    ],
 )
-def test_parse_accepts_one_allowed_number(text, value):
+def test_parse_accepts_an_answer_naming_one_allowed_speed(text, value):
     assert parse_speed_answer(text, ALLOWED) == value
 
 
-@pytest.mark.parametrize("text", ["", "fast", "1.25, 1.5", "speed 1.25 please", "3", None])
-def test_parse_rejects_everything_else(text):
-    with pytest.raises(VLMFault):
+@pytest.mark.parametrize(
+    ("text", "kind", "detail"),
+    [
+        ("", "refusal", "empty answer"),
+        (None, "refusal", "empty answer"),
+        ("fast", "garbage", "no speed in the answer"),
+        ("1.25, 1.5", "garbage", "2 different numbers"),
+        ("I think 1.25 or maybe 1.5", "garbage", "2 different numbers"),
+        ("1.5x is too fast, use 1", "garbage", "2 different numbers"),
+        ("0.75-1.25", "garbage", "2 different numbers"),
+        ("Phase 2: transit. Speed: 1.5x", "garbage", "2 different numbers"),
+        ("3", "garbage", "speed 3 is not one of the allowed 0.75, 1, 1.25, 1.5"),
+        ("Speed: 2x", "garbage", "speed 2 is not one of the allowed"),
+        ('{"phase": "transit", "speed": 2}', "garbage", "speed 2 is not one of the allowed"),
+        ("-1", "garbage", "speed -1 is not one of the allowed"),
+        ('{"phase": "transit", "confidence": 0.9}', "garbage", "without a 'speed' field"),
+        ('{"speed": true}', "garbage", "not a speed"),
+        ("[1.5]", "garbage", "not a speed"),
+        ("null", "garbage", "not a speed"),
+    ],
+)
+def test_parse_refuses_the_ambiguous_and_the_not_allowed(text, kind, detail):
+    with pytest.raises(VLMFault) as err:
         parse_speed_answer(text, ALLOWED)
+    assert err.value.kind == kind and detail in err.value.detail
+
+
+def test_a_cooperative_model_that_reasons_first_gives_no_faults(server):
+    """22 answers in the two styles people prompt for (JSON with the phase, a sentence), as a cooperative
+    chat-completions server returns them: every one is applied, none is a fault."""
+    phases = [("free-space transit", 1.5), ("fine alignment above the object", 0.75), ("grasping", 0.75)]
+    phases += [("carrying the grasped object", 1.25), ("placing", 1.0)]
+    expected = [phases[i % len(phases)][1] for i in range(22)]
+    for i in range(22):
+        phase, speed = phases[i % len(phases)]
+        spelled = {0.75: "0.75", 1.0: "1", 1.25: "1.25", 1.5: "1.5"}[speed]
+        server.script.append(
+            f'{{"phase": "{phase}", "speed": {spelled}}}' if i % 2 == 0 else f"Phase: {phase}. Speed: {spelled}x"
+        )
+    sched = VLMScheduler(base_url=server.base_url, allowed=ALLOWED, every=1, fallback=1.0)
+    applied = [sched.speed(ctx(chunk)) for chunk in range(22)]
+    stats = sched.stats()
+    assert stats["requests"] == 22 and stats["answers"] == 22 and stats["fault_count"] == 0
+    assert stats["decisions"] == expected and applied == expected
+
+
+def test_an_ambiguous_answer_is_a_fault_and_falls_back(server):
+    server.script = ["Speed: 1.5x", "Phase: grasp. Speed 0.75x, or 1x to be safe", '{"speed": 1.25}']
+    sched = VLMScheduler(base_url=server.base_url, allowed=ALLOWED, every=1, fallback=1.0)
+    assert [sched.speed(ctx(chunk)) for chunk in range(3)] == [1.5, 1.0, 1.25]
+    assert sched.stats()["faults"]["garbage"] == 1 and sched.stats()["decisions"] == [1.5, None, 1.25]
+
+
+def test_the_prompt_spells_speeds_as_the_text_prefix_does(server):
+    from tempovla.common import format_speed
+
+    allowed = (0.5, 0.75, 1.0, 1.33333, 2.0)
+    sched = VLMScheduler(base_url=server.base_url, allowed=allowed, every=1, constrain="grammar")
+    server.answer = "1.3333"
+    assert sched.speed(ctx(0, history=(1.0, 2.0))) == 1.33333
+    body = server.requests[0]["body"]
+    prompt = body["messages"][0]["content"]
+    assert "Allowed speeds: 0.5, 0.75, 1, 1.3333, 2" in prompt and "(oldest first): 1, 2" in prompt
+    assert body["grammar"] == 'root ::= "0.5" | "0.75" | "1" | "1.3333" | "2"'
+    assert [format_speed(a) for a in allowed] == ["0.5", "0.75", "1", "1.3333", "2"]
+    with pytest.raises(ValueError, match=r"1\.33331 and 1\.33332 are both '1\.3333' in the prompt"):
+        VLMScheduler(base_url=server.base_url, allowed=(1.0, 1.33331, 1.33332))
 
 
 def test_bad_options_are_named(tmp_path):

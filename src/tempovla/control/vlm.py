@@ -1,9 +1,11 @@
 """A VLM speed scheduler over any OpenAI-compatible chat-completions API (the paper's dynamic speed control).
 
 Every ``every`` chunks (the paper: 2, with GPT-4o) the scheduler sends the current camera image(s), the instruction,
-the allowed speeds and the recent speed history, and asks for the speed of the next chunks. The answer is parsed
-strictly to one of the allowed speeds. On a timeout, an HTTP or connection error, a refusal or an answer that is not
-exactly one allowed speed, the rollout goes on at ``fallback`` and the fault is counted in :meth:`VLMScheduler.stats`.
+the allowed speeds (spelled as the text prefix spells them, :func:`tempovla.common.format_speed`) and the recent
+speed history, and asks for the speed of the next chunks. The answer must name exactly one allowed speed: a bare
+number, JSON with a ``speed`` field, or a sentence with one number (:func:`parse_speed_answer`). On a timeout, an HTTP
+or connection error, a refusal or an answer that is ambiguous or names a speed not allowed, the rollout goes on at
+``fallback`` and the fault is counted in :meth:`VLMScheduler.stats`.
 
 Synchronous mode blocks the rollout at the chunk boundary for the answer (bounded by ``timeout``), as the paper does.
 Asynchronous mode (beyond the paper, its Future Directions) sends the request in a background thread and applies the
@@ -33,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tempovla.common import format_speed
 from tempovla.control.schedulers import ChunkContext
 
 DEFAULT_ALLOWED = (0.75, 1.0, 1.25, 1.5)
@@ -54,36 +57,65 @@ def default_prompt() -> str:
     return (resources.files("tempovla.control") / "prompts" / "vlm_speed.txt").read_text()
 
 
-def format_speed(value: float) -> str:
-    """Canonical text of a speed: 1 -> "1", 0.75 -> "0.75"."""
-    return f"{value:g}"
+#: A number as a model writes it: ``1``, ``1.25``, ``.5``, ``-1`` (a sign is kept, so ``0.75-1.25`` is two numbers),
+#: optionally followed by ``x`` (``1.5x``); not a digit inside a word (``gpt-4o``, ``3D``, ``x2``).
+_NUMBER = re.compile(r"(?<![\w.])([-+]?(?:\d+(?:\.\d+)?|\.\d+))(?:\s?[xX×])?(?![\w.]*\d|[^\W\d])")
+#: A markdown code fence around an answer (```json ... ```).
+_FENCE = re.compile(r"\A```[A-Za-z]*\s*(.*?)\s*```\Z", re.DOTALL)
 
 
 def parse_speed_answer(text: str | None, allowed: tuple[float, ...]) -> float:
-    """The speed in a model's answer, strictly: exactly one number, and it must be one of ``allowed``.
+    """The speed in a model's answer, when the answer names exactly one, and it is one of ``allowed``.
 
-    Accepts ``1.25``, ``1.25x``, ``"1.25"``, ``{"speed": 1.25}``; anything else (prose around several numbers, a speed
-    not allowed, nothing) raises :class:`VLMFault` (``refusal`` for an empty answer, else ``garbage``).
+    Accepted shapes (a markdown code fence around any of them is fine):
+
+    * a bare number: ``1.25``, ``1.25x``, ``"1.25"``;
+    * JSON with a ``speed`` field (any case), among other fields or alone: ``{"phase": "transit", "speed": 1.5}``
+      (what a ``response_format`` structured output returns), ``{"Speed": "1.5x"}``; or a JSON object with one field;
+    * a sentence naming one speed: ``"Phase: free-space transit. Speed: 1.5x"``.
+
+    Refused as :class:`VLMFault` ``garbage``, because the answer is ambiguous or wrong: two different numbers in a
+    sentence (``"1.25 or maybe 1.5"``, ``"1.5x is too fast, use 1"``: a sentence's other numbers count too, so an
+    answer that reasons about steps or positions should put its speed in a JSON ``speed`` field), JSON with several
+    fields and no ``speed``, a speed not allowed, no number. An empty answer is a ``refusal``.
     """
     if text is None or not text.strip():
         raise VLMFault("refusal", "empty answer")
     body = text.strip()
+    fenced = _FENCE.match(body)
+    if fenced:
+        body = fenced.group(1)
     try:
         parsed = json.loads(body)
-        if isinstance(parsed, dict) and len(parsed) == 1:
-            parsed = next(iter(parsed.values()))
-        if isinstance(parsed, int | float | str) and not isinstance(parsed, bool):
-            body = str(parsed).strip()
     except (json.JSONDecodeError, ValueError):
-        pass
-    match = re.fullmatch(r"['\"`]?\s*(\d+(?:\.\d+)?|\.\d+)\s*[xX]?\s*['\"`]?\.?", body)
-    if not match:
-        raise VLMFault("garbage", f"not a single speed: {text[:80]!r}")
-    value = float(match.group(1))
+        parsed = body
+    value = _speed_value(parsed, text)
+    spelled = format_speed(value) if value > 0 and math.isfinite(value) else None
     for a in allowed:
-        if math.isclose(value, a, rel_tol=0, abs_tol=1e-9):
+        # the prompt spells 1.33333 as "1.3333": an answer that repeats a spelling means that speed
+        if math.isclose(value, a, rel_tol=0, abs_tol=1e-9) or spelled == format_speed(a):
             return a
     raise VLMFault("garbage", f"speed {value:g} is not one of the allowed {', '.join(map(format_speed, allowed))}")
+
+
+def _speed_value(parsed: object, text: str) -> float:
+    """The one number an answer (its JSON value, or its text) names; :class:`VLMFault` when it names none or several."""
+    if isinstance(parsed, dict):
+        speed_keys = [k for k in parsed if isinstance(k, str) and k.strip().lower() == "speed"]
+        if len(speed_keys) == 1:
+            return _speed_value(parsed[speed_keys[0]], text)
+        if len(parsed) == 1:
+            return _speed_value(next(iter(parsed.values())), text)
+        raise VLMFault("garbage", f"JSON answer without a 'speed' field: {text[:80]!r}")
+    if isinstance(parsed, int | float) and not isinstance(parsed, bool):
+        return float(parsed)
+    if isinstance(parsed, str):
+        values = {float(m) for m in _NUMBER.findall(parsed)}
+        if len(values) == 1:
+            return values.pop()
+        what = "no speed" if not values else f"{len(values)} different numbers"
+        raise VLMFault("garbage", f"{what} in the answer, expected one: {text[:80]!r}")
+    raise VLMFault("garbage", f"not a speed: {text[:80]!r}")
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -152,6 +184,14 @@ class VLMScheduler:
         self.allowed = tuple(float(a) for a in self.allowed)
         if not self.allowed or any(not (a > 0 and math.isfinite(a)) for a in self.allowed):
             raise ValueError(f"allowed speeds must be positive and finite, got {self.allowed}")
+        spellings = [format_speed(a) for a in self.allowed]
+        for i, text in enumerate(spellings):
+            if text in spellings[:i]:
+                other = self.allowed[spellings.index(text)]
+                raise ValueError(
+                    f"allowed speeds {other!r} and {self.allowed[i]!r} are both {text!r} in the prompt; give distinct "
+                    "speeds (4 decimals at most)"
+                )
         if self.every < 1:
             raise ValueError(f"every must be >= 1 chunk, got {self.every}")
         if not self.timeout > 0:
