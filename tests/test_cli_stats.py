@@ -42,8 +42,9 @@ def test_stats_table_output():
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["stats", "--speeds", "1,fast"], "bad speed 'fast'"),
-        (["stats", "--speeds", "0"], "bad speed '0'"),
+        (["stats", "--speeds", "1,fast"], "speed 'fast' in '1,fast' is not a finite number > 0"),
+        (["stats", "--speeds", "0"], "speed '0' in '0' is not a finite number > 0"),
+        (["stats", "--speeds", "1,2,1.0"], "speed '1.0' in '1,2,1.0' repeats '1'"),
         (["stats", "--layout", "libro"], "did you mean 'libero'"),
         (["stats", "--layout", "libero"], "action width 14, layout 'libero' expects 7"),
         (["stats", "/no/such/file.hdf5"], "no such file or directory"),

@@ -2,41 +2,36 @@
 
 Each stage registers its own subcommands (``tempovla.sim.cli``, ``tempovla.policy.cli``, ...); those modules import
 only the standard library at module level, so ``tempovla --help`` stays fast and works without the heavy extras.
+
+A user's mistake (a bad value, a missing extra) is one line and exit status 2; ``--debug`` (or ``TEMPOVLA_DEBUG=1``)
+shows the traceback instead. Third-party chatter (robosuite, LIBERO) is silenced unless ``--verbose``; both settings
+reach the worker and child processes through the environment (``TEMPOVLA_DEBUG``, ``TEMPOVLA_QUIET``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
-#: Stage modules that contribute subcommands through ``register(subparsers)``, in help order.
+from tempovla.common import env_flag, parse_speeds
+from tempovla.quiet import QUIET_ENV, silence_if_requested
+
+#: Stage modules that contribute subcommands through ``register(subparsers)``, in help order. Every one must import:
+#: a missing or broken stage is a bug of the package, raised with its traceback, never skipped.
 STAGE_CLIS = (
     "tempovla.data.cli",
     "tempovla.sim.cli",
     "tempovla.policy.cli",
-    "tempovla.control.cli",
     "tempovla.eval.cli",
     "tempovla.serve.cli",
 )
-
-
-def parse_speeds(text: str) -> list[float]:
-    """``"0.5,0.75,1"`` -> ``[0.5, 0.75, 1.0]``; a bad entry is named in the error."""
-    speeds = []
-    for token in text.split(","):
-        token = token.strip()
-        from tempovla.retime.core import check_speed
-
-        try:
-            speeds.append(check_speed(token))
-        except ValueError:
-            raise ValueError(f"bad speed {token!r} in {text!r}: expected comma-separated positive numbers") from None
-    if not speeds:
-        raise ValueError("no speeds given")
-    return speeds
+#: The environment variable that turns on ``--debug`` (any value but empty or ``0``).
+DEBUG_ENV = "TEMPOVLA_DEBUG"
 
 
 def _cmd_stats(args: argparse.Namespace) -> int:
@@ -76,6 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
     from tempovla import __version__
 
     parser.add_argument("--version", action="version", version=f"tempovla {__version__}")
+    parser.add_argument(
+        "--debug", action="store_true", help=f"show the traceback of an error instead of one line (or {DEBUG_ENV}=1)"
+    )
+    parser.add_argument(
+        "--verbose", action="store_true", help="show third-party output too (robosuite's warnings, LIBERO's info lines)"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser(
@@ -96,29 +97,55 @@ def build_parser() -> argparse.ArgumentParser:
 
     for module in STAGE_CLIS:
         try:
-            importlib.import_module(module).register(sub)
-        except ModuleNotFoundError as exc:
-            if not (
-                exc.name and module.startswith(exc.name)
-            ):  # a stage exists but its own import failed: that is a bug, not a missing stage
-                raise
+            stage = importlib.import_module(module)
+        except ImportError as exc:
+            raise ImportError(f"CLI stage {module!r} (tempovla.cli.STAGE_CLIS) does not import: {exc}") from exc
+        stage.register(sub)
     return parser
+
+
+@contextlib.contextmanager
+def _environment(**values: str) -> Iterator[None]:
+    """Set environment variables for the command (worker and child processes inherit them), restored after."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for key, old in saved.items():
+            if old is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = old
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = args.debug or env_flag(DEBUG_ENV)
+    # quiet unless --verbose; a child started by a verbose parent (TEMPOVLA_QUIET=0 inherited) stays verbose
+    quiet = "0" if args.verbose else os.environ.get(QUIET_ENV, "1")
+    with _environment(**{QUIET_ENV: quiet, **({DEBUG_ENV: "1"} if debug else {})}):
+        silence_if_requested()
+        return _run(args, debug=debug)
+
+
+def _run(args: argparse.Namespace, *, debug: bool) -> int:
     try:
         return int(args.func(args) or 0)
     except ValueError as exc:
+        if debug:
+            raise
         print(f"tempovla {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except ImportError as exc:
-        if "pip install" not in str(exc):  # only a missing extra (our hints name the install) is the user's to fix
+        if debug or "pip install" not in str(exc):  # only a missing extra (our hints name the install) is the user's
             raise
         print(f"tempovla {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        if debug:
+            raise
         print(f"tempovla {args.command}: interrupted", file=sys.stderr)
         return 130
 

@@ -1,4 +1,5 @@
-"""Helpers written once for the whole package: speeds (check, parse, spell), "did you mean" hints, atomic writes.
+"""Helpers written once for the whole package: speeds (check, parse, spell), "did you mean" hints, atomic writes
+(and the reading of on/off environment variables).
 
 Standard library only, so every stage (the numpy-only re-timing core, the CLI before any heavy import, the robot-side
 client) can use it and ``import tempovla.common`` stays fast.
@@ -80,6 +81,14 @@ def unknown_choice(value: str, choices: Iterable[str], what: str) -> ValueError:
     """A one-line ``ValueError`` for an unknown name: ``unknown <what> 'x' (did you mean 'y'?); expected one of ...``"""
     choices = list(choices)
     return ValueError(f"unknown {what} {value!r}{did_you_mean(value, choices)}; expected one of {', '.join(choices)}")
+
+
+# ------------------------------------------------------------------------------------------------------- environment
+
+
+def env_flag(name: str) -> bool:
+    """Whether the environment variable ``name`` is set to anything but empty or ``0``."""
+    return os.environ.get(name, "").strip() not in ("", "0")
 
 
 # ------------------------------------------------------------------------------------------------------ atomic files

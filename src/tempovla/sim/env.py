@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from tempovla.common import did_you_mean
+from tempovla.quiet import silence_if_requested, third_party_stdout
 
 #: The four LIBERO suites the testbed supports (paper Section 4).
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -52,7 +53,11 @@ def cache_dir() -> Path:
 
 
 def configure_libero() -> Path:
-    """Point ``LIBERO_CONFIG_PATH`` inside the project cache (before libero is imported) and return it."""
+    """Point ``LIBERO_CONFIG_PATH`` inside the project cache (before libero is imported) and return it.
+
+    Also quiets robosuite and LIBERO when ``$TEMPOVLA_QUIET`` asks for it (:mod:`tempovla.quiet`; the CLI sets it).
+    """
+    silence_if_requested()
     path = cache_dir() / "libero"
     os.environ["LIBERO_CONFIG_PATH"] = str(path)
     return path
@@ -69,11 +74,12 @@ def check_suite(suite: str) -> str:
 def _benchmark(suite: str) -> Any:
     check_suite(suite)
     configure_libero()
-    try:
-        from libero.libero import benchmark
-    except ImportError as exc:  # pragma: no cover - depends on the extra
-        raise ImportError(INSTALL_HINT) from exc
-    return benchmark.get_benchmark_dict()[suite]()
+    with third_party_stdout():  # LIBERO prints "[info] ..." lines on stdout when it builds a suite
+        try:
+            from libero.libero import benchmark
+        except ImportError as exc:  # pragma: no cover - depends on the extra
+            raise ImportError(INSTALL_HINT) from exc
+        return benchmark.get_benchmark_dict()[suite]()
 
 
 @dataclass(frozen=True)
