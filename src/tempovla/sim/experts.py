@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -411,19 +410,6 @@ def _yaw_for_axis(axis_xy: np.ndarray) -> float:
     elif yaw < -np.pi / 2:
         yaw += np.pi
     return yaw
-
-
-def _site_names(model: Any) -> set[str]:
-    m = model._model
-    return {model.site_id2name(i) for i in range(m.nsite)}
-
-
-def _is_body(model: Any, name: str) -> bool:
-    try:
-        model.body_name2id(name)
-        return True
-    except Exception:  # noqa: BLE001 - mujoco raises ValueError, robosuite bindings KeyError
-        return False
 
 
 def goal_predicates(env: LiberoEnv) -> list[list[str]]:
