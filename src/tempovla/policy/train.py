@@ -60,6 +60,12 @@ def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict[str, 
 
 
 # ---------------------------------------------------------------------------------------------------------- file I/O
+def _write_configs(path: Path, model_cfg: ModelConfig, train_cfg: TrainConfig, **extra: Any) -> None:
+    """A run's ``config.json`` or a checkpoint's ``meta.json`` (with its ``step``): format, version and both configs."""
+    obj = {"format": FORMAT, "version": CHECKPOINT_VERSION, "model": model_cfg.to_dict(), "train": train_cfg.to_dict()}
+    write_json_atomic(path, {**obj, **extra}, indent=2, sort_keys=True)
+
+
 def _read_json(path: Path) -> dict[str, Any]:
     try:
         return json.loads(path.read_text())
@@ -120,18 +126,7 @@ def save_checkpoint(
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     save_file(state, str(tmp / "model.safetensors"), metadata={"format": FORMAT, "version": str(CHECKPOINT_VERSION)})
     save_file(_optimizer_tensors(model, optimizer), str(tmp / "optimizer.safetensors"))
-    write_json_atomic(
-        tmp / "meta.json",
-        {
-            "format": FORMAT,
-            "version": CHECKPOINT_VERSION,
-            "step": step,
-            "model": model_cfg.to_dict(),
-            "train": train_cfg.to_dict(),
-        },
-        indent=2,
-        sort_keys=True,
-    )
+    _write_configs(tmp / "meta.json", model_cfg, train_cfg, step=step)
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
@@ -297,17 +292,7 @@ def train(
         run.mkdir(parents=True, exist_ok=True)
         if (run / "config.json").exists():
             raise ValueError(f"{run}: already holds a run; pass --resume {run} to continue it or pick another --out")
-        write_json_atomic(
-            run / "config.json",
-            {
-                "format": FORMAT,
-                "version": CHECKPOINT_VERSION,
-                "model": model_cfg.to_dict(),
-                "train": train_cfg.to_dict(),
-            },
-            indent=2,
-            sort_keys=True,
-        )
+        _write_configs(run / "config.json", model_cfg, train_cfg)
         (run / "log.jsonl").write_text("")
 
     torch.manual_seed(train_cfg.seed)
