@@ -103,6 +103,12 @@ def test_format_speed_spells_as_the_text_prefix(speed, text):
     assert format_speed(speed) == text
 
 
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf, "fast"])
+def test_format_speed_refuses_what_is_not_a_speed(bad):
+    with pytest.raises(ValueError, match=r"^speed must be a (positive finite )?number, got"):
+        format_speed(bad)
+
+
 def test_format_speed_is_the_prefix_rule_on_many_speeds_and_round_trips():
     rng = np.random.default_rng(0)
     speeds = np.concatenate([rng.uniform(0.05, 4.0, 2000), np.round(rng.uniform(0.1, 3.0, 2000), 2), [1e-3, 7.0]])
@@ -116,9 +122,7 @@ def test_format_speed_is_the_prefix_rule_on_many_speeds_and_round_trips():
 def test_text_prefix_and_format_speed_are_one_spelling():
     pytest.importorskip("torch")
     from tempovla.policy.conditioning import TextPrefix
-    from tempovla.policy.conditioning import format_speed as prefix_format_speed
 
-    assert prefix_format_speed is format_speed
     assert TextPrefix()("pick up the soup", 0.75) == "Perform the task at 0.75x speed. pick up the soup"
     assert TextPrefix()("go", 1.0) == "Perform the task at 1x speed. go"
 

@@ -1,7 +1,6 @@
 """The three speed-conditioning schemes: shapes, zero-init identity, nearest anchor, out-of-range, gradients."""
 
 import logging
-import math
 
 import pytest
 
@@ -18,28 +17,11 @@ from tempovla.policy.conditioning import (  # noqa: E402
 pytestmark = pytest.mark.policy
 
 
-@pytest.mark.parametrize(
-    ("speed", "text"),
-    [
-        (0.75, "0.75"),
-        (1, "1"),
-        (1.0, "1"),
-        (1.25, "1.25"),
-        (1.5, "1.5"),
-        (0.5, "0.5"),
-        (2.0, "2"),
-        (0.7500000001, "0.75"),
-        (1 / 3, "0.3333"),
-    ],
-)
-def test_format_speed_is_canonical(speed, text):
-    assert format_speed(speed) == text
+def test_the_prompt_spelling_is_the_one_helper():
+    # the spelling rule itself is tested with the helper, tests/test_common.py
+    from tempovla import common, policy
 
-
-@pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf, "fast"])
-def test_bad_speed_is_an_error_naming_it(bad):
-    with pytest.raises(ValueError, match="speed"):
-        format_speed(bad)
+    assert format_speed is common.format_speed and policy.format_speed is common.format_speed
 
 
 def test_text_prefix_is_the_papers_phrase():
