@@ -216,3 +216,10 @@ def test_a_log_torn_twice_still_resumes(tmp_path):
         read_log(path, {**header, "config": {"seed": 1}})
     with pytest.raises(ValueError, match="not a tempovla episodes log"):
         read_log(tmp_path / "y.jsonl", header) if (tmp_path / "y.jsonl").write_text('{"format": "x"}\n') else None
+
+
+def test_time_at_speed_keys_are_the_canonical_spelling_and_alike_spellings_add_up():
+    from tempovla.eval.metrics import time_at_speed
+
+    episodes = [{"step_speeds": [1.0, 1.0, 1.00001, 1 / 3]}, {"step_speeds": [0.33333333]}]
+    assert time_at_speed(episodes) == pytest.approx({"0.3333": 0.4, "1": 0.6}, abs=1e-12)

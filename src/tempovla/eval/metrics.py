@@ -71,7 +71,11 @@ def time_at_speed(episodes: Sequence[Mapping]) -> dict[str, float] | None:
     if not speeds:
         return None
     values, counts = np.unique(np.asarray(speeds, dtype=np.float64), return_counts=True)
-    return {format_speed(v): float(c) / len(speeds) for v, c in zip(values, counts, strict=True)}
+    shares: dict[str, float] = {}
+    for v, c in zip(values, counts, strict=True):  # speeds that spell alike (1 and 1.00001) share one key
+        key = format_speed(v)
+        shares[key] = shares.get(key, 0.0) + float(c) / len(speeds)
+    return shares
 
 
 def _mean(values: Iterable) -> float | None:
