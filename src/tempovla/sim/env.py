@@ -18,7 +18,6 @@ Heavy imports (libero, robosuite, mujoco) happen inside :func:`make_env`, never 
 
 from __future__ import annotations
 
-import difflib
 import json
 import os
 from dataclasses import dataclass
@@ -26,6 +25,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tempovla.common import did_you_mean
+from tempovla.quiet import silence_if_requested, third_party_stdout
 
 #: The four LIBERO suites the testbed supports (paper Section 4).
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -51,7 +53,11 @@ def cache_dir() -> Path:
 
 
 def configure_libero() -> Path:
-    """Point ``LIBERO_CONFIG_PATH`` inside the project cache (before libero is imported) and return it."""
+    """Point ``LIBERO_CONFIG_PATH`` inside the project cache (before libero is imported) and return it.
+
+    Also quiets robosuite and LIBERO when ``$TEMPOVLA_QUIET`` asks for it (:mod:`tempovla.quiet`; the CLI sets it).
+    """
+    silence_if_requested()
     path = cache_dir() / "libero"
     os.environ["LIBERO_CONFIG_PATH"] = str(path)
     return path
@@ -60,8 +66,7 @@ def configure_libero() -> Path:
 def check_suite(suite: str) -> str:
     """Return ``suite`` if supported, else raise ``ValueError`` listing the valid names."""
     if suite not in SUITES:
-        close = difflib.get_close_matches(suite, SUITES, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        hint = did_you_mean(suite, SUITES)
         raise ValueError(f"unknown suite {suite!r}{hint}; valid suites: {', '.join(SUITES)}")
     return suite
 
@@ -69,11 +74,12 @@ def check_suite(suite: str) -> str:
 def _benchmark(suite: str) -> Any:
     check_suite(suite)
     configure_libero()
-    try:
-        from libero.libero import benchmark
-    except ImportError as exc:  # pragma: no cover - depends on the extra
-        raise ImportError(INSTALL_HINT) from exc
-    return benchmark.get_benchmark_dict()[suite]()
+    with third_party_stdout():  # LIBERO prints "[info] ..." lines on stdout when it builds a suite
+        try:
+            from libero.libero import benchmark
+        except ImportError as exc:  # pragma: no cover - depends on the extra
+            raise ImportError(INSTALL_HINT) from exc
+        return benchmark.get_benchmark_dict()[suite]()
 
 
 @dataclass(frozen=True)
