@@ -197,7 +197,7 @@ LIGHT_CLIENT = textwrap.dedent(
     print("heavy:" + ",".join(m for m in ("torch", "mujoco", "robosuite", "libero") if m in sys.modules))
     if len(sys.argv) > 3:  # the killed-mid-request client: send a slow request, say so, and wait to be killed
         c._ws.send(__import__("tempovla.serve.protocol", fromlist=["x"]).pack(
-            {"v": 1, "type": "infer", "id": 99, "obs": {"state": np.zeros(10, np.float32)},
+            {"type": "infer", "id": 99, "obs": {"state": np.zeros(10, np.float32)},
              "instruction": "x", "speed": 1.0, "num_steps": 100}))
         print("sent", flush=True)
         __import__("time").sleep(60)

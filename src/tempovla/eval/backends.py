@@ -39,10 +39,13 @@ def episode_seed(seed: int, task: int, episode: int) -> int:
 class TorchChunkPolicy:
     """Adapts a trained :class:`~tempovla.policy.model.TempoPolicy` to the rollout's chunk-policy call."""
 
-    def __init__(self, model: Any, *, num_inference_steps: int = 10, seed: int = 0) -> None:
+    def __init__(
+        self, model: Any, *, num_inference_steps: int = 10, seed: int = 0, out_of_range: str | None = None
+    ) -> None:
         import torch
 
         self.model = model
+        self.out_of_range = out_of_range  # None: the run's own rule (tempovla.policy.config.resolve_speed)
         self.num_steps = num_inference_steps
         self.generator = torch.Generator().manual_seed(seed)
         self.image_keys = tuple(model.config.image_keys)
@@ -58,24 +61,28 @@ class TorchChunkPolicy:
         batch = {"state": obs["state"], "instruction": instruction}
         for key in self.image_keys:
             batch[f"images/{key}"] = obs[key]
-        return self.model.sample_actions(batch, speed=speed, num_steps=self.num_steps, noise=noise)[0].numpy()
+        return self.model.sample_actions(
+            batch, speed=speed, num_steps=self.num_steps, noise=noise, out_of_range=self.out_of_range
+        )[0].numpy()
 
 
 class WorkerCache:
     """What one worker process keeps between jobs: loaded policies, one simulator, the tasks' fixed states."""
 
     def __init__(self) -> None:
-        self.policies: dict[tuple[str, int], TorchChunkPolicy] = {}
+        self.policies: dict[tuple, TorchChunkPolicy] = {}
         self.env_key: tuple | None = None
         self.env: Any = None
         self.states: dict[tuple[str, int], np.ndarray] = {}
 
-    def policy(self, run: str, num_inference_steps: int) -> TorchChunkPolicy:
+    def policy(self, run: str, num_inference_steps: int, out_of_range: str | None = None) -> TorchChunkPolicy:
         from tempovla.policy.train import load_policy
 
-        key = (run, num_inference_steps)
+        key = (run, num_inference_steps, out_of_range)
         if key not in self.policies:
-            self.policies[key] = TorchChunkPolicy(load_policy(run), num_inference_steps=num_inference_steps)
+            self.policies[key] = TorchChunkPolicy(
+                load_policy(run), num_inference_steps=num_inference_steps, out_of_range=out_of_range
+            )
         return self.policies[key]
 
     def simulator(self, suite: str, task: int, images: bool, controller: str) -> Any:
@@ -106,7 +113,7 @@ def run_job(job: dict, cache: WorkerCache) -> list[dict]:
     from tempovla.control.rollout import RolloutConfig, rollout
     from tempovla.control.schedulers import make_scheduler
 
-    policy = cache.policy(job["run"], job["num_inference_steps"])
+    policy = cache.policy(job["run"], job["num_inference_steps"], job.get("out_of_range"))
     env = cache.simulator(job["suite"], job["task"], job["images"], job["controller"])
     states = cache.init_states(job["suite"], job["task"])
     scheduler = make_scheduler(job["condition"], object_keys=job["object_keys"], **job["vlm_options"])

@@ -369,7 +369,22 @@ def build_jobs(
     object_keys = {t: object_keys_of(config.suite, t) for t in tasks} if config.schedulers else {t: [] for t in tasks}
     episodes = list(range(config.first_episode, config.first_episode + config.episodes_per_task))
     run_conditions = {name: policy_conditions(run, config) for name, run in policies.items()}
-    image_keys = {name: run_config(run)[0].image_keys for name, run in policies.items()}
+    model_cfgs = {name: run_config(run)[0] for name, run in policies.items()}
+    image_keys = {name: cfg.image_keys for name, cfg in model_cfgs.items()}
+    out_of_range = {}
+    for name, cfg in model_cfgs.items():
+        lo, hi = cfg.speed_range
+        if config.single_speed_everywhere and lo == hi:
+            # a baseline told to run at other speeds has no speed input to follow: it runs at its own speed
+            out_of_range[name] = "clamp"
+            continue
+        out_of_range[name] = None
+        outside = [s for s in config.speeds if f"fixed:{s:g}" in run_conditions[name] and not lo <= s <= hi]
+        if outside and cfg.out_of_range == "error":
+            raise ValueError(
+                f"speed {outside[0]:g} is outside the training range [{lo:g}, {hi:g}] of policy {name!r}; drop it "
+                "(the run refuses it: it was trained with out_of_range 'error')"
+            )
     jobs = []
     for task in tasks:
         for name, run in policies.items():
@@ -392,6 +407,7 @@ def build_jobs(
                         "seed": config.seed,
                         "images": needs_camera(image_keys[name], cond),
                         "num_inference_steps": config.num_inference_steps,
+                        "out_of_range": out_of_range[name],
                         "object_keys": object_keys[task],
                         "vlm_options": dict(config.vlm_options),
                         "controller": config.controller,

@@ -90,7 +90,10 @@ def record_episode(
     from tempovla.sim.controller import make_controlled_env
     from tempovla.sim.env import MAX_STEPS, init_states
 
-    policy = TorchChunkPolicy(load_policy(run))
+    model = load_policy(run)
+    lo, hi = model.config.speed_range
+    # a single-speed baseline filmed at another speed (--single-speed-everywhere) runs at its own, as in the eval
+    policy = TorchChunkPolicy(model, out_of_range="clamp" if lo == hi else None)
     policy.reseed(episode_seed(seed, task, episode))
     env = make_controlled_env(suite, task, controller, images=True, camera_size=camera_size)
     filming = _Filming(env)

@@ -40,7 +40,7 @@ _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
     ("--save-every", "train", "save_every", int, "steps between checkpoints (0: only at the end)"),
     ("--conditioning", "model", "conditioning", str, "text (default), modulation or soft_prompt"),
     ("--soft-prompt-tokens", "model", "soft_prompt_tokens", int, "P, soft-prompt tokens per speed anchor (default 8)"),
-    ("--out-of-range", "model", "out_of_range", str, "soft prompt, speed outside the anchors: error or clamp"),
+    ("--out-of-range", "model", "out_of_range", str, "a speed outside the training range: error (default) or clamp"),
     ("--image-keys", "model", "image_keys", str, "comma-separated camera keys (default none: a state-only policy)"),
     ("--d-model", "model", "d_model", int, "token width"),
     ("--horizon", "model", "horizon", int, "actions per chunk (default 10)"),

@@ -16,8 +16,11 @@ from tempovla.retime.core import check_speed
 
 #: The three ways the speed enters the policy (TempoVLA Section 3.3).
 CONDITIONINGS = ("text", "modulation", "soft_prompt")
-#: What to do with a requested speed outside the soft-prompt anchors' range.
+#: What a requested speed outside the training range gets, under every conditioning scheme: refused, or clamped to
+#: the nearest end (and reported). :func:`resolve_speed` is the one rule.
 OUT_OF_RANGE = ("error", "clamp")
+#: Relative slack at both ends of the training range, so a float round-off of an end speed is not "outside".
+SPEED_TOLERANCE = 1e-6
 TIME_SAMPLINGS = ("beta", "uniform")
 #: Bumped whenever the checkpoint layout changes; a checkpoint of another version is refused.
 CHECKPOINT_VERSION = 1
@@ -28,6 +31,31 @@ def did_you_mean(value: str, choices: tuple[str, ...] | list[str], what: str) ->
     close = difflib.get_close_matches(value, list(choices), n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
     return ValueError(f"unknown {what} {value!r}{hint}; expected one of {', '.join(choices)}")
+
+
+def resolve_speed(speed: float, speed_range: tuple[float, float] | list[float], out_of_range: str = "error") -> float:
+    """The speed a policy runs at when ``speed`` is requested: the one range rule of every conditioning scheme.
+
+    Inside ``[lo, hi]`` (the training speeds' range, with :data:`SPEED_TOLERANCE` of slack) the speed is used as
+    given; outside it, ``out_of_range="error"`` raises and ``"clamp"`` returns the nearest end. ``sample_actions`` and
+    ``tempovla serve`` both call this, so a local and a served policy answer a speed alike.
+
+    Raises:
+        ValueError: ``speed`` is not a finite number > 0, or outside the range under ``"error"`` (the message names
+            the speed and the range).
+    """
+    if out_of_range not in OUT_OF_RANGE:
+        raise did_you_mean(out_of_range, OUT_OF_RANGE, "out_of_range policy")
+    s = check_speed(speed)
+    lo, hi = float(speed_range[0]), float(speed_range[1])
+    if lo * (1 - SPEED_TOLERANCE) <= s <= hi * (1 + SPEED_TOLERANCE):
+        return s
+    if out_of_range == "error":
+        raise ValueError(
+            f"speed {s:g} is outside the policy's training range [{lo:g}, {hi:g}] (a run trained with "
+            "--out-of-range clamp uses the nearest end instead)"
+        )
+    return lo if s < lo else hi
 
 
 def parse_speeds(text: str | tuple[float, ...] | list[float]) -> tuple[float, ...]:
@@ -64,9 +92,11 @@ class ModelConfig:
         max_text_tokens: language tokens kept (the prompt is truncated beyond, padding is masked).
         image_keys: observation keys of uint8 ``(H, W, 3)`` camera images; empty = a state-only policy.
         conditioning: one of :data:`CONDITIONINGS`.
-        speed_anchors: the training speeds; the soft-prompt bank has one anchor per speed.
+        speed_anchors: the training speeds; the soft-prompt bank has one anchor per speed, and their range
+            ``[min, max]`` is the range of speeds the policy accepts (:attr:`speed_range`).
         soft_prompt_tokens: P, tokens per anchor (paper default 8).
-        out_of_range: soft prompt only: ``"error"`` or ``"clamp"`` (logged) for a speed outside the anchors.
+        out_of_range: a requested speed outside :attr:`speed_range`, under every scheme: ``"error"`` (refused) or
+            ``"clamp"`` (the nearest end is used, logged and, by the server, reported); see :func:`resolve_speed`.
         mod_hidden: hidden width of phi_mod.
         time_sampling: flow time distribution in training, ``"beta"`` (pi0's, emphasising noisy times) or ``"uniform"``.
         num_inference_steps: default Euler steps of :meth:`sample_actions`.
@@ -121,6 +151,11 @@ class ModelConfig:
             raise ValueError(f"d_model {self.d_model} is not divisible by num_heads {self.num_heads}")
         object.__setattr__(self, "speed_anchors", parse_speeds(self.speed_anchors))
         object.__setattr__(self, "image_keys", tuple(self.image_keys))
+
+    @property
+    def speed_range(self) -> tuple[float, float]:
+        """``(min, max)`` of the training speeds: the speeds :meth:`TempoPolicy.sample_actions` accepts as given."""
+        return min(self.speed_anchors), max(self.speed_anchors)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -15,6 +15,7 @@ statistics stored as buffers, so a checkpoint carries them and a missing statist
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -31,8 +32,10 @@ from tempovla.policy.conditioning import (
     _speed_tensor,
     sinusoidal_embedding,
 )
-from tempovla.policy.config import ModelConfig
+from tempovla.policy.config import ModelConfig, resolve_speed
 from tempovla.policy.text import TextEncoder
+
+log = logging.getLogger(__name__)
 
 #: Statistics a model needs; each is a ``(width,)`` array.
 STAT_KEYS = ("state.mean", "state.std", "action.mean", "action.std")
@@ -344,6 +347,19 @@ class TempoPolicy(nn.Module):
         pred = self.velocity(flow.interpolate(noise, actions, t), self.modulations(t, speed), kv, attn_mask)
         return flow.masked_mse(pred, flow.target_velocity(noise, actions), mask)
 
+    def resolve_speeds(self, speed: torch.Tensor, out_of_range: str | None = None) -> torch.Tensor:
+        """``(B,)`` requested speeds -> ``(B,)`` speeds the model runs at (the range rule, clamps logged)."""
+        rule = out_of_range or self.config.out_of_range
+        requested = speed.tolist()
+        served = [resolve_speed(x, self.config.speed_range, rule) for x in requested]
+        if served == requested:
+            return speed
+        for x, y in zip(requested, served, strict=True):
+            if x != y:
+                log.warning("speed %g is outside the training range; clamped to %g", x, y)
+                break
+        return torch.tensor(served, dtype=torch.float32)
+
     @torch.inference_mode()
     def sample_actions(
         self,
@@ -352,8 +368,13 @@ class TempoPolicy(nn.Module):
         speed: float | Sequence[float] | torch.Tensor,
         num_steps: int | None = None,
         noise: torch.Tensor | None = None,
+        out_of_range: str | None = None,
     ) -> torch.Tensor:
         """Predict a chunk of H actions at a commanded speed.
+
+        A speed outside the training range (``config.speed_range``) is refused or clamped to the nearest end, by
+        :func:`~tempovla.policy.config.resolve_speed` under ``config.out_of_range``: the same rule for every
+        conditioning scheme and for ``tempovla serve``. A clamp is logged.
 
         Args:
             obs: ``state`` ``(B, S)`` or ``(S,)`` (raw), ``instruction`` (a string or B strings), and
@@ -361,6 +382,8 @@ class TempoPolicy(nn.Module):
             speed: a scalar or ``(B,)``.
             num_steps: Euler steps (default ``config.num_inference_steps``).
             noise: ``(B, H, D)`` starting noise, for deterministic tests.
+            out_of_range: ``"error"`` or ``"clamp"`` instead of ``config.out_of_range`` (the evaluator clamps a
+                single-speed baseline it is told to run at other speeds).
 
         Returns:
             ``(B, H, D)`` float32 actions in the data's units.
@@ -378,7 +401,7 @@ class TempoPolicy(nn.Module):
         b = state.shape[0]
         ins = obs["instruction"]
         instructions = [ins] * b if isinstance(ins, str) else list(ins)
-        s = _speed_tensor(speed, b).to(device)
+        s = self.resolve_speeds(_speed_tensor(speed, b), out_of_range).to(device)
         images = {}
         for key in c.image_keys:
             img = torch.as_tensor(np.asarray(obs[f"images/{key}"]), device=device)

@@ -19,7 +19,8 @@ client -> server          fields
 server -> client          fields
 ========================  ==============================================================================================
 ``metadata``              sent once on connect: ``model`` (:func:`model_metadata`), ``server`` (tempovla version)
-``actions``               ``id``, ``actions`` (H, D) float32, ``speed``, ``timing`` (``queue_ms``, ``infer_ms``,
+``actions``               ``id``, ``actions`` (H, D) float32, ``speed`` (served), ``requested_speed``, ``clamped``
+                          (the policy's range rule clamped the speed), ``timing`` (``queue_ms``, ``infer_ms``,
                           ``batch``: requests served by the same forward pass)
 ``health``                ``id``, ``ok``, ``model``, ``stats`` (requests, errors, connections)
 ``error``                 ``id`` (or None when the frame could not be read), ``code`` (:data:`ERROR_CODES`),
@@ -39,8 +40,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-#: Bumped whenever a message field is added, removed or changes meaning.
-PROTOCOL_VERSION = 1
+#: Bumped whenever a message field is added, removed or changes meaning (2: ``requested_speed`` and ``clamped`` in
+#: ``actions``, ``speed_range`` / ``out_of_range`` always in the model metadata).
+PROTOCOL_VERSION = 2
 #: Structured error codes a server answers with.
 ERROR_CODES = ("bad_frame", "bad_version", "bad_request", "unauthorized", "internal", "overloaded")
 #: dtype kinds allowed on the wire: bool, signed, unsigned, float. No object, string or void arrays.

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.policy.config import resolve_speed
 from tempovla.serve.protocol import MAX_FRAME_BYTES, ProtocolError, error_message, pack, unpack, wire_logger
 
 log = logging.getLogger("tempovla.serve")
@@ -54,8 +55,6 @@ def model_metadata(model_cfg: Any, train_cfg: Any, run: str | Path | None = None
         train_cfg: the run's :class:`~tempovla.policy.config.TrainConfig`.
         run: the run directory (its name only is reported; the server's file system stays private).
     """
-    lo, hi = min(model_cfg.speed_anchors), max(model_cfg.speed_anchors)
-    speed_range = [lo, hi] if model_cfg.conditioning == "soft_prompt" and model_cfg.out_of_range == "error" else None
     return {
         "run": Path(run).name if run is not None else None,
         "layout": train_cfg.layout,
@@ -67,7 +66,9 @@ def model_metadata(model_cfg: Any, train_cfg: Any, run: str | Path | None = None
         # None: the model takes any (H, W, 3) size (newer policies resize inside; older ones declared one side).
         "image_size": getattr(model_cfg, "image_size", None),
         "conditioning": model_cfg.conditioning,
-        "speed_range": speed_range,
+        # The one range rule (tempovla.policy.config.resolve_speed), applied here before the model sees a request.
+        "speed_range": [float(x) for x in model_cfg.speed_range],
+        "out_of_range": model_cfg.out_of_range,
         "num_inference_steps": int(model_cfg.num_inference_steps),
     }
 
@@ -82,6 +83,7 @@ class _Job:
     num_steps: int
     seed: int | None
     images: dict[str, np.ndarray]
+    requested_speed: float | None = None
     future: Future = field(default_factory=Future)
     enqueued: float = field(default_factory=time.perf_counter)
 
@@ -258,10 +260,12 @@ def validate_infer(msg: Mapping[str, Any], meta: Mapping[str, Any]) -> _Job:
     speed = _check_number(msg.get("speed"), "'speed'")
     if speed <= 0:
         raise ProtocolError("bad_request", f"'speed' must be > 0, got {speed!r}")
-    if meta.get("speed_range") is not None:
-        lo, hi = meta["speed_range"]
-        if not lo <= speed <= hi:
-            raise ProtocolError("bad_request", f"'speed' {speed:g} is outside the trained range [{lo:g}, {hi:g}]")
+    requested = speed
+    if meta.get("speed_range") is not None:  # the policy's own rule: refused, or clamped and reported in the reply
+        try:
+            speed = resolve_speed(speed, meta["speed_range"], meta.get("out_of_range", "error"))
+        except ValueError as exc:
+            raise ProtocolError("bad_request", f"'speed': {exc}") from None
     num_steps = msg.get("num_steps", meta["num_inference_steps"])
     if isinstance(num_steps, bool) or not isinstance(num_steps, int) or not 1 <= num_steps <= MAX_NUM_STEPS:
         raise ProtocolError("bad_request", f"'num_steps' must be an integer in 1..{MAX_NUM_STEPS}, got {num_steps!r}")
@@ -280,7 +284,7 @@ def validate_infer(msg: Mapping[str, Any], meta: Mapping[str, Any]) -> _Job:
             got = f"{img.dtype} {list(img.shape)}" if isinstance(img, np.ndarray) else type(img).__name__
             raise ProtocolError("bad_request", f"obs 'images/{key}' must be uint8 {want}, got {got}")
         images[key] = img
-    return _Job(state.astype(np.float32), instruction, speed, int(num_steps), seed, images)
+    return _Job(state.astype(np.float32), instruction, speed, int(num_steps), seed, images, requested_speed=requested)
 
 
 class PolicyServer:
@@ -401,7 +405,15 @@ class PolicyServer:
             if self.worker.pending() >= MAX_QUEUE:
                 raise ProtocolError("overloaded", f"{MAX_QUEUE} requests are already waiting; retry later")
             actions, timing = await asyncio.wrap_future(self.worker.submit(job))
-            return {"type": "actions", "id": request_id, "actions": actions, "speed": job.speed, "timing": timing}
+            return {
+                "type": "actions",
+                "id": request_id,
+                "actions": actions,
+                "speed": job.speed,
+                "requested_speed": job.requested_speed,
+                "clamped": job.speed != job.requested_speed,
+                "timing": timing,
+            }
         except ProtocolError as exc:
             self.stats["errors"] += 1
             return error_message(exc.code, str(exc), request_id if _plain_id(request_id) else None)
