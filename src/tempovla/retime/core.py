@@ -78,7 +78,8 @@ class Retimed:
 def check_speed(speed: float, what: str = "speed") -> float:
     """``speed`` as a float, or a one-line ``ValueError`` naming it when it is not a finite number > 0.
 
-    The one speed check of the library: re-timing, policies, schedulers and the robot-side client all use it.
+    The one speed check of the library: re-timing, policies and schedulers use it (the robot-side client, which
+    imports no tempovla, has the same check with the same messages: ``tempovla_client.client.check_speed``).
     """
     try:
         value = float(speed)
