@@ -220,3 +220,69 @@ def test_a_killed_sweep_resumes_to_the_uninterrupted_results(run: Path, tmp_path
     assert other.stderr.strip().splitlines()[-1] == (
         f"tempovla eval: error: cannot resume {log}: it was written with seed=0, this run has seed=1"
     )
+
+
+@pytest.fixture(scope="module")
+def served(run: Path):
+    """``tempovla serve`` of the same run, a real process on loopback (any free port, read from its stdout line)."""
+    pytest.importorskip("websockets", reason="needs the serve extra: pip install -e '.[serve]'")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tempovla.serve.cli", "--run", str(run), "--port", "0", "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if "listening on ws://" in line:
+            break
+    else:
+        pytest.fail("tempovla serve did not start:\n" + "".join(lines[-20:]))
+    yield line.split("listening on ")[1].split()[0]
+    proc.terminate()
+    assert proc.wait(30) == 0
+
+
+def test_a_served_run_gives_the_same_episodes_as_the_run_evaluated_locally(
+    served: str, process_results: dict, tmp_path: Path
+) -> None:
+    """Issue 14: ``--policy NAME=ws://`` is the same evaluation. The server draws the same noise as the local run
+    (the episode's seed and the chunk's draw index go with every request), so every episode matches to the bit:
+    success, steps, chunk speeds and the end-effector path."""
+    from dataclasses import replace
+
+    res = evaluate({"tempo": served}, CONFIG, progress=False, episodes_log=tmp_path / "ep.jsonl")
+    local = process_results["per_episode"]
+    assert [e["run"] for e in res["per_episode"]] == [served] * len(local)
+    for e in res["per_episode"]:
+        assert e["seen_in_training"] is None  # the served policy's training data is not known here
+    drop = (*TIMING, "seen_in_training")
+    assert [{k: v for k, v in e.items() if k not in drop} for e in res["per_episode"]] == [
+        {k: v for k, v in e.items() if k not in drop} for e in local
+    ]
+    assert len({tuple(e["chunk_speeds"]) for e in local}) > 1  # the conditions differ, so the equality says something
+    same = ("condition", "episodes", "successes", "success_rate", "steps", "model_ratio", "budget", "errors")
+    assert [{k: r.get(k) for k in same} for r in res["results"]] == [
+        {k: r.get(k) for k in same} for r in process_results["results"]
+    ]
+    assert res["config"]["checkpoints"]["tempo"] == process_results["config"]["checkpoints"]["tempo"]
+    # the resume log works as for a run: nothing is left to do, and the same episodes come back
+    again = evaluate({"tempo": served}, CONFIG, progress=False, episodes_log=tmp_path / "ep.jsonl", resume=True)
+    assert comparable(again["per_episode"]) == comparable(res["per_episode"])
+    with pytest.raises(ValueError, match="use --backend process"):
+        evaluate({"tempo": served}, replace(CONFIG, backend="ray"), progress=False)
+
+
+def test_eval_cli_takes_served_policies_and_names_a_bad_spec() -> None:
+    from tempovla.eval.cli import _policies
+
+    assert _policies(["runs/a"], ["b=ws://127.0.0.1:9"]) == {"a": "runs/a", "b": "ws://127.0.0.1:9"}
+    with pytest.raises(ValueError, match="expected NAME=ws://HOST:PORT"):
+        _policies([], ["ws://127.0.0.1:9"])
+    with pytest.raises(ValueError, match="two policies are named 'a'"):
+        _policies(["runs/a"], ["a=ws://127.0.0.1:9"])
+    with pytest.raises(ValueError, match="nothing to evaluate"):
+        _policies([], None)
+    with pytest.raises(ValueError, match=r"cannot reach the served policy at ws://127\.0\.0\.1:9"):
+        evaluate({"x": "ws://127.0.0.1:9"}, CONFIG, progress=False)

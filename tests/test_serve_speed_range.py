@@ -114,3 +114,18 @@ def test_the_server_refuses_or_clamps_by_the_policy_rule_and_reports_it(served):
     noise = torch.randn(1, 10, 7, generator=torch.Generator().manual_seed(3))
     local = model.sample_actions(OBS, speed=9.0, noise=noise)[0].numpy()
     np.testing.assert_allclose(out["actions"], local, rtol=0, atol=1e-5)
+
+
+def test_draw_picks_the_seed_generators_chunk_as_a_local_episode_draws_them(served):
+    """``draw`` k with ``seed`` is the (k+1)-th (1, H, D) noise draw of a generator seeded once: what the evaluator's
+    local policy draws for chunk k of an episode, so a served episode reproduces a local one."""
+    _rule, model, _srv, client = served
+    gen = torch.Generator().manual_seed(21)
+    for k in range(3):
+        noise = torch.randn(1, 10, 7, generator=gen)
+        want = model.sample_actions(OBS, speed=1.0, noise=noise)[0].numpy()
+        got = client.infer(OBS, OBS["instruction"], 1.0, seed=21, draw=k)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    for bad, field in (({"draw": 2}, "needs a 'seed'"), ({"seed": 1, "draw": -1}, "'draw' must be an integer")):
+        with pytest.raises(RemoteError, match=field):
+            client.infer(OBS, OBS["instruction"], 1.0, **bad)

@@ -29,6 +29,30 @@ import numpy as np
 
 BACKENDS = ("process", "ray")
 RAY_INSTALL_HINT = "the ray backend needs Ray: pip install -e '.[ray]'"
+#: The environment variable a served policy's bearer token is read from (never from the command line).
+TOKEN_ENV = "TEMPOVLA_TOKEN"
+
+
+def is_served(run: str | os.PathLike) -> bool:
+    """Whether a policy spec names a policy served by ``tempovla serve`` (``ws://HOST:PORT``) rather than a run."""
+    return str(run).startswith(("ws://", "wss://"))
+
+
+def _client(url: str, **kwargs: Any) -> Any:
+    try:
+        from tempovla_client import PolicyClient
+    except ImportError as exc:  # websockets / msgpack missing
+        raise ImportError("a served policy needs the serve extra: pip install -e '.[serve]'") from exc
+    return PolicyClient(url, token=os.environ.get(TOKEN_ENV) or None, **kwargs)
+
+
+def served_metadata(url: str) -> dict[str, Any]:
+    """The model metadata a served policy reports on connect (what its health endpoint gives)."""
+    try:
+        with _client(url, timeout=30, retry_for=5) as client:
+            return dict(client.metadata)
+    except (ConnectionError, TimeoutError, OSError) as exc:
+        raise ValueError(f"cannot reach the served policy at {url}: {exc}") from None
 
 
 def episode_seed(seed: int, task: int, episode: int) -> int:
@@ -66,32 +90,79 @@ class TorchChunkPolicy:
         )[0].numpy()
 
 
+class ServedChunkPolicy:
+    """A policy served by ``tempovla serve`` as the rollout's chunk policy, with the same noise as a local run.
+
+    :meth:`reseed` sends the episode's seed with every request and counts the chunks (``draw``): the server's noise for
+    chunk k is then the k-th draw of a generator seeded once per episode, exactly :class:`TorchChunkPolicy`'s, so a
+    served run gives the same episodes as the same run evaluated locally (docs/serve.md, ``draw``).
+
+    Args:
+        url: ``ws://HOST:PORT`` of the server (a bearer token is read from ``$TEMPOVLA_TOKEN``).
+        num_inference_steps: Euler steps asked of the server.
+        out_of_range: clamp the speed to the served ``speed_range`` before sending (a single-speed baseline run at
+            other speeds); None leaves the speed to the server's own rule.
+    """
+
+    def __init__(
+        self, url: str, *, num_inference_steps: int = 10, seed: int = 0, out_of_range: str | None = None
+    ) -> None:
+        self.client = _client(url, timeout=120, retry_for=30)
+        self.metadata = self.client.connect()
+        self.image_keys = tuple(self.metadata.get("image_keys", ()))
+        self.num_steps = num_inference_steps
+        self.out_of_range = out_of_range
+        self.reseed(seed)
+
+    def reseed(self, seed: int) -> None:
+        self.seed, self.draw = int(seed), 0
+
+    def __call__(self, obs, instruction: str, speed: float) -> np.ndarray:
+        if self.out_of_range is not None:
+            from tempovla.policy.config import resolve_speed
+
+            speed = resolve_speed(speed, self.metadata["speed_range"], self.out_of_range)
+        chunk = self.client.infer(obs, instruction, speed, seed=self.seed, draw=self.draw, num_steps=self.num_steps)
+        self.draw += 1
+        return chunk
+
+    def close(self) -> None:
+        self.client.close()
+
+
 class WorkerCache:
     """What one worker process keeps between jobs: loaded policies, one simulator, the tasks' fixed states."""
 
     def __init__(self) -> None:
-        self.policies: dict[tuple, TorchChunkPolicy] = {}
+        self.policies: dict[tuple, TorchChunkPolicy | ServedChunkPolicy] = {}
         self.env_key: tuple | None = None
         self.env: Any = None
         self.states: dict[tuple[str, int], np.ndarray] = {}
 
-    def policy(self, run: str, num_inference_steps: int, out_of_range: str | None = None) -> TorchChunkPolicy:
+    def policy(
+        self, run: str, num_inference_steps: int, out_of_range: str | None = None
+    ) -> TorchChunkPolicy | ServedChunkPolicy:
         from tempovla.policy.train import load_policy
 
         key = (run, num_inference_steps, out_of_range)
-        if key not in self.policies:
+        if key not in self.policies and is_served(run):
+            self.policies[key] = ServedChunkPolicy(
+                run, num_inference_steps=num_inference_steps, out_of_range=out_of_range
+            )
+        elif key not in self.policies:
             self.policies[key] = TorchChunkPolicy(
                 load_policy(run), num_inference_steps=num_inference_steps, out_of_range=out_of_range
             )
         return self.policies[key]
 
-    def simulator(self, suite: str, task: int, images: bool, controller: str) -> Any:
+    def simulator(self, suite: str, task: int, images: bool, controller: str, camera_size: int | None = None) -> Any:
         from tempovla.sim.controller import make_controlled_env
 
-        key = (suite, task, images, controller)
+        key = (suite, task, images, controller, camera_size)
         if key != self.env_key:
-            self.close()
-            self.env = make_controlled_env(suite, task, controller, images=images)
+            self.close_env()
+            size = {"camera_size": camera_size} if camera_size else {}
+            self.env = make_controlled_env(suite, task, controller, images=images, **size)
             self.env_key = key
         return self.env
 
@@ -102,10 +173,17 @@ class WorkerCache:
             self.states[(suite, task)] = init_states(suite, task)
         return self.states[(suite, task)]
 
-    def close(self) -> None:
+    def close_env(self) -> None:
         if self.env is not None:
             self.env.close()
         self.env, self.env_key = None, None
+
+    def close(self) -> None:
+        self.close_env()
+        for policy in self.policies.values():
+            if isinstance(policy, ServedChunkPolicy):
+                policy.close()
+        self.policies = {k: p for k, p in self.policies.items() if not isinstance(p, ServedChunkPolicy)}
 
 
 def run_job(job: dict, cache: WorkerCache) -> list[dict]:
@@ -114,7 +192,7 @@ def run_job(job: dict, cache: WorkerCache) -> list[dict]:
     from tempovla.control.schedulers import make_scheduler
 
     policy = cache.policy(job["run"], job["num_inference_steps"], job.get("out_of_range"))
-    env = cache.simulator(job["suite"], job["task"], job["images"], job["controller"])
+    env = cache.simulator(job["suite"], job["task"], job["images"], job["controller"], job.get("camera_size"))
     states = cache.init_states(job["suite"], job["task"])
     scheduler = make_scheduler(job["condition"], object_keys=job["object_keys"], **job["vlm_options"])
     cfg = RolloutConfig(

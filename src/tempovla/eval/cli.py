@@ -6,8 +6,9 @@ import argparse
 from pathlib import Path
 
 
-def _policies(runs: list[str]) -> dict[str, str]:
-    """``--run PATH`` or ``--run NAME=PATH`` -> {name: path}; names default to the run folder's name."""
+def _policies(runs: list[str], served: list[str] | None = None) -> dict[str, str]:
+    """``--run PATH`` or ``--run NAME=PATH``, and ``--policy NAME=ws://HOST:PORT`` -> {name: path or url}; a run's
+    name defaults to its folder's name."""
     out: dict[str, str] = {}
     for spec in runs:
         name, sep, path = spec.partition("=")
@@ -16,6 +17,15 @@ def _policies(runs: list[str]) -> dict[str, str]:
         if name in out:
             raise ValueError(f"two runs are named {name!r}; name them with --run NAME=PATH")
         out[name] = path
+    for spec in served or ():
+        name, sep, url = spec.partition("=")
+        if not sep or not name or not url.startswith(("ws://", "wss://")):
+            raise ValueError(f"--policy {spec!r}: expected NAME=ws://HOST:PORT (a policy served by tempovla serve)")
+        if name in out:
+            raise ValueError(f"two policies are named {name!r}")
+        out[name] = url
+    if not out:
+        raise ValueError("nothing to evaluate: give --run RUN or --policy NAME=ws://HOST:PORT")
     return out
 
 
@@ -53,7 +63,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     log = episodes_log_path(out)
     if args.resume and not log.is_file():
         print(f"note: no episodes log at {log}; starting from the first episode")
-    results = evaluate(_policies(args.run), config, episodes_log=log, resume=args.resume)
+    results = evaluate(_policies(args.run or [], args.policy), config, episodes_log=log, resume=args.resume)
     slim = {
         **results,
         "per_episode": [
@@ -95,6 +105,9 @@ def record_videos(results: dict, config, folder: Path) -> list[dict]:
         firsts.setdefault((e["policy"], e["condition"]), e)
     records = []
     for (policy, condition), e in firsts.items():
+        if str(e["run"]).startswith(("ws://", "wss://")):
+            print(f"video of {policy} {condition} skipped: a served policy is not re-run for a video (yet)")
+            continue
         if condition.startswith("vlm"):
             print(f"video of {policy} {condition} skipped: a VLM schedule is not reproducible by a re-run")
             continue
@@ -179,9 +192,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--run",
         action="append",
-        required=True,
         metavar="[NAME=]RUN",
         help="a `tempovla train` output folder (repeat for several policies)",
+    )
+    p.add_argument(
+        "--policy",
+        action="append",
+        metavar="NAME=ws://HOST:PORT",
+        help="a policy served by `tempovla serve`, evaluated exactly as a local run (repeatable; a bearer token is "
+        "read from $TEMPOVLA_TOKEN; --backend process only)",
     )
     p.add_argument("--suite", default="libero_object", help="LIBERO suite (default %(default)s)")
     p.add_argument("--speeds", default="0.5,0.75,1,1.25,1.5", help="commanded speeds (default %(default)s)")

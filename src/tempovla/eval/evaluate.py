@@ -219,18 +219,48 @@ def seen_states(
 
 
 # ----------------------------------------------------------------------------------------------------------- driver
-def policy_conditions(run: str | os.PathLike, config: EvalConfig) -> list[str]:
-    """The conditions one run is evaluated under: all of them, or a single-speed policy's own training speed only."""
+def policy_facts(run: str | os.PathLike) -> dict[str, Any]:
+    """What the evaluator needs to know of a policy: ``training_speeds``, ``image_keys``, ``image_size``,
+    ``speed_range``, ``out_of_range`` and, for a served policy, ``checkpoint`` (the fingerprint of its weights), from a
+    run's config or, for a served policy (``ws://HOST:PORT``), from the metadata its server reports."""
+    from tempovla.eval.backends import is_served, served_metadata
+
+    if is_served(run):
+        meta = served_metadata(str(run))
+        missing = [k for k in ("training_speeds", "image_keys", "speed_range") if k not in meta]
+        if missing:
+            raise ValueError(f"the server at {run} does not report {missing[0]!r} (an older tempovla serve?)")
+        return {
+            "training_speeds": tuple(meta["training_speeds"]),
+            "image_keys": tuple(meta["image_keys"]),
+            "image_size": meta.get("image_size"),
+            "speed_range": tuple(meta["speed_range"]),
+            "out_of_range": meta.get("out_of_range", "error"),
+            "checkpoint": meta.get("checkpoint") or f"served:{meta.get('run')}",
+        }
     from tempovla.policy.train import run_config
 
+    mcfg, tcfg = run_config(Path(run))
+    return {
+        "training_speeds": tuple(tcfg.speeds),
+        "image_keys": tuple(mcfg.image_keys),
+        "image_size": None,
+        "speed_range": mcfg.speed_range,
+        "out_of_range": mcfg.out_of_range,
+        "checkpoint": None,  # the log header fingerprints a run's weights itself (when it is written)
+    }
+
+
+def policy_conditions(run: str | os.PathLike, config: EvalConfig, facts: dict[str, Any] | None = None) -> list[str]:
+    """The conditions one run is evaluated under: all of them, or a single-speed policy's own training speed only."""
     conditions = config.conditions
-    _, tcfg = run_config(Path(run))
-    if config.single_speed_everywhere or len(tcfg.speeds) > 1:
+    speeds = (facts or policy_facts(run))["training_speeds"]
+    if config.single_speed_everywhere or len(speeds) > 1:
         return conditions
-    own = f"fixed:{tcfg.speeds[0]:g}"
+    own = f"fixed:{speeds[0]:g}"
     if own not in conditions:
         raise ValueError(
-            f"run {str(run)!r} was trained on speed {tcfg.speeds[0]:g} only and that speed is not among the evaluated "
+            f"run {str(run)!r} was trained on speed {speeds[0]:g} only and that speed is not among the evaluated "
             f"ones ({', '.join(conditions)}); add it, or pass single_speed_everywhere (--single-speed-everywhere)"
         )
     return [own]
@@ -247,20 +277,29 @@ def evaluate(
     """Evaluate named runs (``{"tempo": "runs/demo/tempo", ...}``) under ``config``; returns the results dict.
 
     Args:
-        policies: policy name -> ``tempovla train`` run folder.
+        policies: policy name -> ``tempovla train`` run folder, or ``ws://HOST:PORT`` of a policy served by
+            ``tempovla serve`` (evaluated exactly as a local run: the same noise per episode, the cameras its
+            metadata asks for; its training data is not known here, so ``seen_in_training`` is None and the Data
+            Ratio empty). Served policies run on the ``process`` backend only.
         config: what to evaluate, and where.
         progress: draw a progress bar.
         episodes_log: a JSON-lines file that each finished episode is appended to (flushed at once).
         resume: skip the episodes already in ``episodes_log`` (written under the same configuration; another one is
             refused with the differing field named). Without it an existing log is started over.
     """
+    from tempovla.eval.backends import is_served
     from tempovla.sim.env import check_suite, init_states, n_tasks
 
     check_suite(config.suite)
     if not policies:
         raise ValueError("no policy run given")
     for name, run in policies.items():
-        if not (Path(run) / "config.json").is_file():
+        if is_served(run):
+            if config.backend == "ray":
+                raise ValueError(
+                    f"policy {name!r} is served ({run}): Ray workers elsewhere may not reach it; use --backend process"
+                )
+        elif not (Path(run) / "config.json").is_file():
             raise ValueError(f"run {str(run)!r} of policy {name!r} has no config.json (is it a tempovla train run?)")
     if resume and episodes_log is None:
         raise ValueError("resume needs an episodes log to resume from")
@@ -268,9 +307,10 @@ def evaluate(
     for t in tasks:
         if not 0 <= t < n_tasks(config.suite):
             raise ValueError(f"task index {t} is out of range for {config.suite} (0..{n_tasks(config.suite) - 1})")
-    header = log_header(policies, config)
+    facts = {name: policy_facts(run) for name, run in policies.items()}
+    header = log_header(policies, config, facts)
     done = read_log(episodes_log, header) if resume else {}
-    jobs = build_jobs(policies, config, tasks, done)
+    jobs = build_jobs(policies, config, tasks, done, facts)
     total = sum(len(j["episodes"]) for j in jobs) + len(done)
     from tqdm import tqdm
 
@@ -306,14 +346,15 @@ def evaluate(
     # held-out check: which evaluated initial states did each policy's training demonstrations start from?
     states = {t: init_states(config.suite, t) for t in tasks}
     for name, run in policies.items():
-        train = training_start_states(run)
+        train = None if is_served(run) else training_start_states(run)
         seen = {t: seen_states(train, config.suite, t, states[t]) for t in tasks} if train is not None else None
         for e in per_episode:
             if e["policy"] == name:
                 e["seen_in_training"] = None if seen is None else bool(seen[e["task"]][e["init_state_index"]])
         overlap = [e for e in per_episode if e["policy"] == name and e["seen_in_training"]]
         if seen is None:
-            print(f"warning: the training data of {name!r} could not be read; held-out status unknown", file=sys.stderr)
+            why = "is served (not known here)" if is_served(run) else "could not be read"
+            print(f"warning: the training data of {name!r} {why}; held-out status unknown", file=sys.stderr)
         elif overlap:
             where = sorted({(e["task"], e["init_state_index"]) for e in overlap})
             listed = ", ".join(f"task {t} state {i}" for t, i in where[:8]) + (" ..." if len(where) > 8 else "")
@@ -322,7 +363,11 @@ def evaluate(
                 f"demonstrations started from ({listed}): not held out",
                 file=sys.stderr,
             )
-    ratios = {name: data_ratio_of_run(run, [s for s in config.speeds if s != 1.0]) for name, run in policies.items()}
+    others = [s for s in config.speeds if s != 1.0]
+    ratios = {
+        name: dict.fromkeys(others) if is_served(run) else data_ratio_of_run(run, others)
+        for name, run in policies.items()
+    }
     rows = aggregate(per_episode, list(policies), config.speeds, config.schedulers, ratios)
     return {
         "format": RESULTS_FORMAT,
@@ -359,28 +404,30 @@ def protocol(config: EvalConfig) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------------------------------------ jobs
 def build_jobs(
-    policies: dict[str, str], config: EvalConfig, tasks: Sequence[int], done: dict[tuple, dict] | None = None
+    policies: dict[str, str],
+    config: EvalConfig,
+    tasks: Sequence[int],
+    done: dict[tuple, dict] | None = None,
+    facts: dict[str, dict[str, Any]] | None = None,
 ) -> list[dict]:
     """The jobs of a sweep, one per (task, policy, condition), each with the episodes not yet ``done``; in task order,
     so that a worker keeps its simulator across the policies and conditions of one task."""
-    from tempovla.policy.train import run_config
-
     done = done or {}
+    facts = facts or {name: policy_facts(run) for name, run in policies.items()}
     object_keys = {t: object_keys_of(config.suite, t) for t in tasks} if config.schedulers else {t: [] for t in tasks}
     episodes = list(range(config.first_episode, config.first_episode + config.episodes_per_task))
-    run_conditions = {name: policy_conditions(run, config) for name, run in policies.items()}
-    model_cfgs = {name: run_config(run)[0] for name, run in policies.items()}
-    image_keys = {name: cfg.image_keys for name, cfg in model_cfgs.items()}
+    run_conditions = {name: policy_conditions(run, config, facts[name]) for name, run in policies.items()}
+    image_keys = {name: f["image_keys"] for name, f in facts.items()}
     out_of_range = {}
-    for name, cfg in model_cfgs.items():
-        lo, hi = cfg.speed_range
+    for name, f in facts.items():
+        lo, hi = f["speed_range"]
         if config.single_speed_everywhere and lo == hi:
             # a baseline told to run at other speeds has no speed input to follow: it runs at its own speed
             out_of_range[name] = "clamp"
             continue
         out_of_range[name] = None
         outside = [s for s in config.speeds if f"fixed:{s:g}" in run_conditions[name] and not lo <= s <= hi]
-        if outside and cfg.out_of_range == "error":
+        if outside and f["out_of_range"] == "error":
             raise ValueError(
                 f"speed {outside[0]:g} is outside the training range [{lo:g}, {hi:g}] of policy {name!r}; drop it "
                 "(the run refuses it: it was trained with out_of_range 'error')"
@@ -406,6 +453,7 @@ def build_jobs(
                         "settle_steps": config.settle_steps,
                         "seed": config.seed,
                         "images": needs_camera(image_keys[name], cond),
+                        "camera_size": facts[name]["image_size"],
                         "num_inference_steps": config.num_inference_steps,
                         "out_of_range": out_of_range[name],
                         "object_keys": object_keys[task],
@@ -422,10 +470,13 @@ def episode_key(policy: str, condition: str, task: int, episode: int, seed: int)
 
 
 # ------------------------------------------------------------------------------------------------ the episodes log
-def log_header(policies: dict[str, str], config: EvalConfig) -> dict[str, Any]:
+def log_header(
+    policies: dict[str, str], config: EvalConfig, facts: dict[str, dict[str, Any]] | None = None
+) -> dict[str, Any]:
     """The first line of an episodes log: everything that decides the episodes' results."""
     config_dict = {**asdict(config), "policies": {k: str(v) for k, v in policies.items()}}
-    config_dict["checkpoints"] = {k: checkpoint_fingerprint(v) for k, v in policies.items()}
+    facts = facts or {name: policy_facts(run) for name, run in policies.items()}
+    config_dict["checkpoints"] = {k: facts[k]["checkpoint"] or checkpoint_fingerprint(v) for k, v in policies.items()}
     return {"format": LOG_FORMAT, "version": RESULTS_VERSION, "config": json.loads(json.dumps(config_dict))}
 
 

@@ -45,18 +45,25 @@ MAX_INSTRUCTION_CHARS = 2000
 MAX_QUEUE = 256
 #: Largest ``num_steps`` a client may ask for (each Euler step is one expert pass).
 MAX_NUM_STEPS = 100
+#: Largest ``draw`` a client may ask for (the server replays that many noise draws of the seed's generator).
+MAX_DRAW = 100_000
 
 
-def model_metadata(model_cfg: Any, train_cfg: Any, run: str | Path | None = None) -> dict[str, Any]:
+def model_metadata(
+    model_cfg: Any, train_cfg: Any, run: str | Path | None = None, checkpoint: str | None = None
+) -> dict[str, Any]:
     """What a client needs to know about the served policy (sent on connect and by the health endpoint).
 
     Args:
         model_cfg: the run's :class:`~tempovla.policy.config.ModelConfig`.
         train_cfg: the run's :class:`~tempovla.policy.config.TrainConfig`.
         run: the run directory (its name only is reported; the server's file system stays private).
+        checkpoint: ``<checkpoint>:<sha256 of its weights, 16 hex>`` (what ``tempovla eval`` records of a local run,
+            so a resumed evaluation of a served policy refuses another checkpoint).
     """
     return {
         "run": Path(run).name if run is not None else None,
+        "checkpoint": checkpoint,
         "layout": train_cfg.layout,
         "training_speeds": list(train_cfg.speeds),
         "horizon": int(model_cfg.horizon),
@@ -84,6 +91,7 @@ class _Job:
     seed: int | None
     images: dict[str, np.ndarray]
     requested_speed: float | None = None
+    draw: int = 0
     future: Future = field(default_factory=Future)
     enqueued: float = field(default_factory=time.perf_counter)
 
@@ -209,10 +217,14 @@ class InferenceWorker:
         noise = None
         if any(j.seed is not None for j in jobs):
             # Per-request noise from the request's own seed: a seeded chunk does not depend on its batch-mates.
+            # With ``draw`` k it is the (k+1)-th (1, H, D) draw of that generator: what a local evaluation reseeded
+            # once per episode gives its (k+1)-th chunk, so a served run reproduces a local one episode by episode.
             parts = []
             for j in jobs:
                 gen = torch.Generator().manual_seed(j.seed) if j.seed is not None else None
-                parts.append(torch.randn(c.horizon, c.action_dim, generator=gen))
+                for _ in range(j.draw if j.seed is not None else 0):
+                    torch.randn(1, c.horizon, c.action_dim, generator=gen)
+                parts.append(torch.randn(1, c.horizon, c.action_dim, generator=gen)[0])
             noise = torch.stack(parts)
         speed = torch.tensor([j.speed for j in jobs], dtype=torch.float32)
         out = self.model.sample_actions(obs, speed=speed, num_steps=jobs[0].num_steps, noise=noise)
@@ -272,6 +284,11 @@ def validate_infer(msg: Mapping[str, Any], meta: Mapping[str, Any]) -> _Job:
     seed = msg.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63):
         raise ProtocolError("bad_request", f"'seed' must be an integer in [0, 2**63), got {seed!r}")
+    draw = msg.get("draw", 0)
+    if isinstance(draw, bool) or not isinstance(draw, int) or not 0 <= draw <= MAX_DRAW:
+        raise ProtocolError("bad_request", f"'draw' must be an integer in 0..{MAX_DRAW}, got {draw!r}")
+    if draw and seed is None:
+        raise ProtocolError("bad_request", "'draw' needs a 'seed' (it picks a draw of the seed's noise)")
     images = {}
     size = meta.get("image_size")
     want = f"[{size}, {size}, 3]" if size else "[H, W, 3]"
@@ -284,7 +301,9 @@ def validate_infer(msg: Mapping[str, Any], meta: Mapping[str, Any]) -> _Job:
             got = f"{img.dtype} {list(img.shape)}" if isinstance(img, np.ndarray) else type(img).__name__
             raise ProtocolError("bad_request", f"obs 'images/{key}' must be uint8 {want}, got {got}")
         images[key] = img
-    return _Job(state.astype(np.float32), instruction, speed, int(num_steps), seed, images, requested_speed=requested)
+    return _Job(
+        state.astype(np.float32), instruction, speed, int(num_steps), seed, images, requested_speed=requested, draw=draw
+    )
 
 
 class PolicyServer:
@@ -504,16 +523,26 @@ def _peer(connection: Any) -> str:
 
 def load_server(run: str | Path, *, step: int | None = None, device: str = "cpu", **kwargs: Any) -> PolicyServer:
     """Load a run's checkpoint once and build its :class:`PolicyServer` (``kwargs`` go to the server)."""
-    from tempovla.policy.train import load_policy, run_config
+    from tempovla.policy.train import checkpoints, load_policy, run_config
 
     run = Path(run)
     if not run.is_dir():
         raise ValueError(f"run directory {str(run)!r} does not exist")
     _, train_cfg = run_config(run)
     model = load_policy(run, step=step, device=device)
-    server = PolicyServer(model, model_metadata(model.config, train_cfg, run), **kwargs)
+    ckpts = checkpoints(run)
+    chosen = [c for c in ckpts if step is None or c.name == f"step_{step:06d}"]
+    fingerprint = _fingerprint(chosen[-1]) if chosen else None
+    server = PolicyServer(model, model_metadata(model.config, train_cfg, run, fingerprint), **kwargs)
     _warm_up(server)
     return server
+
+
+def _fingerprint(checkpoint: Path) -> str:
+    """``<checkpoint>:<sha256 of its weights, 16 hex>``, as ``tempovla.eval.evaluate.checkpoint_fingerprint``."""
+    import hashlib
+
+    return f"{checkpoint.name}:{hashlib.sha256((checkpoint / 'model.safetensors').read_bytes()).hexdigest()[:16]}"
 
 
 def _warm_up(server: PolicyServer) -> None:

@@ -220,11 +220,15 @@ class PolicyClient:
         *,
         seed: int | None = None,
         num_steps: int | None = None,
+        draw: int | None = None,
     ) -> dict[str, Any]:
-        """The whole ``actions`` answer: ``actions`` (H, D) float32, ``speed``, ``timing``."""
+        """The whole ``actions`` answer: ``actions`` (H, D) float32, ``speed`` (served), ``requested_speed``,
+        ``clamped``, ``timing``. ``draw`` (with ``seed``) picks the seed's (draw+1)-th noise draw (docs/serve.md)."""
         if not self.metadata:
             self.connect()
-        msg = infer_request(next(self._ids), self.wire_obs(obs), instruction, speed, num_steps=num_steps, seed=seed)
+        msg = infer_request(
+            next(self._ids), self.wire_obs(obs), instruction, speed, num_steps=num_steps, seed=seed, draw=draw
+        )
         return self._roundtrip(msg)
 
     def infer(
@@ -235,15 +239,16 @@ class PolicyClient:
         *,
         seed: int | None = None,
         num_steps: int | None = None,
+        draw: int | None = None,
     ) -> np.ndarray:
-        """An ``(H, D)`` float32 chunk of actions for ``obs`` at ``speed``.
+        """An ``(H, D)`` float32 chunk of actions for ``obs`` at ``speed`` (``seed``, ``draw``: :meth:`infer_full`).
 
         Raises:
             RemoteError: the server refused the request (``bad_request``, ``unauthorized``, ...); not retried.
             ConnectionError: the server stayed unreachable for ``retry_for`` seconds.
             TimeoutError: no answer within ``timeout`` seconds.
         """
-        return self.infer_full(obs, instruction, speed, seed=seed, num_steps=num_steps)["actions"]
+        return self.infer_full(obs, instruction, speed, seed=seed, num_steps=num_steps, draw=draw)["actions"]
 
     def __call__(self, obs: Mapping[str, Any], instruction: str, speed: float) -> np.ndarray:
         """A chunk policy for :func:`tempovla.control.rollout.rollout`."""

@@ -12,7 +12,8 @@ client -> server          fields
 ========================  ==============================================================================================
 ``infer``                 ``id`` (int, echoed), ``obs`` (``state`` (S,) float, ``images/<key>`` (H, W, 3) uint8),
                           ``instruction`` (str), ``speed`` (float > 0), optional ``num_steps`` (int), ``seed`` (int:
-                          the flow's starting noise, for reproducible chunks)
+                          the flow's starting noise, for reproducible chunks), ``draw`` (int >= 0, with ``seed``: the
+                          noise is the seed generator's (draw+1)-th chunk-sized draw; default 0)
 ``health``                ``id``
 ========================  ==============================================================================================
 
@@ -55,7 +56,7 @@ __all__ = [
 ]
 
 #: Bumped whenever a message field is added, removed or changes meaning (2: ``requested_speed`` and ``clamped`` in
-#: ``actions``, ``speed_range`` / ``out_of_range`` always in the model metadata).
+#: ``actions``, ``draw`` in ``infer``, ``speed_range`` / ``out_of_range`` / ``checkpoint`` in the model metadata).
 PROTOCOL_VERSION = 2
 #: Structured error codes a server answers with.
 ERROR_CODES = ("bad_frame", "bad_version", "bad_request", "unauthorized", "internal", "overloaded")
@@ -182,6 +183,7 @@ def infer_request(
     *,
     num_steps: int | None = None,
     seed: int | None = None,
+    draw: int | None = None,
 ) -> dict[str, Any]:
     """An ``infer`` message. ``obs`` keeps only ``state`` and ``images/*`` keys (other keys never leave the robot)."""
     body: dict[str, Any] = {
@@ -195,4 +197,6 @@ def infer_request(
         body["num_steps"] = int(num_steps)
     if seed is not None:
         body["seed"] = int(seed)
+    if draw:
+        body["draw"] = int(draw)
     return body
