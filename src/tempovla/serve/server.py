@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.policy.config import resolve_speed
 from tempovla.serve.protocol import MAX_FRAME_BYTES, ProtocolError, error_message, pack, unpack, wire_logger
 
 log = logging.getLogger("tempovla.serve")
@@ -44,20 +45,25 @@ MAX_INSTRUCTION_CHARS = 2000
 MAX_QUEUE = 256
 #: Largest ``num_steps`` a client may ask for (each Euler step is one expert pass).
 MAX_NUM_STEPS = 100
+#: Largest ``draw`` a client may ask for (the server replays that many noise draws of the seed's generator).
+MAX_DRAW = 100_000
 
 
-def model_metadata(model_cfg: Any, train_cfg: Any, run: str | Path | None = None) -> dict[str, Any]:
+def model_metadata(
+    model_cfg: Any, train_cfg: Any, run: str | Path | None = None, checkpoint: str | None = None
+) -> dict[str, Any]:
     """What a client needs to know about the served policy (sent on connect and by the health endpoint).
 
     Args:
         model_cfg: the run's :class:`~tempovla.policy.config.ModelConfig`.
         train_cfg: the run's :class:`~tempovla.policy.config.TrainConfig`.
         run: the run directory (its name only is reported; the server's file system stays private).
+        checkpoint: ``<checkpoint>:<sha256 of its weights, 16 hex>`` (what ``tempovla eval`` records of a local run,
+            so a resumed evaluation of a served policy refuses another checkpoint).
     """
-    lo, hi = min(model_cfg.speed_anchors), max(model_cfg.speed_anchors)
-    speed_range = [lo, hi] if model_cfg.conditioning == "soft_prompt" and model_cfg.out_of_range == "error" else None
     return {
         "run": Path(run).name if run is not None else None,
+        "checkpoint": checkpoint,
         "layout": train_cfg.layout,
         "training_speeds": list(train_cfg.speeds),
         "horizon": int(model_cfg.horizon),
@@ -67,7 +73,9 @@ def model_metadata(model_cfg: Any, train_cfg: Any, run: str | Path | None = None
         # None: the model takes any (H, W, 3) size (newer policies resize inside; older ones declared one side).
         "image_size": getattr(model_cfg, "image_size", None),
         "conditioning": model_cfg.conditioning,
-        "speed_range": speed_range,
+        # The one range rule (tempovla.policy.config.resolve_speed), applied here before the model sees a request.
+        "speed_range": [float(x) for x in model_cfg.speed_range],
+        "out_of_range": model_cfg.out_of_range,
         "num_inference_steps": int(model_cfg.num_inference_steps),
     }
 
@@ -82,6 +90,8 @@ class _Job:
     num_steps: int
     seed: int | None
     images: dict[str, np.ndarray]
+    requested_speed: float | None = None
+    draw: int = 0
     future: Future = field(default_factory=Future)
     enqueued: float = field(default_factory=time.perf_counter)
 
@@ -207,10 +217,14 @@ class InferenceWorker:
         noise = None
         if any(j.seed is not None for j in jobs):
             # Per-request noise from the request's own seed: a seeded chunk does not depend on its batch-mates.
+            # With ``draw`` k it is the (k+1)-th (1, H, D) draw of that generator: what a local evaluation reseeded
+            # once per episode gives its (k+1)-th chunk, so a served run reproduces a local one episode by episode.
             parts = []
             for j in jobs:
                 gen = torch.Generator().manual_seed(j.seed) if j.seed is not None else None
-                parts.append(torch.randn(c.horizon, c.action_dim, generator=gen))
+                for _ in range(j.draw if j.seed is not None else 0):
+                    torch.randn(1, c.horizon, c.action_dim, generator=gen)
+                parts.append(torch.randn(1, c.horizon, c.action_dim, generator=gen)[0])
             noise = torch.stack(parts)
         speed = torch.tensor([j.speed for j in jobs], dtype=torch.float32)
         out = self.model.sample_actions(obs, speed=speed, num_steps=jobs[0].num_steps, noise=noise)
@@ -258,16 +272,23 @@ def validate_infer(msg: Mapping[str, Any], meta: Mapping[str, Any]) -> _Job:
     speed = _check_number(msg.get("speed"), "'speed'")
     if speed <= 0:
         raise ProtocolError("bad_request", f"'speed' must be > 0, got {speed!r}")
-    if meta.get("speed_range") is not None:
-        lo, hi = meta["speed_range"]
-        if not lo <= speed <= hi:
-            raise ProtocolError("bad_request", f"'speed' {speed:g} is outside the trained range [{lo:g}, {hi:g}]")
+    requested = speed
+    if meta.get("speed_range") is not None:  # the policy's own rule: refused, or clamped and reported in the reply
+        try:
+            speed = resolve_speed(speed, meta["speed_range"], meta.get("out_of_range", "error"))
+        except ValueError as exc:
+            raise ProtocolError("bad_request", f"'speed': {exc}") from None
     num_steps = msg.get("num_steps", meta["num_inference_steps"])
     if isinstance(num_steps, bool) or not isinstance(num_steps, int) or not 1 <= num_steps <= MAX_NUM_STEPS:
         raise ProtocolError("bad_request", f"'num_steps' must be an integer in 1..{MAX_NUM_STEPS}, got {num_steps!r}")
     seed = msg.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63):
         raise ProtocolError("bad_request", f"'seed' must be an integer in [0, 2**63), got {seed!r}")
+    draw = msg.get("draw", 0)
+    if isinstance(draw, bool) or not isinstance(draw, int) or not 0 <= draw <= MAX_DRAW:
+        raise ProtocolError("bad_request", f"'draw' must be an integer in 0..{MAX_DRAW}, got {draw!r}")
+    if draw and seed is None:
+        raise ProtocolError("bad_request", "'draw' needs a 'seed' (it picks a draw of the seed's noise)")
     images = {}
     size = meta.get("image_size")
     want = f"[{size}, {size}, 3]" if size else "[H, W, 3]"
@@ -280,7 +301,9 @@ def validate_infer(msg: Mapping[str, Any], meta: Mapping[str, Any]) -> _Job:
             got = f"{img.dtype} {list(img.shape)}" if isinstance(img, np.ndarray) else type(img).__name__
             raise ProtocolError("bad_request", f"obs 'images/{key}' must be uint8 {want}, got {got}")
         images[key] = img
-    return _Job(state.astype(np.float32), instruction, speed, int(num_steps), seed, images)
+    return _Job(
+        state.astype(np.float32), instruction, speed, int(num_steps), seed, images, requested_speed=requested, draw=draw
+    )
 
 
 class PolicyServer:
@@ -401,7 +424,15 @@ class PolicyServer:
             if self.worker.pending() >= MAX_QUEUE:
                 raise ProtocolError("overloaded", f"{MAX_QUEUE} requests are already waiting; retry later")
             actions, timing = await asyncio.wrap_future(self.worker.submit(job))
-            return {"type": "actions", "id": request_id, "actions": actions, "speed": job.speed, "timing": timing}
+            return {
+                "type": "actions",
+                "id": request_id,
+                "actions": actions,
+                "speed": job.speed,
+                "requested_speed": job.requested_speed,
+                "clamped": job.speed != job.requested_speed,
+                "timing": timing,
+            }
         except ProtocolError as exc:
             self.stats["errors"] += 1
             return error_message(exc.code, str(exc), request_id if _plain_id(request_id) else None)
@@ -492,16 +523,26 @@ def _peer(connection: Any) -> str:
 
 def load_server(run: str | Path, *, step: int | None = None, device: str = "cpu", **kwargs: Any) -> PolicyServer:
     """Load a run's checkpoint once and build its :class:`PolicyServer` (``kwargs`` go to the server)."""
-    from tempovla.policy.train import load_policy, run_config
+    from tempovla.policy.train import checkpoints, load_policy, run_config
 
     run = Path(run)
     if not run.is_dir():
         raise ValueError(f"run directory {str(run)!r} does not exist")
     _, train_cfg = run_config(run)
     model = load_policy(run, step=step, device=device)
-    server = PolicyServer(model, model_metadata(model.config, train_cfg, run), **kwargs)
+    ckpts = checkpoints(run)
+    chosen = [c for c in ckpts if step is None or c.name == f"step_{step:06d}"]
+    fingerprint = _fingerprint(chosen[-1]) if chosen else None
+    server = PolicyServer(model, model_metadata(model.config, train_cfg, run, fingerprint), **kwargs)
     _warm_up(server)
     return server
+
+
+def _fingerprint(checkpoint: Path) -> str:
+    """``<checkpoint>:<sha256 of its weights, 16 hex>``, as ``tempovla.eval.evaluate.checkpoint_fingerprint``."""
+    import hashlib
+
+    return f"{checkpoint.name}:{hashlib.sha256((checkpoint / 'model.safetensors').read_bytes()).hexdigest()[:16]}"
 
 
 def _warm_up(server: PolicyServer) -> None:
