@@ -51,8 +51,11 @@ def test_bad_speed_options_are_one_line_errors(kw, message):
 
 
 def test_speeds_are_canonicalized():
-    cfg = PI05TempoConfig(speeds=[1.5, 0.5, 1.0, 0.5])
+    cfg = PI05TempoConfig(speeds=[1.5, 0.5, 1.0])
     assert cfg.speeds == [0.5, 1.0, 1.5] and cfg.type == "pi05_tempo"
+    # one speed parser in the whole project (tempovla.common.parse_speeds): a repeated speed is an error naming it
+    with pytest.raises(ValueError, match=r"repeats 0\.5; give each speed once"):
+        PI05TempoConfig(speeds=[1.5, 0.5, 1.0, 0.5])
 
 
 def test_the_speed_step_gives_every_sample_a_speed():
