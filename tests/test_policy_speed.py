@@ -8,7 +8,7 @@ pytest.importorskip("transformers")
 
 from tempovla.data.episodes import write_episodes  # noqa: E402
 from tempovla.policy.config import PRESETS, ModelConfig, TrainConfig  # noqa: E402
-from tempovla.policy.evaluate import speed_magnitudes  # noqa: E402
+from tempovla.policy.speed_probe import speed_magnitudes  # noqa: E402
 from tempovla.policy.synthetic import reach_episodes  # noqa: E402
 from tempovla.policy.train import load_policy, prepare_data, train  # noqa: E402
 
@@ -41,7 +41,7 @@ def trained_ratios(data, run, conditioning, steps, speeds=SPEEDS, **model_kw):
     train(train_cfg, model_cfg, run, progress=False)
     _, held, layout = prepare_data(train_cfg, model_cfg)
     result = speed_magnitudes(load_policy(run), held, SPEEDS, layout, num_obs=128)
-    return {r["speed"]: r["ratio"] for r in result["per_speed"]}
+    return {r["speed"]: r["magnitude_ratio"] for r in result["per_speed"]}
 
 
 def test_a_briefly_trained_tiny_model_follows_the_commanded_speed(data, tmp_path, one_thread):
@@ -61,5 +61,10 @@ def test_each_scheme_is_within_10_percent_of_the_commanded_speed(data, tmp_path,
 
 @pytest.mark.slow
 def test_the_single_speed_baseline_does_not_follow_the_command(data, tmp_path, one_thread):
-    ratios = trained_ratios(data, tmp_path / "base", "text", 300, speeds=(1.0,))
-    assert ratios[1.5] < 1.2 and ratios[0.5] > 0.8, ratios
+    # the one speed-range rule (policy.config.resolve_speed): a run trained on 1x only refuses another speed, and a
+    # run that clamps answers it with its 1x chunk, exactly (the prompt's words alone never changed its magnitude:
+    # docs/policy.md, measured before the rule)
+    with pytest.raises(ValueError, match=r"speed 0\.5 is outside the policy's training range \[1, 1\]"):
+        trained_ratios(data, tmp_path / "base", "text", 300, speeds=(1.0,))
+    ratios = trained_ratios(data, tmp_path / "clamped", "text", 300, speeds=(1.0,), out_of_range="clamp")
+    assert all(r == pytest.approx(1.0, abs=1e-6) for r in ratios.values()), ratios

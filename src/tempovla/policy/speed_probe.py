@@ -1,12 +1,15 @@
-"""Does the speed input work? Predicted per-step translation magnitude at speed s, over that at 1x.
+"""The open-loop speed probe: does the speed input work? Predicted per-step translation magnitude at speed s, over
+that at 1x (the *magnitude ratio*; not the paper's Model Ratio, which is a closed-loop step ratio measured by
+``tempovla eval``, nor its Data Ratio, a frame ratio of the re-timed data: see :mod:`tempovla.eval.metrics`).
 
 On held-out observations, the policy predicts a chunk at each commanded speed from the *same* observation and the
 *same* starting noise, so the only thing that changes is s. The statistic is the mean Euclidean norm of the translation
-part of the predicted actions (all H steps). Ideally ``ratio(s) = s``; the re-timed data itself gives a slightly
-different figure near phase ends (a chunk at 1.5x spans 15 source steps, reaching further into a slower stretch), so the
-same statistic on the re-timed held-out demonstrations is reported beside it as ``data_ratio``.
+part of the predicted actions (all H steps). Ideally ``magnitude_ratio(s) = s``; the re-timed data itself gives a
+slightly different figure near phase ends (a chunk at 1.5x spans 15 source steps, reaching further into a slower
+stretch), so the same statistic on the re-timed held-out demonstrations is reported beside it as
+``data_magnitude_ratio``.
 
-``python -m tempovla.policy.evaluate RUN [--data DIR] [--speeds 0.5,...] [--num-obs 256] [--json]``
+``python -m tempovla.policy.speed_probe RUN [--data DIR] [--speeds 0.5,...] [--num-obs 256] [--json]``
 """
 
 from __future__ import annotations
@@ -75,8 +78,8 @@ def speed_magnitudes(
         batch: observations per ``sample_actions`` call.
 
     Returns:
-        ``{"per_speed": [{"speed", "magnitude", "ratio", "data_magnitude", "data_ratio", "error"}...],
-        "aggregated": {"max_rel_error", "num_obs"}}``; ``error = |ratio - s| / s``.
+        ``{"per_speed": [{"speed", "magnitude", "magnitude_ratio", "data_magnitude", "data_magnitude_ratio",
+        "error"}...], "aggregated": {"max_rel_error", "num_obs"}}``; ``error = |magnitude_ratio - s| / s``.
     """
     cols = _translation_cols(layout)
     speeds = sorted({float(s) for s in speeds} | {1.0})
@@ -106,26 +109,26 @@ def speed_magnitudes(
             {
                 "speed": s,
                 "magnitude": mags[s],
-                "ratio": ratio,
+                "magnitude_ratio": ratio,
                 "data_magnitude": data[s],
-                "data_ratio": data[s] / data[1.0],
+                "data_magnitude_ratio": data[s] / data[1.0],
                 "error": abs(ratio - s) / s,
             }
         )
     return {"per_speed": rows, "aggregated": {"max_rel_error": max(r["error"] for r in rows), "num_obs": len(obs_idx)}}
 
 
-def format_table(result: dict[str, Any], title: str = "") -> str:
+def format_probe_table(result: dict[str, Any], title: str = "") -> str:
     """A markdown table of :func:`speed_magnitudes`."""
     lines = [f"**{title}**", ""] if title else []
     lines += [
-        "| speed s | predicted magnitude | model ratio | data ratio | abs(ratio - s) / s |",
+        "| speed s | predicted magnitude | magnitude ratio | data magnitude ratio | abs(ratio - s) / s |",
         "|---:|---:|---:|---:|---:|",
     ]
     for r in result["per_speed"]:
         lines.append(
-            f"| {format_speed(r['speed'])} | {r['magnitude']:.4f} | {r['ratio']:.3f} | {r['data_ratio']:.3f} | "
-            f"{100 * r['error']:.1f}% |"
+            f"| {format_speed(r['speed'])} | {r['magnitude']:.4f} | {r['magnitude_ratio']:.3f} "
+            f"| {r['data_magnitude_ratio']:.3f} | {100 * r['error']:.1f}% |"
         )
     return "\n".join(lines)
 
@@ -133,7 +136,7 @@ def format_table(result: dict[str, Any], title: str = "") -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     from tempovla.policy.train import load_policy, prepare_data, run_config
 
-    p = argparse.ArgumentParser(prog="python -m tempovla.policy.evaluate", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m tempovla.policy.speed_probe", description=__doc__.splitlines()[0])
     p.add_argument("run", help="a run directory of tempovla train")
     p.add_argument("--data", help="held-out demonstrations (default: the run's --holdout split of its own data)")
     p.add_argument("--speeds", default=None, help="commanded speeds (default: the run's training speeds)")
@@ -160,7 +163,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     result["run"] = str(args.run)
     result["conditioning"] = model_cfg.conditioning
-    print(json.dumps(result) if args.json else format_table(result, f"{args.run} ({model_cfg.conditioning})"))
+    print(json.dumps(result) if args.json else format_probe_table(result, f"{args.run} ({model_cfg.conditioning})"))
     return 0
 
 
