@@ -230,20 +230,24 @@ def run_job(job: dict, cache: WorkerCache) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------------------------- process backend
-_CACHE: WorkerCache | None = None  # one per pool worker process, set by the pool's initializer
+_CACHE: WorkerCache | None = None  # one per worker process (pool or Ray), made by process_cache()
 
 
-def _pool_init() -> None:
-    import torch
-
+def process_cache(*, fresh: bool = False) -> WorkerCache:
+    """This worker process's cache, made on first use (or anew with ``fresh``) with one torch thread: every worker of
+    both backends, and the caller itself when it runs the episodes (a fresh cache per call there, so a run retrained
+    between two calls is loaded again)."""
     global _CACHE
-    torch.set_num_threads(1)
-    _CACHE = WorkerCache()
+    if _CACHE is None or fresh:
+        import torch
+
+        torch.set_num_threads(1)
+        _CACHE = WorkerCache()
+    return _CACHE
 
 
 def _pool_run(job: dict) -> list[dict]:
-    assert _CACHE is not None, "_pool_init did not run in this worker"
-    return run_job(job, _CACHE)
+    return run_job(job, process_cache())
 
 
 def single_episode_jobs(jobs: Iterable[dict]) -> list[dict]:
@@ -255,16 +259,15 @@ def run_process(jobs: Sequence[dict], workers: int, on_records: Callable[[list[d
     """Run ``jobs`` in ``workers`` processes (in this one when ``workers == 1``), calling ``on_records`` as they end."""
     jobs = single_episode_jobs(jobs)
     if workers == 1:
-        _pool_init()
+        cache = process_cache(fresh=True)
         try:
             for job in jobs:
-                on_records(_pool_run(job))
+                on_records(run_job(job, cache))
         finally:
-            assert _CACHE is not None
-            _CACHE.close()
+            cache.close()
         return
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_pool_init) as pool:
+    with ctx.Pool(workers, initializer=process_cache) as pool:
         for recs in pool.imap_unordered(_pool_run, jobs):
             on_records(recs)
 
@@ -349,14 +352,5 @@ def run_ray(
             ray.shutdown()
 
 
-_RAY_CACHE: WorkerCache | None = None  # per Ray worker process (a worker runs many tasks)
-
-
 def _ray_run(job: dict, blob: bytes) -> list[dict]:
-    global _RAY_CACHE
-    if _RAY_CACHE is None:
-        import torch
-
-        torch.set_num_threads(1)
-        _RAY_CACHE = WorkerCache()
-    return run_job({**job, "run": unpack_run(blob)}, _RAY_CACHE)
+    return run_job({**job, "run": unpack_run(blob)}, process_cache())  # a Ray worker process runs many tasks

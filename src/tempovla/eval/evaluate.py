@@ -160,17 +160,31 @@ def object_keys_of(suite: str, task: int) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------- training-data facts
-def data_ratio_of_run(run: str | os.PathLike, speeds: Sequence[float]) -> dict[float, float | None]:
-    """The realised VSTA Data Ratio of each speed on the run's own training data (its re-timing mode and seed)."""
+def training_episodes(run: str | os.PathLike) -> list | None:
+    """The run's training demonstrations (actions and states, no observations), or None when its data cannot be read
+    here (moved, or on another machine). Read once per evaluation: the held-out check and the Data Ratio use it."""
     from tempovla.data import read_episodes
+    from tempovla.policy.train import run_config
+
+    _, tcfg = run_config(Path(run))
+    try:
+        return read_episodes(tcfg.data, load_obs=False)
+    except (ValueError, OSError):
+        return None
+
+
+def data_ratio_of_run(
+    run: str | os.PathLike, speeds: Sequence[float], episodes: list | None = None
+) -> dict[float, float | None]:
+    """The realised VSTA Data Ratio of each speed on the run's own training data (its re-timing mode and seed);
+    ``episodes``: that data, if already read (:func:`training_episodes`)."""
     from tempovla.policy.train import run_config
     from tempovla.retime import ActionLayout
     from tempovla.retime.stats import dataset_stats
 
     _, tcfg = run_config(Path(run))
-    try:
-        episodes = read_episodes(tcfg.data, load_obs=False)
-    except ValueError:
+    episodes = training_episodes(run) if episodes is None else episodes
+    if episodes is None:
         return dict.fromkeys(speeds)
     layout = ActionLayout.preset(tcfg.layout)
     stats = dataset_stats(
@@ -179,17 +193,15 @@ def data_ratio_of_run(run: str | os.PathLike, speeds: Sequence[float]) -> dict[f
     return {row["speed"]: row["data_ratio"] for row in stats["speeds"]}
 
 
-def training_start_states(run: str | os.PathLike) -> dict[tuple[str, int, int], np.ndarray] | None:
+def training_start_states(
+    run: str | os.PathLike, episodes: list | None = None
+) -> dict[tuple[str, int, int], np.ndarray] | None:
     """The states the run's training demonstrations started from, ``{(suite, task, S): (N, S)}``: a demo's
     ``init_state`` (recorded before the settle steps) where it has one, else its ``states[0]``. None when the data
-    cannot be read here (moved, or on another machine): the overlap is then unknown, not zero."""
-    from tempovla.data import read_episodes
-    from tempovla.policy.train import run_config
-
-    _, tcfg = run_config(Path(run))
-    try:
-        episodes = read_episodes(tcfg.data, load_obs=False)
-    except (ValueError, OSError):
+    cannot be read here (moved, or on another machine): the overlap is then unknown, not zero. ``episodes``: that
+    data, if already read (:func:`training_episodes`)."""
+    episodes = training_episodes(run) if episodes is None else episodes
+    if episodes is None:
         return None
     groups: dict[tuple[str, int], list[np.ndarray]] = {}
     for ep in episodes:
@@ -308,7 +320,15 @@ def evaluate(
     for t in tasks:
         if not 0 <= t < n_tasks(config.suite):
             raise ValueError(f"task index {t} is out of range for {config.suite} (0..{n_tasks(config.suite) - 1})")
-    held_out = check_held_out(policies, config, tasks)  # before the sweep: a leaky evaluation is warned about first
+    # what the training data tells, read once and before the sweep: a leaky evaluation is warned about first
+    others = [s for s in config.speeds if s != 1.0]
+    starts: dict[str, dict | None] = {}
+    ratios: dict[str, dict[float, float | None]] = {}
+    for name, run in policies.items():
+        episodes = None if is_served(run) else training_episodes(run)
+        starts[name] = None if episodes is None else training_start_states(run, episodes)
+        ratios[name] = dict.fromkeys(others) if episodes is None else data_ratio_of_run(run, others, episodes)
+    held_out = check_held_out(policies, config, tasks, starts)
     facts = {name: policy_facts(run) for name, run in policies.items()}
     header = log_header(policies, config, facts)
     done = read_log(episodes_log, header) if resume else {}
@@ -348,11 +368,6 @@ def evaluate(
     for e in per_episode:
         seen = held_out[e["policy"]]
         e["seen_in_training"] = None if seen is None else bool(seen[e["task"]][e["init_state_index"]])
-    others = [s for s in config.speeds if s != 1.0]
-    ratios = {
-        name: dict.fromkeys(others) if is_served(run) else data_ratio_of_run(run, others)
-        for name, run in policies.items()
-    }
     rows = aggregate(per_episode, list(policies), config.speeds, config.schedulers, ratios)
     return {
         "format": RESULTS_FORMAT,
@@ -365,17 +380,24 @@ def evaluate(
 
 
 def check_held_out(
-    policies: dict[str, str], config: EvalConfig, tasks: Sequence[int]
+    policies: dict[str, str],
+    config: EvalConfig,
+    tasks: Sequence[int],
+    starts: dict[str, dict | None] | None = None,
 ) -> dict[str, dict[int, np.ndarray] | None]:
     """Per policy and task, which of the task's fixed initial states its training demonstrations started from
-    (None: the data cannot be read here); the evaluated ones among them are printed as a warning on stderr."""
+    (None: the data cannot be read here); the evaluated ones among them are printed as a warning on stderr.
+    ``starts``: each policy's :func:`training_start_states`, if already known."""
     from tempovla.sim.env import init_states
 
     states = {t: init_states(config.suite, t) for t in tasks}
     episodes = range(config.first_episode, config.first_episode + config.episodes_per_task)
     out: dict[str, dict[int, np.ndarray] | None] = {}
     for name, run in policies.items():
-        train = None if is_served(run) else training_start_states(run)
+        if starts is not None:
+            train = starts[name]
+        else:
+            train = None if is_served(run) else training_start_states(run)
         if train is None:
             out[name] = None
             why = "is served (not known here)" if is_served(run) else "could not be read"
