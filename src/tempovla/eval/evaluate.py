@@ -316,10 +316,11 @@ def evaluate(
             raise ValueError(f"run {str(run)!r} of policy {name!r} has no config.json (is it a tempovla train run?)")
     if resume and episodes_log is None:
         raise ValueError("resume needs an episodes log to resume from")
-    tasks = config.tasks if config.tasks is not None else tuple(range(n_tasks(config.suite)))
+    count = n_tasks(config.suite)  # builds LIBERO's benchmark object: once, not per task
+    tasks = config.tasks if config.tasks is not None else tuple(range(count))
     for t in tasks:
-        if not 0 <= t < n_tasks(config.suite):
-            raise ValueError(f"task index {t} is out of range for {config.suite} (0..{n_tasks(config.suite) - 1})")
+        if not 0 <= t < count:
+            raise ValueError(f"task index {t} is out of range for {config.suite} (0..{count - 1})")
     # what the training data tells, read once and before the sweep: a leaky evaluation is warned about first
     others = [s for s in config.speeds if s != 1.0]
     starts: dict[str, dict | None] = {}
