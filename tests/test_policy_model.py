@@ -70,6 +70,23 @@ def test_text_features_are_token_level_cached_and_see_the_speed(encoder):
     assert len(encoder) == n and torch.equal(again[0], feats[1])  # served from the cache, bit-identical
 
 
+def test_the_prompt_cache_is_bounded_least_recently_used_first_and_re_encodes_exactly():
+    enc = TextEncoder(16, max_cache=2)
+    first, _ = enc.encode(["lift a", "lift b"])
+    enc.encode(["lift a"])  # a is now the most recently used
+    enc.encode(["lift c"])  # evicts b, not a
+    assert list(enc._cache) == ["lift a", "lift c"] and enc.evictions == 1
+    again, _ = enc.encode(["lift b"])  # encoded again after its eviction: bit-identical (fixed-length padding)
+    assert torch.equal(again[0], first[1]) and len(enc) == 2 and enc.evictions == 2
+    # one call holding more distinct prompts than the bound still gets every prompt's own features
+    many, _ = enc.encode(["lift a", "lift d", "lift b", "lift e"])
+    assert torch.equal(many[0], first[0]) and torch.equal(many[2], first[1]) and len(enc) == 2
+    enc.max_cache = 1  # lowering the bound trims at once
+    assert len(enc) == 1
+    with pytest.raises(ValueError, match=r"max_cache must be an integer >= 0 .* got -1"):
+        TextEncoder(16, max_cache=-1)
+
+
 @pytest.mark.parametrize("conditioning", ["text", "modulation", "soft_prompt"])
 def test_loss_is_per_sample_and_masked(encoder, conditioning):
     model = make(encoder, conditioning)

@@ -105,8 +105,8 @@ class InferenceWorker:
         batch_wait_ms: how long to wait for more requests after the first when ``others_waiting()`` says other
             clients are connected.
         others_waiting: called once per batch from the inference thread.
-        max_prompt_cache: the text encoder caches every distinct prompt forever (49 kB at 32 tokens); past this many
-            entries the oldest are evicted, so clients sending ever-new instructions (or, with text conditioning,
+        max_prompt_cache: the bound of the policy's text-encoder cache (49 kB per prompt at 32 tokens), least
+            recently used prompts evicted first, so clients sending ever-new instructions (or, with text conditioning,
             ever-new speeds) cannot grow the server's memory without bound. 0 = no limit.
     """
 
@@ -231,12 +231,13 @@ class InferenceWorker:
         return out.detach().cpu().numpy().astype(np.float32)
 
     def _trim_prompt_cache(self) -> None:
+        # The bound lives in the policy's text encoder (tempovla.policy.text.TextEncoder, least recently used first);
+        # the server only sets it and reports its evictions. Other models (an adapter) may have no text encoder.
         enc = getattr(self.model, "text_encoder", None)
-        cache = getattr(enc, "_cache", None)
-        if self.max_prompt_cache and isinstance(cache, dict):
-            while len(cache) > self.max_prompt_cache:  # dicts keep insertion order: the oldest prompt goes first
-                del cache[next(iter(cache))]
-                self.prompt_cache_evictions += 1
+        if enc is not None and hasattr(enc, "max_cache"):
+            if enc.max_cache != self.max_prompt_cache:
+                enc.max_cache = self.max_prompt_cache
+            self.prompt_cache_evictions = enc.evictions
 
 
 def _check_number(value: Any, what: str) -> float:
