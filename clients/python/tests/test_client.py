@@ -46,6 +46,20 @@ def test_frames_round_trip_arrays_exactly_and_refuse_objects():
     assert err.value.code == "bad_version"
 
 
+def test_the_state_is_composed_from_the_served_state_keys_when_the_observation_has_them():
+    c = PolicyClient("ws://127.0.0.1:9")  # never connected: wire_obs only reads the metadata
+    c.metadata = {"state_keys": [["pos", 3], ["grip", 2]], "image_keys": ["cam"]}
+    cam = np.zeros((4, 4, 3), np.uint8)
+    obs = {"state": np.zeros(20), "pos": [1.0, 2.0, 3.0], "grip": np.array([4.0, 5.0]), "cam": cam, "other": 1}
+    out = c.wire_obs(obs)
+    assert set(out) == {"state", "images/cam"} and out["state"].dtype == np.float32
+    np.testing.assert_array_equal(out["state"], [1, 2, 3, 4, 5])
+    # a caller that composed the state itself (no state keys in its observation) sends it as it is
+    np.testing.assert_array_equal(c.wire_obs({"state": STATE, "cam": cam})["state"], STATE)
+    with pytest.raises(ValueError, match=r"observation 'grip' has 3 values, the served model reads 2"):
+        c.wire_obs({**obs, "grip": [1, 2, 3]})
+
+
 def test_the_client_imports_no_tempovla_torch_or_simulator():
     code = (
         "import sys, tempovla_client; print(','.join(m for m in ('tempovla', 'torch', 'mujoco') if m in sys.modules))"

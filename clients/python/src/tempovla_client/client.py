@@ -200,11 +200,24 @@ class PolicyClient:
     def wire_obs(self, obs: Mapping[str, Any]) -> dict[str, np.ndarray]:
         """The part of an observation the model reads: ``state`` and one image per configured camera.
 
-        A camera may be given as ``images/<key>`` or as the simulator's own ``<key>``.
+        A camera may be given as ``images/<key>`` or as the simulator's own ``<key>``. When the model's metadata names
+        ``state_keys`` (``[[key, width], ...]``, a policy trained on another state than the simulator's flat
+        ``state``, such as LeRobot's LIBERO state) and ``obs`` holds them all, ``state`` is those keys concatenated in
+        that order; otherwise ``obs["state"]`` is sent as it is (the caller composed it).
         """
-        if "state" not in obs:
+        keys = self.metadata.get("state_keys") or ()
+        if keys and all(k in obs for k, _ in keys):
+            parts = []
+            for key, width in keys:
+                part = np.asarray(obs[key], dtype=np.float32).reshape(-1)
+                if part.size != width:
+                    raise ValueError(f"observation {key!r} has {part.size} values, the served model reads {width}")
+                parts.append(part)
+            out = {"state": np.concatenate(parts)}
+        elif "state" not in obs:
             raise ValueError(f"observation has no 'state' (keys: {', '.join(sorted(obs)) or 'none'})")
-        out = {"state": np.asarray(obs["state"], dtype=np.float32)}
+        else:
+            out = {"state": np.asarray(obs["state"], dtype=np.float32)}
         for key in self.metadata.get("image_keys", ()):
             img = obs.get(f"images/{key}", obs.get(key))
             if img is None:
@@ -385,7 +398,7 @@ class ChunkBroker:
 
     def _request(self, obs: Mapping[str, Any]) -> None:
         # Copy what is sent: the caller's arrays may be overwritten by the next sensor read before the request leaves.
-        wire = {k: np.array(v, copy=True) for k, v in obs.items() if k == "state" or _is_camera(k, self.client)}
+        wire = {k: np.array(v, copy=True) for k, v in obs.items() if _is_read(k, self.client)}
         speed = self._speed
         seed = None if self.seed is None else self.seed + self._chunk_index
         self._chunk_index += 1
@@ -432,7 +445,9 @@ class ChunkBroker:
         return {**self.counts, "latency": summary}
 
 
-def _is_camera(key: str, client: PolicyClient) -> bool:
-    if key.startswith("images/"):
+def _is_read(key: str, client: PolicyClient) -> bool:
+    """Whether the served model reads observation ``key``: the state, a camera, or one of its ``state_keys``."""
+    if key == "state" or key.startswith("images/"):
         return True
-    return key in client.metadata.get("image_keys", ())
+    meta = client.metadata
+    return key in meta.get("image_keys", ()) or any(key == k for k, _ in meta.get("state_keys") or ())

@@ -56,8 +56,9 @@ __all__ = [
 ]
 
 #: Bumped whenever a message field is added, removed or changes meaning (2: ``requested_speed`` and ``clamped`` in
-#: ``actions``, ``draw`` in ``infer``, ``speed_range`` / ``out_of_range`` / ``checkpoint`` in the model metadata).
-PROTOCOL_VERSION = 2
+#: ``actions``, ``draw`` in ``infer``, ``speed_range`` / ``out_of_range`` / ``checkpoint`` in the model metadata;
+#: 3: ``state_keys`` in the model metadata, the observation keys ``state`` is composed of when not null).
+PROTOCOL_VERSION = 3
 #: Structured error codes a server answers with.
 ERROR_CODES = ("bad_frame", "bad_version", "bad_request", "unauthorized", "internal", "overloaded")
 #: dtype kinds allowed on the wire: bool, signed, unsigned, float. No object, string or void arrays.
