@@ -48,3 +48,17 @@ def test_a_missing_run_directory_is_named(tmp_path):
     pytest.importorskip("websockets")
     with pytest.raises(ValueError, match="nope"):
         run_serve(parse("--run", str(tmp_path / "nope"), "--port", "0"))
+
+
+def test_lerobot_outside_the_plugin_environment_says_where_to_run_it(tmp_path):
+    pytest.importorskip("websockets")
+    if __import__("importlib").util.find_spec("lerobot_policy_tempo") is not None:
+        pytest.skip("the LeRobot plugin is installed here")
+    with pytest.raises(ValueError, match=r"--lerobot needs the LeRobot plugin's environment .*serve --lerobot"):
+        run_serve(parse("--lerobot", str(tmp_path), "--port", "0"))
+
+
+def test_run_and_lerobot_are_one_or_the_other(capsys):
+    with pytest.raises(SystemExit):
+        parse("--run", "RUN", "--lerobot", "CKPT")
+    assert "not allowed with argument" in capsys.readouterr().err

@@ -14,7 +14,14 @@ INSTALL_HINT = "the policy server needs the serve and policy extras: pip install
 
 def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``tempovla serve`` (shared with ``python -m tempovla.serve.cli``)."""
-    parser.add_argument("--run", required=True, help="training run directory (its latest checkpoint is served)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--run", help="training run directory (its latest checkpoint is served)")
+    source.add_argument(
+        "--lerobot",
+        metavar="PATH",
+        help="a LeRobot checkpoint (pi05_tempo / smolvla_tempo, or pi05 / smolvla at 1x only), served from the "
+        "plugin's Python 3.12 environment (integrations/lerobot)",
+    )
     parser.add_argument("--step", type=int, default=None, help="serve this checkpoint step instead of the latest")
     parser.add_argument(
         "--host",
@@ -81,9 +88,15 @@ def run_serve(args: argparse.Namespace) -> int:
 
     from tempovla.serve.server import load_server
 
-    server = load_server(
-        args.run,
-        step=args.step,
+    if args.lerobot is not None:
+        if args.step is not None:
+            raise ValueError("--step is for --run; --lerobot PATH names one checkpoint directory")
+        load = _lerobot_loader()
+        source: dict = {"path": args.lerobot}
+    else:
+        load, source = load_server, {"run": args.run, "step": args.step}
+    server = load(
+        **source,
         device=args.device,
         host=args.host,
         port=args.port,
@@ -113,13 +126,26 @@ def run_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _lerobot_loader():
+    try:
+        from lerobot_policy_tempo.serve import load_lerobot_server
+    except ImportError:
+        raise ValueError(
+            "--lerobot needs the LeRobot plugin's environment (Python >= 3.12): python3.12 -m venv "
+            "integrations/lerobot/.venv && integrations/lerobot/.venv/bin/pip install -e . -e integrations/lerobot, "
+            "then run integrations/lerobot/.venv/bin/tempovla serve --lerobot PATH"
+        ) from None
+    return load_lerobot_server
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``serve`` to the ``tempovla`` command."""
     p = subparsers.add_parser(
         "serve",
         help="serve a trained policy over a websocket: action chunks at a per-request speed",
-        description="Load a run's checkpoint once and answer action-chunk requests (observation, instruction, speed) "
-        "over a websocket with msgpack frames; GET /healthz returns the model metadata. See docs/serve.md.",
+        description="Load a run's checkpoint (or a LeRobot checkpoint: --lerobot) once and answer action-chunk "
+        "requests (observation, instruction, speed) over a websocket with msgpack frames; GET /healthz returns the "
+        "model metadata. See docs/serve.md.",
     )
     add_serve_arguments(p)
     p.set_defaults(func=run_serve)

@@ -182,3 +182,100 @@ def tiny_pi05(tokenizer_dir: str | Path) -> Iterator[dict[str, Any]]:
         }
     finally:
         modeling_pi05.get_gemma_config, modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = saved
+
+
+#: LeRobot's LIBERO features (its datasets and ``lerobot-eval --env.type=libero``): two cameras, an 8-dim state (eef
+#: position, axis-angle, the two finger joints), the 7-dim OSC_POSE delta action.
+def libero_features(image_size: int = 32) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(input_features, output_features) in LeRobot's LIBERO naming, cameras at ``image_size``."""
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    inputs = {
+        "observation.state": PolicyFeature(FeatureType.STATE, (8,)),
+        "observation.images.image": PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)),
+        "observation.images.image2": PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)),
+    }
+    return inputs, {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+
+
+def write_tiny_checkpoint(
+    out_dir: str | Path,
+    *,
+    policy_type: str = "smolvla_tempo",
+    conditioning: str = "text",
+    speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5),
+    out_of_range: str = "error",
+    image_size: int = 32,
+    seed: int = 0,
+) -> Path:
+    """A random tiny SmolVLA checkpoint in LeRobot's LIBERO features, laid out as ``lerobot-train`` saves one
+    (``config.json``, ``model.safetensors``, ``policy_preprocessor.json`` / ``policy_postprocessor.json`` with their
+    normalization state): what ``tempovla serve --lerobot`` loads. Its backbone lives in ``out_dir/backbone``.
+
+    Args:
+        policy_type: ``smolvla_tempo`` (a speed input) or ``smolvla`` (upstream, 1x only).
+        conditioning, speeds, out_of_range: the tempo policy's scheme, training speeds and rule for a speed outside
+            them (``error`` or ``clamp``).
+        image_size: the cameras' (square) size.
+        seed: the random weights' seed.
+    """
+    import torch
+
+    out = Path(out_dir)
+    backbone = build_tiny_smolvlm(out / "backbone", image_size=image_size)
+    inputs, outputs = libero_features(image_size)
+    kw = {**tiny_smolvla_kwargs(backbone, image_size), "input_features": inputs, "output_features": outputs}
+    # Normalization statistics of the state and action (LIBERO-like scales); cameras are not normalized by SmolVLA.
+    stats = {
+        "observation.state": {"mean": torch.zeros(8), "std": torch.full((8,), 0.5)},
+        "action": {"mean": torch.zeros(7), "std": torch.full((7,), 0.5)},
+    }
+    torch.manual_seed(seed)
+    if policy_type == "smolvla_tempo":
+        from lerobot_policy_tempo.configuration_smolvla_tempo import SmolVLATempoConfig
+        from lerobot_policy_tempo.modeling_smolvla_tempo import SmolVLATempoPolicy
+        from lerobot_policy_tempo.processor_smolvla_tempo import make_smolvla_tempo_pre_post_processors
+
+        config = SmolVLATempoConfig(conditioning=conditioning, speeds=list(speeds), out_of_range=out_of_range, **kw)
+        policy = SmolVLATempoPolicy(config)
+        pre, post = make_smolvla_tempo_pre_post_processors(config, stats)
+    elif policy_type == "smolvla":
+        from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+        from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+        from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
+
+        config = SmolVLAConfig(**kw)
+        policy = SmolVLAPolicy(config)
+        pre, post = make_smolvla_pre_post_processors(config, stats)
+    else:
+        raise ValueError(f"policy_type must be smolvla_tempo or smolvla, got {policy_type!r}")
+    policy.save_pretrained(out)
+    pre.save_pretrained(out)
+    post.save_pretrained(out)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m lerobot_policy_tempo.tiny OUT [--policy-type smolvla|smolvla_tempo] [--conditioning C]``."""
+    import argparse
+
+    p = argparse.ArgumentParser(description="write a tiny random SmolVLA checkpoint in LeRobot's LIBERO features")
+    p.add_argument("out", help="checkpoint directory to write")
+    p.add_argument("--policy-type", default="smolvla_tempo", help="smolvla_tempo (default) or smolvla")
+    p.add_argument("--conditioning", default="text", help="text (default), modulation or soft_prompt")
+    p.add_argument("--image-size", type=int, default=32)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    path = write_tiny_checkpoint(
+        args.out,
+        policy_type=args.policy_type,
+        conditioning=args.conditioning,
+        image_size=args.image_size,
+        seed=args.seed,
+    )
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
