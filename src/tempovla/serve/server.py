@@ -69,6 +69,8 @@ def model_metadata(
         "horizon": int(model_cfg.horizon),
         "action_dim": int(model_cfg.action_dim),
         "state_dim": int(model_cfg.state_dim),
+        # None: the simulator's flat ``state``; a model reading other keys lists [[key, width], ...] (protocol 3)
+        "state_keys": None,
         "image_keys": list(model_cfg.image_keys),
         # None: the model takes any (H, W, 3) size (newer policies resize inside; older ones declared one side).
         "image_size": getattr(model_cfg, "image_size", None),
