@@ -175,3 +175,31 @@ def test_the_serve_command_serves_a_lerobot_checkpoint(tempo_ckpt):
     finally:
         proc.terminate()
         assert proc.wait(30) == 0
+
+
+def test_a_pi05_tempo_policy_in_tempovlas_convention_goes_through_the_same_adapter(pi05_kwargs):
+    from lerobot_policy_tempo.configuration_pi05_tempo import PI05TempoConfig
+    from lerobot_policy_tempo.modeling_pi05_tempo import PI05TempoPolicy
+    from lerobot_policy_tempo.processor_pi05_tempo import make_pi05_tempo_pre_post_processors
+
+    torch.manual_seed(0)
+    policy = PI05TempoPolicy(PI05TempoConfig(conditioning="text", **pi05_kwargs))
+    pre, post = make_pi05_tempo_pre_post_processors(policy.config, None)
+    model = LeRobotChunkModel(policy, pre, post)
+    assert model.convention == "tempovla" and model.state_keys is None
+    assert model.config.image_keys == ("agentview_rgb",) and model.metadata("p", None)["state_dim"] == 9
+    rng = np.random.default_rng(0)
+    obs = {
+        "state": rng.uniform(-1, 1, (2, 9)).astype(np.float32),
+        "images/agentview_rgb": rng.integers(0, 256, (2, 32, 32, 3), dtype=np.uint8),
+        "instruction": [INSTRUCTION, "pick up the butter"],
+    }
+    cam = model.observation(obs)["observation.images.agentview_rgb"]  # tempovla's cameras go in as rendered
+    assert torch.equal(cam, torch.from_numpy(obs["images/agentview_rgb"]).permute(0, 3, 1, 2).float() / 255)
+    noise = torch.randn(2, 10, 8, generator=torch.Generator().manual_seed(1))
+    mixed = model.sample_actions(obs, speed=torch.tensor([0.5, 1.5]), num_steps=2, noise=noise)
+    fast = model.sample_actions(obs, speed=torch.tensor([1.5, 1.5]), num_steps=2, noise=noise)
+    assert mixed.shape == (2, 10, 7)
+    torch.testing.assert_close(mixed[1], fast[1])  # a sample does not depend on its batch-mate's speed
+    assert not torch.allclose(mixed[0], fast[0])  # its own speed moves it
+    assert policy.config.num_inference_steps == 3  # the per-request step count is restored after the call

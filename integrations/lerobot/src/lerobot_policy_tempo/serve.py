@@ -41,8 +41,12 @@ import torch
 TEMPO_TYPES = ("pi05_tempo", "smolvla_tempo")
 UPSTREAM_TYPES = ("pi05", "smolvla")
 #: The config field holding the number of flow-matching steps, per policy type.
-_STEPS_FIELD = {"pi05": "num_inference_steps", "pi05_tempo": "num_inference_steps", "smolvla": "num_steps"}
-_STEPS_FIELD["smolvla_tempo"] = "num_steps"
+_STEPS_FIELD = {
+    "pi05": "num_inference_steps",
+    "pi05_tempo": "num_inference_steps",
+    "smolvla": "num_steps",
+    "smolvla_tempo": "num_steps",
+}
 
 #: LeRobot's LIBERO camera names -> the simulator camera tempovla renders for it (LeRobot's own mapping:
 #: agentview_image -> image, robot0_eye_in_hand_image -> image2; HuggingFaceVLA/libero calls the wrist camera
