@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from tempovla.policy.flow import T_EPS
+from tempovla.policy.transforms import STATE, observation_inputs
 from tempovla.retime import ActionLayout, retime, segment
 from tempovla.retime.core import validate_actions
 
@@ -33,6 +34,11 @@ class Demo:
     instruction: str
     bounds: np.ndarray  # (K + 1,) int64
     images: dict[str, np.ndarray]  # key -> (T, H, W, 3) uint8
+
+    def inputs(self, frame: int) -> dict[str, Any]:
+        """The policy input of one frame: its state, cameras and instruction (:mod:`tempovla.policy.transforms`)."""
+        obs = {STATE: self.states[frame], **{key: frames[frame] for key, frames in self.images.items()}}
+        return observation_inputs(tuple(self.images), self.instruction)(obs)
 
 
 def prepare_demos(
@@ -175,20 +181,16 @@ class VSTADataset(torch.utils.data.Dataset):
         mask = np.zeros(self.horizon, dtype=bool)
         mask[:n] = True
         src = int(r.source[j])
-        item: dict[str, Any] = {
-            "state": demo.states[src],
+        return {
+            **demo.inputs(src),
             "actions": target,
             "action_mask": mask,
             "speed": np.float32(speed),
-            "instruction": demo.instruction,
             "noise": rng.standard_normal(target.shape).astype(np.float32),
             "time": np.float32(sample_time_np(rng, self.time_sampling)),
             "demo": np.int64(e),
             "source": np.int64(src),
         }
-        for key, frames in demo.images.items():
-            item[f"images/{key}"] = frames[src]
-        return item
 
 
 class StepBatchSampler(torch.utils.data.Sampler[list[int]]):

@@ -34,6 +34,7 @@ from tempovla.policy.conditioning import (
 )
 from tempovla.policy.config import ModelConfig, resolve_speed
 from tempovla.policy.text import TextEncoder
+from tempovla.policy.transforms import camera_images
 
 log = logging.getLogger(__name__)
 
@@ -341,7 +342,7 @@ class TempoPolicy(nn.Module):
         t = batch.get("time")
         t = flow.sample_time(actions.shape[0], c.time_sampling, generator=generator) if t is None else t
         t = t.to(actions)
-        images = {k: batch[f"images/{k}"] for k in c.image_keys if f"images/{k}" in batch}
+        images = camera_images(batch, c.image_keys, strict=False)
         prefix, pmask = self.embed_prefix(state, batch["instruction"], speed, images)
         kv, attn_mask = self._expert_inputs(prefix, pmask)
         pred = self.velocity(flow.interpolate(noise, actions, t), self.modulations(t, speed), kv, attn_mask)
@@ -403,8 +404,8 @@ class TempoPolicy(nn.Module):
         instructions = [ins] * b if isinstance(ins, str) else list(ins)
         s = self.resolve_speeds(_speed_tensor(speed, b), out_of_range).to(device)
         images = {}
-        for key in c.image_keys:
-            img = torch.as_tensor(np.asarray(obs[f"images/{key}"]), device=device)
+        for key, img in camera_images(obs, c.image_keys).items():
+            img = torch.as_tensor(np.asarray(img), device=device)
             images[key] = img[None] if single else img
         prefix, pmask = self.embed_prefix(self.normalizer.state(state), instructions, s, images)
         kv, attn_mask = self._expert_inputs(prefix, pmask)

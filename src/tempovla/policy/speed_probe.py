@@ -26,6 +26,7 @@ import torch
 
 from tempovla.common import format_speed, parse_speeds
 from tempovla.policy.dataset import Demo
+from tempovla.policy.transforms import stack_inputs
 from tempovla.retime import ActionLayout, retime
 
 
@@ -87,9 +88,7 @@ def speed_magnitudes(
     frames = [(i, t) for i, d in enumerate(demos) for t in range(len(d.actions))]
     pick = rng.choice(len(frames), size=min(num_obs, len(frames)), replace=False)
     obs_idx = [frames[k] for k in pick]
-    states = np.stack([demos[i].states[t] for i, t in obs_idx])
-    instructions = [demos[i].instruction for i, _ in obs_idx]
-    images = {f"images/{k}": np.stack([demos[i].images[k][t] for i, t in obs_idx]) for k in demos[0].images}
+    inputs = stack_inputs([demos[i].inputs(t) for i, t in obs_idx])
     c = policy.config
     noise = torch.from_numpy(rng.standard_normal((len(obs_idx), c.horizon, c.action_dim)).astype(np.float32))
     mags = {}
@@ -97,7 +96,7 @@ def speed_magnitudes(
         out = []
         for lo in range(0, len(obs_idx), batch):
             sl = slice(lo, lo + batch)
-            obs = {"state": states[sl], "instruction": instructions[sl], **{k: v[sl] for k, v in images.items()}}
+            obs = {k: v[sl] for k, v in inputs.items()}
             out.append(policy.sample_actions(obs, speed=s, noise=noise[sl]))
         actions = torch.cat(out).numpy()
         mags[s] = float(np.linalg.norm(actions[..., cols], axis=-1).mean())

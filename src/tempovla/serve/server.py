@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from tempovla.policy.config import resolve_speed
+from tempovla.policy.transforms import STATE, image_key, observation_inputs, stack_inputs
 from tempovla.serve.protocol import MAX_FRAME_BYTES, ProtocolError, error_message, pack, unpack, wire_logger
 
 log = logging.getLogger("tempovla.serve")
@@ -208,12 +209,8 @@ class InferenceWorker:
         import torch
 
         c = self.model.config
-        obs: dict[str, Any] = {
-            "state": np.stack([j.state for j in jobs]),
-            "instruction": [j.instruction for j in jobs],
-        }
-        for key in c.image_keys:
-            obs[f"images/{key}"] = np.stack([j.images[key] for j in jobs])
+        cameras = tuple(c.image_keys)
+        obs = stack_inputs([observation_inputs(cameras, j.instruction)({STATE: j.state, **j.images}) for j in jobs])
         noise = None
         if any(j.seed is not None for j in jobs):
             # Per-request noise from the request's own seed: a seeded chunk does not depend on its batch-mates.
@@ -293,13 +290,13 @@ def validate_infer(msg: Mapping[str, Any], meta: Mapping[str, Any]) -> _Job:
     size = meta.get("image_size")
     want = f"[{size}, {size}, 3]" if size else "[H, W, 3]"
     for key in meta["image_keys"]:
-        img = obs.get(f"images/{key}")
+        img = obs.get(image_key(key))
         ok = isinstance(img, np.ndarray) and img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
         if ok and size:
             ok = img.shape[:2] == (size, size)
         if not ok:
             got = f"{img.dtype} {list(img.shape)}" if isinstance(img, np.ndarray) else type(img).__name__
-            raise ProtocolError("bad_request", f"obs 'images/{key}' must be uint8 {want}, got {got}")
+            raise ProtocolError("bad_request", f"obs '{image_key(key)}' must be uint8 {want}, got {got}")
         images[key] = img
     return _Job(
         state.astype(np.float32), instruction, speed, int(num_steps), seed, images, requested_speed=requested, draw=draw
