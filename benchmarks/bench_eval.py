@@ -111,7 +111,8 @@ def replay_s(env: Any, init_state: np.ndarray, reset_kwargs: dict, actions: list
 def bench_rollout(env: Any, run: Path, states: np.ndarray, episodes: int, max_steps: int) -> dict[str, Any]:
     from tempovla.control.rollout import RolloutConfig, rollout
     from tempovla.control.schedulers import make_scheduler
-    from tempovla.eval.evaluate import TorchChunkPolicy, episode_seed
+    from tempovla.eval.jobs import episode_seed
+    from tempovla.policy.adapter import TorchChunkPolicy
     from tempovla.policy.train import load_policy
 
     policy = TorchChunkPolicy(load_policy(run))

@@ -18,7 +18,7 @@ import json
 from tempovla.control.local_llm import LocalLLMServer
 from tempovla.control.rollout import RolloutConfig, rollout
 from tempovla.control.vlm import VLMScheduler
-from tempovla.eval.evaluate import TorchChunkPolicy
+from tempovla.policy.adapter import TorchChunkPolicy
 from tempovla.policy.train import load_policy
 from tempovla.sim.env import init_states, make_env
 

@@ -116,7 +116,7 @@ def test_no_success_at_1x_leaves_the_ratio_undefined():
 
 def test_the_eval_budget_rule_is_written_once_and_recorded():
     from tempovla.control.rollout import BUDGET_RULE
-    from tempovla.eval.evaluate import EvalConfig, protocol
+    from tempovla.eval.config import EvalConfig, protocol
 
     cfg = EvalConfig(suite="libero_object", speeds=(0.5, 0.75, 1.0, 2.0), schedulers=("phase",))
     assert [cfg.budget(c) for c in cfg.conditions] == [560, math.ceil(280 / 0.75), 280, 280, 280]
@@ -145,7 +145,8 @@ def _run_dir(tmp_path, name, speeds):
 
 
 def test_a_single_speed_baseline_runs_at_its_training_speed_only(tmp_path):
-    from tempovla.eval.evaluate import EvalConfig, policy_conditions
+    from tempovla.eval.config import EvalConfig
+    from tempovla.eval.jobs import policy_conditions
 
     cfg = EvalConfig(speeds=(0.5, 1.0, 1.5), schedulers=("phase",))
     tempo = _run_dir(tmp_path, "tempo", (0.5, 1.0, 1.5))
@@ -159,7 +160,7 @@ def test_a_single_speed_baseline_runs_at_its_training_speed_only(tmp_path):
 
 
 def test_first_episode_is_kept_and_a_negative_one_is_refused():
-    from tempovla.eval.evaluate import EvalConfig
+    from tempovla.eval.config import EvalConfig
 
     assert EvalConfig(first_episode=20).first_episode == 20
     with pytest.raises(ValueError, match="first_episode must be >= 0, got -1"):
@@ -167,7 +168,7 @@ def test_first_episode_is_kept_and_a_negative_one_is_refused():
 
 
 def test_the_camera_renders_for_image_policies_and_the_vlm_only():
-    from tempovla.eval.evaluate import needs_camera
+    from tempovla.eval.jobs import needs_camera
 
     assert not needs_camera((), "fixed:1") and not needs_camera((), "phase")
     assert needs_camera(("agentview_rgb",), "fixed:1")
@@ -192,7 +193,7 @@ def test_pairs_are_episodes_so_states_reused_past_50_are_not_merged():
 
 
 def test_a_condition_given_twice_is_refused():
-    from tempovla.eval.evaluate import EvalConfig
+    from tempovla.eval.config import EvalConfig
 
     with pytest.raises(ValueError, match=r"condition 'fixed:0\.5' is given twice"):
         EvalConfig(speeds=(0.5, 1.0), schedulers=("fixed:0.5",))
@@ -201,7 +202,8 @@ def test_a_condition_given_twice_is_refused():
 def test_a_log_torn_twice_still_resumes(tmp_path):
     import json
 
-    from tempovla.eval.evaluate import LOG_FORMAT, RESULTS_VERSION, _open_log, read_log
+    from tempovla.eval.config import RESULTS_VERSION
+    from tempovla.eval.episodes_log import LOG_FORMAT, EpisodesLog, read_log
 
     header = {"format": LOG_FORMAT, "version": RESULTS_VERSION, "config": {"seed": 0}}
     path = tmp_path / "x.episodes.jsonl"
@@ -209,8 +211,10 @@ def test_a_log_torn_twice_still_resumes(tmp_path):
     path.write_text(json.dumps(header) + "\n" + json.dumps(rec) + "\n" + '{"policy": "a", "cond')  # killed mid-write
     for episode in (1, 2):
         assert set(read_log(path, header)) == {("a", "fixed:1", 0, e, 0) for e in range(episode)}
-        with _open_log(path, header, append=True) as f:  # the resumed run appends, and is killed mid-write again
-            f.write(json.dumps({**rec, "episode": episode}) + "\n" + '{"torn')
+        log = EpisodesLog(path, header, append=True)  # the resumed run appends, and is killed mid-write again
+        log.write([{**rec, "episode": episode}])
+        log.file.write('{"torn')
+        log.close()
     assert set(read_log(path, header)) == {("a", "fixed:1", 0, e, 0) for e in range(3)}
     with pytest.raises(ValueError, match="written with seed=0, this run has seed=1"):
         read_log(path, {**header, "config": {"seed": 1}})

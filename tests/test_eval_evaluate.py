@@ -17,7 +17,8 @@ import pytest
 pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
 pytest.importorskip("torch", reason="needs the policy extra: pip install -e '.[policy]'")
 
-from tempovla.eval.evaluate import EvalConfig, evaluate, seen_states, training_start_states
+from tempovla.eval.evaluate import EvalConfig, evaluate
+from tempovla.eval.held_out import check_held_out, seen_states, training_facts
 
 pytestmark = [pytest.mark.sim, pytest.mark.policy]
 
@@ -118,25 +119,51 @@ def test_episodes_from_the_training_states_are_flagged(tmp_path: Path, capsys: p
     )
     run = tmp_path / "run"
     run.mkdir()
-    _fake_run(run, tmp_path / "fixed")
-    starts = training_start_states(run)
+    _fake_run(run, tmp_path / "fixed")  # a run without data_facts.json (trained before it was recorded)
+    starts = training_facts(run, (1.0,))["start_states"]
+    assert capsys.readouterr().err.startswith(f"warning: {run} records no training-data facts")
     fixed = init_states("libero_object", 0)
     seen = seen_states(starts, "libero_object", 0, fixed)
     # the one kept demo started from one fixed state (attempt a uses state a mod 50), and from no other
     assert seen.sum() == 1 and seen[: seen.argmax() + 1].sum() == 1
     assert not seen_states(starts, "libero_object", 1, init_states("libero_object", 1)).any()  # another task
     # evaluating on that state is warned about before the sweep runs, and an evaluation beside it is not
-    from tempovla.eval.evaluate import check_held_out
-
     index = int(seen.argmax())
     cfg = EvalConfig(suite="libero_object", speeds=(1.0,), tasks=(0,), first_episode=index, episodes_per_task=2)
-    flags = check_held_out({"leaky": str(run)}, cfg, (0,))
+    flags = check_held_out({"leaky": str(run)}, cfg, (0,), {"leaky": starts})
     assert flags["leaky"][0][index] and capsys.readouterr().err.strip() == (
         f"warning: 1 of the evaluated initial states of 'leaky' are states its training demonstrations started "
         f"from (task 0 state {index}): those episodes are not held out"
     )
-    check_held_out({"leaky": str(run)}, EvalConfig(speeds=(1.0,), tasks=(0,), first_episode=index + 1), (0,))
+    beside = EvalConfig(speeds=(1.0,), tasks=(0,), first_episode=index + 1)
+    check_held_out({"leaky": str(run)}, beside, (0,), {"leaky": starts})
     assert capsys.readouterr().err == ""
+
+
+def test_the_evaluation_reads_the_training_facts_from_the_run_not_the_data(
+    run: Path, data: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """The run's data_facts.json holds what re-reading its data gave: evaluation no longer needs that data."""
+    import shutil
+
+    from tempovla.data import read_episodes
+    from tempovla.policy.data_facts import data_ratios, start_states
+
+    moved = tmp_path / "moved"
+    shutil.copytree(run, moved)
+    cfg = json.loads((moved / "config.json").read_text())
+    cfg["train"]["data"] = str(tmp_path / "gone")  # the data is not here any more
+    (moved / "config.json").write_text(json.dumps(cfg))
+    facts = training_facts(moved, (0.5, 1.0))
+    assert capsys.readouterr().err == ""  # no fallback warning: nothing was re-read
+    eps = read_episodes(data, load_obs=False)
+    expected = start_states(eps)
+    assert facts["start_states"].keys() == expected.keys()
+    for key, states in expected.items():
+        np.testing.assert_array_equal(facts["start_states"][key], states)
+    # the run's seed (0) and training speeds; a speed it did not train at has no Data Ratio
+    ratios = data_ratios([e.actions for e in eps], "libero", (0.5, 1.0, 1.5), mode="exact", seed=0)
+    assert facts["data_ratio"] == ratios and facts["data_ratio"].get(0.75) is None
 
 
 def test_sampled_placements_are_fresh_and_reproducible(data: Path) -> None:

@@ -17,3 +17,11 @@ def test_cli_help_does_not_import_heavy_extras():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == ""
+
+
+def test_the_input_convention_adapters_and_the_evaluator_import_without_torch():
+    """torch loads when a policy does, not when an evaluation, a served client or the convention is imported."""
+    mods = "tempovla.policy.transforms, tempovla.policy.adapter, tempovla.policy.data_facts, tempovla.eval.evaluate"
+    code = f"import sys, {mods}; print(','.join(m for m in {HEAVY!r} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == ""

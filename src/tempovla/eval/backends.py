@@ -1,16 +1,21 @@
-"""Where evaluation episodes run: worker processes on this machine, or tasks on a Ray cluster.
+"""Where evaluation episodes run: worker processes on this machine, or actors on a Ray cluster.
 
-A *job* is a plain dict naming one (policy, condition, task) and a list of initial-state indices (``episodes``);
-:func:`run_job` runs it in the calling process and returns one record per episode. Both backends call it, so an
+A *job* is a plain dict naming one (policy, condition, task) and a list of initial-state indices (``episodes``); an
+:class:`EpisodeWorker` runs it and returns one record per episode. Every backend runs jobs through one, so an
 episode's record does not depend on where it ran: the simulator resets deterministically, and the policy's noise is
-seeded per episode (:func:`episode_seed`).
+seeded per episode (:func:`~tempovla.eval.jobs.episode_seed`).
 
-* ``process`` (default): a spawn pool of ``workers`` processes, one torch thread each. Jobs are single episodes,
-  handed out in (task, policy, condition) order so that a worker keeps its simulator and policy between them, and
-  each record comes back as soon as its episode ends.
-* ``ray`` (extra ``[ray]``): one Ray task per (policy, condition, task, chunk of initial states), on a local cluster
-  of ``workers`` CPUs or an existing one (``address``). A run's config and latest checkpoint travel through Ray's
-  object store as one archive, unpacked once per worker process, so no shared filesystem is needed.
+Each worker owns what it keeps between jobs (its loaded policies, one simulator, the tasks' fixed states) as an
+:class:`EpisodeWorker` object; no module holds state:
+
+* ``process`` (default): ``workers`` spawned processes, each making its own :class:`EpisodeWorker` in
+  :func:`_process_worker` and taking jobs from a shared queue (with ``workers == 1``, the caller makes one and runs
+  the jobs itself). Jobs are single episodes, queued in (task, policy, condition) order so that a worker keeps its
+  simulator and policy between them, and each record comes back as soon as its episode ends.
+* ``ray`` (extra ``[ray]``): one Ray actor per CPU of the cluster (a local one of ``workers`` CPUs, or an existing one
+  at ``address``), each holding an :class:`EpisodeWorker`, fed one (policy, condition, task, chunk of initial states)
+  at a time. A run's config and latest checkpoint travel through Ray's object store as one archive, unpacked once per
+  content on each node, so no shared filesystem is needed.
 """
 
 from __future__ import annotations
@@ -19,121 +24,36 @@ import hashlib
 import io
 import multiprocessing as mp
 import os
+import pickle
+import queue
 import tarfile
 import tempfile
+import traceback
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-BACKENDS = ("process", "ray")
+from tempovla.eval.config import BACKENDS  # noqa: F401 - the backends here, named once in the config
+from tempovla.eval.jobs import episode_seed
+from tempovla.policy.adapter import ServedChunkPolicy, TorchChunkPolicy, is_served
+
 RAY_INSTALL_HINT = "the ray backend needs Ray: pip install -e '.[ray]'"
-#: The environment variable a served policy's bearer token is read from (never from the command line).
-TOKEN_ENV = "TEMPOVLA_TOKEN"
 
 
-def is_served(run: str | os.PathLike) -> bool:
-    """Whether a policy spec names a policy served by ``tempovla serve`` (``ws://HOST:PORT``) rather than a run."""
-    return str(run).startswith(("ws://", "wss://"))
+class EpisodeWorker:
+    """Runs jobs, keeping between them what is slow to make: loaded policies, one simulator, the tasks' fixed states.
 
-
-def _client(url: str, **kwargs: Any) -> Any:
-    try:
-        from tempovla_client import PolicyClient
-    except ImportError as exc:  # websockets / msgpack missing
-        raise ImportError("a served policy needs the serve extra: pip install -e '.[serve]'") from exc
-    return PolicyClient(url, token=os.environ.get(TOKEN_ENV) or None, **kwargs)
-
-
-def served_metadata(url: str) -> dict[str, Any]:
-    """The model metadata a served policy reports on connect (what its health endpoint gives)."""
-    try:
-        with _client(url, timeout=30, retry_for=5) as client:
-            return dict(client.metadata)
-    except (ConnectionError, TimeoutError, OSError) as exc:
-        raise ValueError(f"cannot reach the served policy at {url}: {exc}") from None
-
-
-def episode_seed(seed: int, task: int, episode: int) -> int:
-    """The policy's noise seed of one episode (tuples of ints hash the same in every process and run)."""
-    return hash((seed, task, episode)) % (2**31)
-
-
-class TorchChunkPolicy:
-    """Adapts a trained :class:`~tempovla.policy.model.TempoPolicy` to the rollout's chunk-policy call."""
-
-    def __init__(
-        self, model: Any, *, num_inference_steps: int = 10, seed: int = 0, out_of_range: str | None = None
-    ) -> None:
-        import torch
-
-        self.model = model
-        self.out_of_range = out_of_range  # None: the run's own rule (tempovla.policy.config.resolve_speed)
-        self.num_steps = num_inference_steps
-        self.generator = torch.Generator().manual_seed(seed)
-        self.image_keys = tuple(model.config.image_keys)
-
-    def reseed(self, seed: int) -> None:
-        self.generator.manual_seed(seed)
-
-    def __call__(self, obs, instruction: str, speed: float) -> np.ndarray:
-        import torch
-
-        c = self.model.config
-        noise = torch.randn(1, c.horizon, c.action_dim, generator=self.generator)
-        batch = {"state": obs["state"], "instruction": instruction}
-        for key in self.image_keys:
-            batch[f"images/{key}"] = obs[key]
-        return self.model.sample_actions(
-            batch, speed=speed, num_steps=self.num_steps, noise=noise, out_of_range=self.out_of_range
-        )[0].numpy()
-
-
-class ServedChunkPolicy:
-    """A policy served by ``tempovla serve`` as the rollout's chunk policy, with the same noise as a local run.
-
-    :meth:`reseed` sends the episode's seed with every request and counts the chunks (``draw``): the server's noise for
-    chunk k is then the k-th draw of a generator seeded once per episode, exactly :class:`TorchChunkPolicy`'s, so a
-    served run gives the same episodes as the same run evaluated locally (docs/serve.md, ``draw``).
-
-    Args:
-        url: ``ws://HOST:PORT`` of the server (a bearer token is read from ``$TEMPOVLA_TOKEN``).
-        num_inference_steps: Euler steps asked of the server.
-        out_of_range: clamp the speed to the served ``speed_range`` before sending (a single-speed baseline run at
-            other speeds); None leaves the speed to the server's own rule.
+    Made once per worker (pool process, Ray actor, or the caller running the episodes itself), with one torch
+    thread: the workers share the machine's cores, and the caller running a 1-worker sweep computes exactly as a pool
+    worker does.
     """
 
-    def __init__(
-        self, url: str, *, num_inference_steps: int = 10, seed: int = 0, out_of_range: str | None = None
-    ) -> None:
-        self.client = _client(url, timeout=120, retry_for=30)
-        self.metadata = self.client.connect()
-        self.image_keys = tuple(self.metadata.get("image_keys", ()))
-        self.num_steps = num_inference_steps
-        self.out_of_range = out_of_range
-        self.reseed(seed)
-
-    def reseed(self, seed: int) -> None:
-        self.seed, self.draw = int(seed), 0
-
-    def __call__(self, obs, instruction: str, speed: float) -> np.ndarray:
-        if self.out_of_range is not None:
-            from tempovla.policy.config import resolve_speed
-
-            speed = resolve_speed(speed, self.metadata["speed_range"], self.out_of_range)
-        chunk = self.client.infer(obs, instruction, speed, seed=self.seed, draw=self.draw, num_steps=self.num_steps)
-        self.draw += 1
-        return chunk
-
-    def close(self) -> None:
-        self.client.close()
-
-
-class WorkerCache:
-    """What one worker process keeps between jobs: loaded policies, one simulator, the tasks' fixed states."""
-
     def __init__(self) -> None:
+        import torch
+
+        torch.set_num_threads(1)
         self.policies: dict[tuple, TorchChunkPolicy | ServedChunkPolicy] = {}
         self.env_key: tuple | None = None
         self.env: Any = None
@@ -173,6 +93,48 @@ class WorkerCache:
             self.states[(suite, task)] = init_states(suite, task)
         return self.states[(suite, task)]
 
+    def run(self, job: dict) -> list[dict]:
+        """Run the episodes of one job; one record per episode (the rollout's, plus where it ran)."""
+        from tempovla.control.rollout import RolloutConfig, rollout
+        from tempovla.control.schedulers import make_scheduler
+
+        policy = self.policy(job["run"], job["num_inference_steps"], job.get("out_of_range"))
+        env = self.simulator(job["suite"], job["task"], job["images"], job["controller"], job.get("camera_size"))
+        states = self.init_states(job["suite"], job["task"])
+        scheduler = make_scheduler(job["condition"], object_keys=job["object_keys"], **job["vlm_options"])
+        cfg = RolloutConfig(
+            execute_steps=job["execute_steps"],
+            max_steps=job["budget"],
+            scale_budget=False,  # the job carries its budget, decided once by the evaluator's rule
+            settle_steps=job["settle_steps"],
+        )
+        out = []
+        try:
+            for ep in job["episodes"]:
+                noise_seed = episode_seed(job["seed"], job["task"], ep)
+                policy.reseed(noise_seed)
+                index = ep % len(states)
+                rec = rollout(env, policy, states[index], scheduler=scheduler, config=cfg)
+                rec.update(
+                    {
+                        "policy": job["policy"],
+                        "run": job["run_label"],
+                        "condition": job["condition"],
+                        "suite": job["suite"],
+                        "task": job["task"],
+                        "episode": ep,
+                        "init_state_index": index,
+                        "seed": job["seed"],
+                        "noise_seed": noise_seed,
+                        "controller": job["controller"],
+                    }
+                )
+                out.append(rec)
+        finally:
+            if hasattr(scheduler, "close"):
+                scheduler.close()
+        return out
+
     def close_env(self) -> None:
         if self.env is not None:
             self.env.close()
@@ -186,90 +148,77 @@ class WorkerCache:
         self.policies = {k: p for k, p in self.policies.items() if not isinstance(p, ServedChunkPolicy)}
 
 
-def run_job(job: dict, cache: WorkerCache) -> list[dict]:
-    """Run the episodes of one job in this process; one record per episode (the rollout's, plus where it ran)."""
-    from tempovla.control.rollout import RolloutConfig, rollout
-    from tempovla.control.schedulers import make_scheduler
-
-    policy = cache.policy(job["run"], job["num_inference_steps"], job.get("out_of_range"))
-    env = cache.simulator(job["suite"], job["task"], job["images"], job["controller"], job.get("camera_size"))
-    states = cache.init_states(job["suite"], job["task"])
-    scheduler = make_scheduler(job["condition"], object_keys=job["object_keys"], **job["vlm_options"])
-    cfg = RolloutConfig(
-        execute_steps=job["execute_steps"],
-        max_steps=job["budget"],
-        scale_budget=False,  # the job carries its budget, decided once by the evaluator's rule
-        settle_steps=job["settle_steps"],
-    )
-    out = []
-    try:
-        for ep in job["episodes"]:
-            noise_seed = episode_seed(job["seed"], job["task"], ep)
-            policy.reseed(noise_seed)
-            index = ep % len(states)
-            rec = rollout(env, policy, states[index], scheduler=scheduler, config=cfg)
-            rec.update(
-                {
-                    "policy": job["policy"],
-                    "run": job["run_label"],
-                    "condition": job["condition"],
-                    "suite": job["suite"],
-                    "task": job["task"],
-                    "episode": ep,
-                    "init_state_index": index,
-                    "seed": job["seed"],
-                    "noise_seed": noise_seed,
-                    "controller": job["controller"],
-                }
-            )
-            out.append(rec)
-    finally:
-        if hasattr(scheduler, "close"):
-            scheduler.close()
-    return out
-
-
 # ------------------------------------------------------------------------------------------------- process backend
-_CACHE: WorkerCache | None = None  # one per worker process (pool or Ray), made by process_cache()
-
-
-def process_cache(*, fresh: bool = False) -> WorkerCache:
-    """This worker process's cache, made on first use (or anew with ``fresh``) with one torch thread: every worker of
-    both backends, and the caller itself when it runs the episodes (a fresh cache per call there, so a run retrained
-    between two calls is loaded again)."""
-    global _CACHE
-    if _CACHE is None or fresh:
-        import torch
-
-        torch.set_num_threads(1)
-        _CACHE = WorkerCache()
-    return _CACHE
-
-
-def _pool_run(job: dict) -> list[dict]:
-    return run_job(job, process_cache())
-
-
 def single_episode_jobs(jobs: Iterable[dict]) -> list[dict]:
     """One job per episode, so every record reaches the caller (and the resume log) when its episode ends."""
     return [{**job, "episodes": [ep]} for job in jobs for ep in job["episodes"]]
 
 
+def _process_worker(jobs: Any, results: Any) -> None:
+    """A pool process: its own :class:`EpisodeWorker`, jobs from ``jobs`` until a None, ``(ok, payload)`` answers."""
+    worker = EpisodeWorker()
+    try:
+        for job in iter(jobs.get, None):
+            try:
+                results.put((True, worker.run(job)))
+            except Exception as exc:  # noqa: BLE001 - sent to the caller, which raises it there
+                try:
+                    pickle.dumps(exc)
+                except Exception:  # noqa: BLE001 - an exception that cannot travel goes as its traceback
+                    exc = RuntimeError(f"an evaluation worker failed:\n{traceback.format_exc()}")
+                results.put((False, exc))
+    finally:
+        worker.close()
+
+
+def _next_answer(results: Any, procs: Sequence[Any]) -> tuple[bool, Any]:
+    """The next answer of the pool; a worker that died without one (killed, a crash in native code) raises."""
+    while True:
+        try:
+            return results.get(timeout=1.0)
+        except queue.Empty:
+            dead = [p for p in procs if p.exitcode not in (None, 0)]
+            if dead:
+                raise RuntimeError(f"an evaluation worker died (exit code {dead[0].exitcode})") from None
+
+
 def run_process(jobs: Sequence[dict], workers: int, on_records: Callable[[list[dict]], None]) -> None:
-    """Run ``jobs`` in ``workers`` processes (in this one when ``workers == 1``), calling ``on_records`` as they end."""
+    """Run ``jobs`` in ``workers`` processes (in this one when ``workers == 1``), calling ``on_records`` as they end;
+    the first job that fails raises its exception here."""
     jobs = single_episode_jobs(jobs)
     if workers == 1:
-        cache = process_cache(fresh=True)
+        worker = EpisodeWorker()
         try:
             for job in jobs:
-                on_records(run_job(job, cache))
+                on_records(worker.run(job))
         finally:
-            cache.close()
+            worker.close()
         return
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=process_cache) as pool:
-        for recs in pool.imap_unordered(_pool_run, jobs):
-            on_records(recs)
+    todo, results = ctx.Queue(), ctx.Queue()
+    procs = [ctx.Process(target=_process_worker, args=(todo, results), daemon=True) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    for job in jobs:
+        todo.put(job)
+    for _ in procs:
+        todo.put(None)
+    finished = False
+    try:
+        for _ in jobs:
+            ok, payload = _next_answer(results, procs)
+            if not ok:
+                raise payload
+            on_records(payload)
+        finished = True
+    finally:
+        for p in procs:
+            if finished:
+                p.join(timeout=60)  # each has its None: it closes its simulator and exits
+            if p.is_alive():
+                p.terminate()
+                p.join()
+        todo.cancel_join_thread()  # jobs never taken (after a failure) must not hold up this process's exit
 
 
 # ----------------------------------------------------------------------------------------------------- ray backend
@@ -320,6 +269,16 @@ def chunked_jobs(jobs: Iterable[dict], chunk: int) -> list[dict]:
     return out
 
 
+class _RayWorker:
+    """A Ray actor's state: one :class:`EpisodeWorker` for the actor's life, runs unpacked on this node."""
+
+    def __init__(self) -> None:
+        self.worker = EpisodeWorker()
+
+    def run(self, job: dict, blob: bytes) -> list[dict]:
+        return self.worker.run({**job, "run": unpack_run(blob)})
+
+
 def run_ray(
     jobs: Sequence[dict],
     workers: int,
@@ -328,7 +287,8 @@ def run_ray(
     address: str | None = None,
     chunk: int = 5,
 ) -> None:
-    """Run ``jobs`` as Ray tasks: on the cluster at ``address``, else on a local one of ``workers`` CPUs."""
+    """Run ``jobs`` on Ray actors, one per CPU of the cluster at ``address``, else of a local one of ``workers``
+    CPUs (a Ray already initialised in this process is used as it is and left running)."""
     try:
         import ray
     except ImportError as exc:
@@ -340,17 +300,31 @@ def run_ray(
             ray.init(address=address, runtime_env=env, log_to_driver=False)
         else:
             ray.init(num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)
+    actors: list[Any] = []
     try:
-        blobs = {run: ray.put(pack_run(run)) for run in dict.fromkeys(job["run"] for job in jobs)}
-        remote = ray.remote(num_cpus=1, max_retries=2)(_ray_run)
-        pending = [remote.remote(job, blobs[job["run"]]) for job in chunked_jobs(jobs, chunk)]
+        chunks = chunked_jobs(jobs, chunk)
+        blobs = {run: ray.put(pack_run(run)) for run in dict.fromkeys(job["run"] for job in chunks)}
+        # a dead actor is restarted and its job retried, up to twice (what a task's max_retries=2 was)
+        actor_class = ray.remote(num_cpus=1, max_restarts=2, max_task_retries=2)(_RayWorker)
+        cpus = max(1, int(ray.cluster_resources().get("CPU", workers)))
+        actors = [actor_class.remote() for _ in range(min(cpus, len(chunks)))]
+        todo = iter(chunks)
+        pending: dict[Any, Any] = {}
+
+        def feed(actor: Any) -> None:
+            job = next(todo, None)
+            if job is not None:
+                pending[actor.run.remote(job, blobs[job["run"]])] = actor
+
+        for actor in actors:
+            feed(actor)
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
+            done, _ = ray.wait(list(pending), num_returns=1)
+            actor = pending.pop(done[0])
             on_records(ray.get(done[0]))
+            feed(actor)
     finally:
+        for actor in actors:  # its simulator goes with its process
+            ray.kill(actor)
         if started:
             ray.shutdown()
-
-
-def _ray_run(job: dict, blob: bytes) -> list[dict]:
-    return run_job({**job, "run": unpack_run(blob)}, process_cache())  # a Ray worker process runs many tasks

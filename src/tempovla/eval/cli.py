@@ -96,7 +96,7 @@ def record_videos(results: dict, config, folder: Path) -> list[dict]:
     import json
     import re
 
-    from tempovla.eval.evaluate import object_keys_of
+    from tempovla.eval.jobs import object_keys_of
     from tempovla.eval.video import record_episode
 
     firsts: dict[tuple[str, str], dict] = {}

@@ -64,7 +64,8 @@ def wait_all(procs: dict[str, tuple[subprocess.Popen, Path]]) -> None:
 
 def run_demo(cfg: DemoConfig) -> dict:
     from tempovla.common import write_json_atomic
-    from tempovla.eval.evaluate import EvalConfig, evaluate, log_header, read_log
+    from tempovla.eval.episodes_log import log_header, read_log
+    from tempovla.eval.evaluate import EvalConfig, evaluate
     from tempovla.eval.report import (
         markdown_table,
         plot_dynamic_speeds,

@@ -85,7 +85,8 @@ def record_episode(
     os.environ.setdefault("MUJOCO_GL", "egl")
     from tempovla.control.rollout import RolloutConfig, rollout
     from tempovla.control.schedulers import make_scheduler
-    from tempovla.eval.backends import TorchChunkPolicy, episode_seed
+    from tempovla.eval.jobs import episode_seed
+    from tempovla.policy.adapter import TorchChunkPolicy
     from tempovla.policy.train import load_policy
     from tempovla.sim.controller import make_controlled_env
     from tempovla.sim.env import MAX_STEPS, init_states

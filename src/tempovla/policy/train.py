@@ -4,6 +4,8 @@ resume bit-exactly, and DistributedDataParallel.
 A run directory::
 
     RUN/config.json                      format, version, model and training configs (written first, atomically)
+    RUN/data_facts.json                  the training data's realised Data Ratio per speed and start states
+                                         (tempovla.policy.data_facts; read by tempovla eval)
     RUN/log.jsonl                        one JSON object per logged step (the loss curve)
     RUN/checkpoints/step_000400/         a directory renamed into place whole (never half-written):
         model.safetensors                weights and the normalization statistics (buffers ``normalizer.*``)
@@ -199,9 +201,18 @@ def _dist_info() -> tuple[int, int, int]:
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
 
 
-def prepare_data(train_cfg: TrainConfig, model_cfg: ModelConfig):
-    """Read, validate and split the demonstrations: ``(train demos, held-out demos, layout)``."""
+def read_training_episodes(train_cfg: TrainConfig) -> list:
+    """The demonstrations of ``train_cfg.data``, observations included."""
     from tempovla.data.episodes import read_episodes
+
+    if not train_cfg.data:
+        raise ValueError("no training data given (--data DIR)")
+    return read_episodes(train_cfg.data)
+
+
+def prepare_data(train_cfg: TrainConfig, model_cfg: ModelConfig, episodes: list | None = None):
+    """Read (unless ``episodes`` are given), validate and split the demonstrations: ``(train demos, held-out demos,
+    layout)``."""
     from tempovla.policy.dataset import prepare_demos, split_holdout
     from tempovla.retime import ActionLayout
 
@@ -212,7 +223,7 @@ def prepare_data(train_cfg: TrainConfig, model_cfg: ModelConfig):
         raise ValueError(
             f"layout {layout.name!r} has {layout.dim} action columns, model action_dim is {model_cfg.action_dim}"
         )
-    episodes = read_episodes(train_cfg.data)
+    episodes = read_training_episodes(train_cfg) if episodes is None else episodes
     demos = prepare_demos(
         episodes,
         layout,
@@ -252,133 +263,28 @@ def train(
     Returns:
         ``{"step", "loss", "samples_per_s", "run"}`` of the final step.
     """
-    from safetensors.torch import save_file
-    from tqdm import tqdm
-
-    from tempovla.policy.dataset import StepBatchSampler, VSTADataset, compute_stats
-    from tempovla.policy.model import TempoPolicy
-
     run = Path(out)
     rank, world, local_rank = _dist_info()
-    distributed = world > 1
-    if distributed and not torch.distributed.is_initialized():
-        backend = "nccl" if device.startswith("cuda") else "gloo"
-        torch.distributed.init_process_group(backend)
-    if device.startswith("cuda"):
-        device = f"cuda:{local_rank}" if distributed else device
-        torch.cuda.set_device(device)
-
-    start_step = 0
-    ckpt = None
+    device = _init_distributed(device, world, local_rank)
+    start_step, ckpt = 0, None
     if resume:
-        saved_model, saved_train = run_config(run)
-        ckpts = checkpoints(run)
-        if not ckpts:
-            raise ValueError(f"{run}: nothing to resume (no checkpoint)")
-        ckpt = ckpts[-1]
-        meta = _read_json(ckpt / "meta.json")
-        start_step = int(meta["step"])
-        if saved_train.steps != train_cfg.steps:
-            saved_train = TrainConfig.from_dict({**saved_train.to_dict(), "steps": train_cfg.steps})
-        model_cfg, train_cfg = saved_model, saved_train
-    train_demos, _, layout = prepare_data(train_cfg, model_cfg)
-    state_dim = train_demos[0].states.shape[1]
-    if model_cfg.state_dim not in (0, state_dim):
-        raise ValueError(f"model state_dim is {model_cfg.state_dim}, data {train_cfg.data!r} has {state_dim}")
-    model_cfg = ModelConfig.from_dict(
-        {**model_cfg.to_dict(), "state_dim": state_dim, "speed_anchors": train_cfg.speeds}
-    )
+        start_step, ckpt, model_cfg, train_cfg = _resume_point(run, train_cfg)
+    episodes = read_training_episodes(train_cfg)
+    train_demos, _, layout = prepare_data(train_cfg, model_cfg, episodes)
+    model_cfg = _with_data_dims(model_cfg, train_cfg, train_demos)
     if rank == 0 and not resume:
-        run.mkdir(parents=True, exist_ok=True)
-        if (run / "config.json").exists():
-            raise ValueError(f"{run}: already holds a run; pass --resume {run} to continue it or pick another --out")
-        _write_configs(run / "config.json", model_cfg, train_cfg)
-        (run / "log.jsonl").write_text("")
-
-    torch.manual_seed(train_cfg.seed)
-    model = TempoPolicy(model_cfg).to(device)
-    model.normalizer.set_stats(compute_stats(train_demos))
-    optimizer = torch.optim.AdamW(
-        param_groups(model, train_cfg.weight_decay), lr=train_cfg.lr, betas=(0.9, 0.95), eps=1e-8
-    )
+        _create_run(run, model_cfg, train_cfg, episodes, train_demos)
+    model, optimizer = _build_model(model_cfg, train_cfg, train_demos, device)
     if ckpt is not None:
         load_model_state(model, ckpt / "model.safetensors")
         _load_optimizer(ckpt / "optimizer.safetensors", model, optimizer)
         if rank == 0:
             _truncate_log(run / "log.jsonl", start_step)
-    net = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
-
     end = train_cfg.steps if stop_after is None else min(train_cfg.steps, stop_after)
-    dataset = VSTADataset(
-        train_demos,
-        train_cfg.speeds,
-        layout,
-        model_cfg.horizon,
-        seed=train_cfg.seed,
-        retime_mode=train_cfg.retime_mode,
-        time_sampling=model_cfg.time_sampling,
-    )
-    sampler = StepBatchSampler(train_cfg.batch_size, end, start_step=start_step, rank=rank, world_size=world)
-    loader = torch.utils.data.DataLoader(
-        dataset, batch_sampler=sampler, num_workers=train_cfg.num_workers, persistent_workers=False
-    )
-    bar = tqdm(
-        total=end, initial=start_step, disable=not progress or rank != 0, desc="train", unit="step", dynamic_ncols=True
-    )
-    log_file = (run / "log.jsonl").open("a") if rank == 0 else None
-    t0 = time.perf_counter()
-    last = {"step": start_step, "loss": float("nan"), "samples_per_s": 0.0, "run": str(run)}
-    window_t, window_n = time.perf_counter(), 0
-    step = start_step
-    try:
-        for step, batch in enumerate(loader, start=start_step):
-            lr = lr_at(step, train_cfg)
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-            loss = net(batch).mean()
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if dump_grads is not None and step == start_step and rank == 0:
-                save_file(
-                    {n: p.grad.detach().cpu().contiguous() for n, p in model.named_parameters() if p.grad is not None},
-                    dump_grads,
-                )
-            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), train_cfg.grad_clip)
-            optimizer.step()
-            window_n += train_cfg.batch_size
-            done = step + 1
-            if done % train_cfg.log_every == 0 or done == end:
-                loss_value = loss.detach()
-                if distributed:
-                    torch.distributed.all_reduce(loss_value)
-                    loss_value /= world
-                now = time.perf_counter()
-                sps = window_n / max(now - window_t, 1e-9)
-                window_t, window_n = now, 0
-                last = {
-                    "step": done,
-                    "loss": float(loss_value),
-                    "lr": lr,
-                    "grad_norm": float(grad_norm),
-                    "samples_per_s": sps,
-                    "time_s": now - t0,
-                    "run": str(run),
-                }
-                if log_file is not None:
-                    log_file.write(json.dumps({k: v for k, v in last.items() if k != "run"}) + "\n")
-                    log_file.flush()
-                bar.set_postfix(loss=f"{last['loss']:.4f}", samples_s=f"{sps:.0f}")
-            bar.update(1)
-            if rank == 0 and train_cfg.save_every and done % train_cfg.save_every == 0 and done != end:
-                save_checkpoint(run, done, model, optimizer, model_cfg, train_cfg)
-        if rank == 0 and end > start_step:
-            save_checkpoint(run, end, model, optimizer, model_cfg, train_cfg)
-    finally:
-        bar.close()
-        if log_file is not None:
-            log_file.close()
-    if distributed:
+    loader = _loader(train_demos, layout, model_cfg, train_cfg, start_step, end, rank, world)
+    loop = _Loop(run, model, optimizer, model_cfg, train_cfg, device, rank, world, dump_grads)
+    last = loop.run(loader, start_step, end, progress=progress and rank == 0)
+    if world > 1:
         torch.distributed.barrier()
     if rank == 0 and progress:
         print(
@@ -387,6 +293,184 @@ def train(
             file=sys.stderr,
         )
     return last
+
+
+def _init_distributed(device: str, world: int, local_rank: int) -> str:
+    """Join the process group of a multi-process run; the device this process trains on."""
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+    if device.startswith("cuda"):
+        device = f"cuda:{local_rank}" if world > 1 else device
+        torch.cuda.set_device(device)
+    return device
+
+
+def _resume_point(run: Path, train_cfg: TrainConfig) -> tuple[int, Path, ModelConfig, TrainConfig]:
+    """``(step, checkpoint, model config, train config)`` to continue a run from: its latest checkpoint and its saved
+    configs, with only ``steps`` taken from ``train_cfg`` (a run may be extended)."""
+    saved_model, saved_train = run_config(run)
+    ckpts = checkpoints(run)
+    if not ckpts:
+        raise ValueError(f"{run}: nothing to resume (no checkpoint)")
+    meta = _read_json(ckpts[-1] / "meta.json")
+    if saved_train.steps != train_cfg.steps:
+        saved_train = TrainConfig.from_dict({**saved_train.to_dict(), "steps": train_cfg.steps})
+    return int(meta["step"]), ckpts[-1], saved_model, saved_train
+
+
+def _with_data_dims(model_cfg: ModelConfig, train_cfg: TrainConfig, demos: Sequence[Any]) -> ModelConfig:
+    """The model config with what the data decides: the state width, and the training speeds as its anchors."""
+    state_dim = demos[0].states.shape[1]
+    if model_cfg.state_dim not in (0, state_dim):
+        raise ValueError(f"model state_dim is {model_cfg.state_dim}, data {train_cfg.data!r} has {state_dim}")
+    return ModelConfig.from_dict({**model_cfg.to_dict(), "state_dim": state_dim, "speed_anchors": train_cfg.speeds})
+
+
+def _create_run(
+    run: Path, model_cfg: ModelConfig, train_cfg: TrainConfig, episodes: Sequence[Any], demos: Sequence[Any]
+) -> None:
+    """A new run directory: ``config.json``, the facts of its training data, an empty log."""
+    from tempovla.policy.data_facts import write_data_facts
+
+    run.mkdir(parents=True, exist_ok=True)
+    if (run / "config.json").exists():
+        raise ValueError(f"{run}: already holds a run; pass --resume {run} to continue it or pick another --out")
+    _write_configs(run / "config.json", model_cfg, train_cfg)
+    write_data_facts(run, episodes, [d.actions for d in demos], train_cfg)
+    (run / "log.jsonl").write_text("")
+
+
+def _build_model(model_cfg: ModelConfig, train_cfg: TrainConfig, demos: Sequence[Any], device: str):
+    """The policy, seeded and with the data's normalization statistics, and its AdamW."""
+    from tempovla.policy.dataset import compute_stats
+    from tempovla.policy.model import TempoPolicy
+
+    torch.manual_seed(train_cfg.seed)
+    model = TempoPolicy(model_cfg).to(device)
+    model.normalizer.set_stats(compute_stats(demos))
+    optimizer = torch.optim.AdamW(
+        param_groups(model, train_cfg.weight_decay), lr=train_cfg.lr, betas=(0.9, 0.95), eps=1e-8
+    )
+    return model, optimizer
+
+
+def _loader(
+    demos: Sequence[Any],
+    layout: Any,
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    start_step: int,
+    end: int,
+    rank: int,
+    world: int,
+) -> torch.utils.data.DataLoader:
+    """Online-VSTA batches of steps ``start_step .. end - 1``, this rank's slice of each."""
+    from tempovla.policy.dataset import StepBatchSampler, VSTADataset
+
+    dataset = VSTADataset(
+        demos,
+        train_cfg.speeds,
+        layout,
+        model_cfg.horizon,
+        seed=train_cfg.seed,
+        retime_mode=train_cfg.retime_mode,
+        time_sampling=model_cfg.time_sampling,
+    )
+    sampler = StepBatchSampler(train_cfg.batch_size, end, start_step=start_step, rank=rank, world_size=world)
+    return torch.utils.data.DataLoader(
+        dataset, batch_sampler=sampler, num_workers=train_cfg.num_workers, persistent_workers=False
+    )
+
+
+class _Loop:
+    """The optimization loop of one :func:`train` call: steps, the loss log, checkpoints."""
+
+    def __init__(
+        self,
+        run: Path,
+        model: torch.nn.Module,
+        optimizer: torch.optim.Optimizer,
+        model_cfg: ModelConfig,
+        train_cfg: TrainConfig,
+        device: str,
+        rank: int,
+        world: int,
+        dump_grads: str | None,
+    ) -> None:
+        self.run_dir, self.model, self.optimizer = run, model, optimizer
+        self.model_cfg, self.cfg, self.device = model_cfg, train_cfg, device
+        self.rank, self.world, self.dump_grads = rank, world, dump_grads
+        self.net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+
+    def run(self, loader: Any, start_step: int, end: int, *, progress: bool) -> dict[str, Any]:
+        from tqdm import tqdm
+
+        bar = tqdm(total=end, initial=start_step, disable=not progress, desc="train", unit="step", dynamic_ncols=True)
+        log_file = (self.run_dir / "log.jsonl").open("a") if self.rank == 0 else None
+        self.t0 = self.window_t = time.perf_counter()
+        self.window_n = 0
+        last = {"step": start_step, "loss": float("nan"), "samples_per_s": 0.0, "run": str(self.run_dir)}
+        try:
+            for step, batch in enumerate(loader, start=start_step):
+                loss, grad_norm, lr = self.step(step, batch, first=step == start_step)
+                done = step + 1
+                if done % self.cfg.log_every == 0 or done == end:
+                    last = self.log(done, loss, grad_norm, lr, log_file)
+                    bar.set_postfix(loss=f"{last['loss']:.4f}", samples_s=f"{last['samples_per_s']:.0f}")
+                bar.update(1)
+                if self.rank == 0 and self.cfg.save_every and done % self.cfg.save_every == 0 and done != end:
+                    save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.model_cfg, self.cfg)
+            if self.rank == 0 and end > start_step:
+                save_checkpoint(self.run_dir, end, self.model, self.optimizer, self.model_cfg, self.cfg)
+        finally:
+            bar.close()
+            if log_file is not None:
+                log_file.close()
+        return last
+
+    def step(self, step: int, batch: dict[str, Any], *, first: bool) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """One optimizer step at the schedule's learning rate: ``(loss, gradient norm before clipping, lr)``."""
+        lr = lr_at(step, self.cfg)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+        loss = self.net(batch).mean()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.dump_grads is not None and first and self.rank == 0:
+            from safetensors.torch import save_file
+
+            grads = {
+                n: p.grad.detach().cpu().contiguous() for n, p in self.model.named_parameters() if p.grad is not None
+            }
+            save_file(grads, self.dump_grads)
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
+        self.optimizer.step()
+        self.window_n += self.cfg.batch_size
+        return loss, grad_norm, lr
+
+    def log(self, done: int, loss: torch.Tensor, grad_norm: torch.Tensor, lr: float, log_file: Any) -> dict[str, Any]:
+        """The loss averaged over ranks and the samples/s since the last log line; written to ``log.jsonl``."""
+        loss_value = loss.detach()
+        if self.world > 1:
+            torch.distributed.all_reduce(loss_value)
+            loss_value /= self.world
+        now = time.perf_counter()
+        sps = self.window_n / max(now - self.window_t, 1e-9)
+        self.window_t, self.window_n = now, 0
+        last = {
+            "step": done,
+            "loss": float(loss_value),
+            "lr": lr,
+            "grad_norm": float(grad_norm),
+            "samples_per_s": sps,
+            "time_s": now - self.t0,
+            "run": str(self.run_dir),
+        }
+        if log_file is not None:
+            log_file.write(json.dumps({k: v for k, v in last.items() if k != "run"}) + "\n")
+            log_file.flush()
+        return last
 
 
 def _truncate_log(path: Path, step: int) -> None:
