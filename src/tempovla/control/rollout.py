@@ -106,89 +106,111 @@ def rollout(
     """
     instruction = instruction if instruction is not None else env.language_instruction
     scheduler.reset()
-    max_steps = budget(config, scheduler)
-    chunk_speeds: list[float] = []
-    step_speeds: list[float] = []
-    path: list[list[float]] = []
-    gaps_pos: list[float] = []
-    gaps_rot: list[float] = []
-    clipped = 0
-    scheduler_errors = 0
-    success = False
-    error = None
-    t_policy = t_sched = 0.0
-    t0 = time.perf_counter()
-    step = 0
+    episode = _Episode(env, policy, scheduler, instruction, config, budget(config, scheduler))
     try:
-        obs = env.reset(init_state, settle_steps=config.settle_steps) if config.settle_steps else env.reset(init_state)
-        if config.record_path:
-            path.append(np.asarray(obs["robot0_eef_pos"], float).tolist())
-        while step < max_steps and not success:
-            ts = time.perf_counter()
-            try:
-                speed = float(
-                    scheduler.speed(ChunkContext(step, len(chunk_speeds), obs, instruction, tuple(chunk_speeds)))
-                )
-                if not (speed > 0 and math.isfinite(speed)):
-                    raise ValueError(f"scheduler returned speed {speed!r}")
-            except Exception:  # noqa: BLE001 - a failing scheduler must never stop the robot loop
-                scheduler_errors += 1
-                speed = float(scheduler.fallback)
-            t_sched += time.perf_counter() - ts
-            tp = time.perf_counter()
-            chunk = np.asarray(policy(obs, instruction, speed), dtype=np.float64)
-            t_policy += time.perf_counter() - tp
-            chunk_speeds.append(speed)
-            if hasattr(env, "set_speed"):  # a speed-matched controller preset follows the commanded speed
-                env.set_speed(speed)
-            limit = env.action_limit() if hasattr(env, "action_limit") else 1.0
-            for action in chunk[: config.execute_steps]:
-                clipped += int(np.sum(np.abs(action[:6]) > limit))
-                pos0, quat0 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
-                obs, _, _, _ = env.step(action)
-                step += 1
-                g_pos, g_rot = quat_gap(
-                    action,
-                    pos0,
-                    quat0,
-                    np.asarray(obs["robot0_eef_pos"], float),
-                    np.asarray(obs["robot0_eef_quat"], float),
-                    action_range=limit,
-                )
-                gaps_pos.append(g_pos)
-                gaps_rot.append(g_rot)
-                step_speeds.append(speed)
-                if config.record_path:
-                    path.append(np.asarray(obs["robot0_eef_pos"], float).tolist())
-                if env.check_success():
-                    success = True
-                    break
-                if step >= max_steps:
-                    break
+        episode.run(init_state)
     except Exception as exc:  # noqa: BLE001 - a simulator crash is this episode's failure, not the run's
-        error = f"{exc.__class__.__name__}: {exc}".strip()
-        error_trace = traceback.format_exc(limit=3)
-    else:
-        error_trace = None
-    out = {
-        "success": bool(success),
-        "steps": step,
-        "budget": max_steps,
-        "chunk_speeds": chunk_speeds,
-        "mean_speed": float(np.mean(step_speeds)) if step_speeds else None,
-        "controller_gap_pos": float(np.mean(gaps_pos)) if gaps_pos else None,
-        "controller_gap_rot": float(np.mean(gaps_rot)) if gaps_rot else None,
-        "clipped_fraction": clipped / (6 * len(gaps_pos)) if gaps_pos else 0.0,
-        "wall_s": time.perf_counter() - t0,
-        "policy_s": t_policy,
-        "scheduler_s": t_sched,
-        "scheduler_errors": scheduler_errors,
-        "scheduler": scheduler.stats(),
-        "error": error,
-    }
-    if error_trace:
-        out["error_trace"] = error_trace
-    if config.record_path:
-        out["path"] = path
-        out["step_speeds"] = step_speeds
-    return out
+        episode.error = f"{exc.__class__.__name__}: {exc}".strip()
+        episode.error_trace = traceback.format_exc(limit=3)
+    return episode.record()
+
+
+class _Episode:
+    """One episode as it runs: the chunk loop in named steps, and everything it measures on the way."""
+
+    def __init__(
+        self, env: Any, policy: ChunkPolicy, scheduler: Scheduler, instruction: str, config: RolloutConfig, budget: int
+    ) -> None:
+        self.env, self.policy, self.scheduler, self.instruction = env, policy, scheduler, instruction
+        self.config, self.max_steps = config, budget
+        self.chunk_speeds: list[float] = []
+        self.step_speeds: list[float] = []
+        self.path: list[list[float]] = []
+        self.gaps_pos: list[float] = []
+        self.gaps_rot: list[float] = []
+        self.clipped = self.scheduler_errors = self.step = 0
+        self.success = False
+        self.error: str | None = None
+        self.error_trace: str | None = None
+        self.t_policy = self.t_sched = 0.0
+        self.t0 = time.perf_counter()
+
+    def run(self, init_state: np.ndarray) -> None:
+        settle = self.config.settle_steps
+        obs = self.env.reset(init_state, settle_steps=settle) if settle else self.env.reset(init_state)
+        self.record_pose(obs)
+        while self.step < self.max_steps and not self.success:
+            speed = self.choose_speed(obs)
+            tp = time.perf_counter()
+            chunk = np.asarray(self.policy(obs, self.instruction, speed), dtype=np.float64)
+            self.t_policy += time.perf_counter() - tp
+            self.chunk_speeds.append(speed)
+            obs = self.execute(chunk, obs, speed)
+
+    def choose_speed(self, obs: Mapping[str, Any]) -> float:
+        """The scheduler's speed for the next chunk, or its fallback when it fails (counted): never a crash."""
+        ts = time.perf_counter()
+        try:
+            context = ChunkContext(self.step, len(self.chunk_speeds), obs, self.instruction, tuple(self.chunk_speeds))
+            speed = float(self.scheduler.speed(context))
+            if not (speed > 0 and math.isfinite(speed)):
+                raise ValueError(f"scheduler returned speed {speed!r}")
+        except Exception:  # noqa: BLE001 - a failing scheduler must never stop the robot loop
+            self.scheduler_errors += 1
+            speed = float(self.scheduler.fallback)
+        self.t_sched += time.perf_counter() - ts
+        return speed
+
+    def execute(self, chunk: np.ndarray, obs: Mapping[str, Any], speed: float) -> Mapping[str, Any]:
+        """Execute the chunk's first k actions (fewer at success or the budget), measuring each step; the last obs."""
+        env = self.env
+        if hasattr(env, "set_speed"):  # a speed-matched controller preset follows the commanded speed
+            env.set_speed(speed)
+        limit = env.action_limit() if hasattr(env, "action_limit") else 1.0
+        for action in chunk[: self.config.execute_steps]:
+            self.clipped += int(np.sum(np.abs(action[:6]) > limit))
+            pos0, quat0 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
+            obs, _, _, _ = env.step(action)
+            self.step += 1
+            pos1, quat1 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
+            g_pos, g_rot = quat_gap(action, pos0, quat0, pos1, quat1, action_range=limit)
+            self.gaps_pos.append(g_pos)
+            self.gaps_rot.append(g_rot)
+            self.step_speeds.append(speed)
+            self.record_pose(obs)
+            if env.check_success():
+                self.success = True
+                break
+            if self.step >= self.max_steps:
+                break
+        return obs
+
+    def record_pose(self, obs: Mapping[str, Any]) -> None:
+        if self.config.record_path:
+            self.path.append(np.asarray(obs["robot0_eef_pos"], float).tolist())
+
+    def record(self) -> dict:
+        """The episode's plain-dict record."""
+        n = len(self.gaps_pos)
+        out = {
+            "success": bool(self.success),
+            "steps": self.step,
+            "budget": self.max_steps,
+            "chunk_speeds": self.chunk_speeds,
+            "mean_speed": float(np.mean(self.step_speeds)) if self.step_speeds else None,
+            "controller_gap_pos": float(np.mean(self.gaps_pos)) if n else None,
+            "controller_gap_rot": float(np.mean(self.gaps_rot)) if n else None,
+            "clipped_fraction": self.clipped / (6 * n) if n else 0.0,
+            "wall_s": time.perf_counter() - self.t0,
+            "policy_s": self.t_policy,
+            "scheduler_s": self.t_sched,
+            "scheduler_errors": self.scheduler_errors,
+            "scheduler": self.scheduler.stats(),
+            "error": self.error,
+        }
+        if self.error_trace:
+            out["error_trace"] = self.error_trace
+        if self.config.record_path:
+            out["path"] = self.path
+            out["step_speeds"] = self.step_speeds
+        return out

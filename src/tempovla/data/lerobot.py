@@ -30,6 +30,7 @@ import os
 import re
 import shutil
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,14 @@ QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
 #: Image statistics look at this many evenly spaced frames per episode (LeRobot subsamples images too).
 IMAGE_STATS_FRAMES = 100
 DEFAULT_TASK = "perform the task"
+#: The index columns of every frame, after the data columns, with their dtypes.
+INDEX_COLUMNS = (
+    ("timestamp", "float32"),
+    ("frame_index", "int64"),
+    ("episode_index", "int64"),
+    ("index", "int64"),
+    ("task_index", "int64"),
+)
 _REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*(/[A-Za-z0-9][A-Za-z0-9._-]*)?$")
 
 
@@ -177,6 +186,84 @@ def export_lerobot(
     """
     pa, pq = _pyarrow()
     out = Path(out)
+    plan = _plan_export(episodes, out, repo_id, fps=fps, state_key=state_key, image_keys=image_keys)
+    tmp = out.parent / f".{out.name}.{os.getpid()}.tmp"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    try:
+        from tqdm import tqdm
+
+        files = _DataFiles(tmp, pa, pq, _hf_metadata(plan.features))
+        episode_rows: list[dict[str, Any]] = []
+        episode_stats: list[dict[str, dict[str, np.ndarray]]] = []
+        total = 0
+        for i, ep in enumerate(tqdm(episodes, desc="export", unit="ep", disable=len(episodes) < 20)):
+            table, stats = _episode_table(pa, plan, i, ep, total)
+            files.add(table)
+            episode_rows.append(
+                {
+                    "episode_index": i,
+                    "tasks": [plan.tasks[i]],
+                    "length": len(ep.actions),
+                    "data/chunk_index": files.counter // CHUNKS_SIZE,
+                    "data/file_index": files.counter % CHUNKS_SIZE,
+                    "dataset_from_index": total,
+                    "dataset_to_index": total + len(ep.actions),
+                }
+            )
+            episode_stats.append(stats)
+            total += len(ep.actions)
+        files.flush()
+        (tmp / "meta").mkdir(parents=True, exist_ok=True)
+        _write_episodes_table(pa, pq, tmp, episode_rows, episode_stats)
+        _write_tasks_table(pa, pq, tmp, plan.task_index)
+        _write_info(tmp, plan, len(episodes), total, robot_type, _dataset_stats(episode_rows, episode_stats, total))
+        sidecar = {
+            "format": "tempovla.lerobot_export",
+            "version": EXPORT_VERSION,
+            "repo_id": repo_id,
+            "source": source,
+            "state_key": state_key,
+            "image_keys": plan.image_features,
+            "episodes": [{"name": ep.name, "attrs": {k: _jsonable(v) for k, v in ep.attrs.items()}} for ep in episodes],
+        }
+        (tmp / SIDECAR).write_text(json.dumps(sidecar, indent=1, default=str))
+        try:
+            os.rename(tmp, out)
+        except OSError as exc:
+            raise ValueError(f"{out}: could not move the finished dataset into place ({exc})") from None
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return out
+
+
+@dataclass(frozen=True)
+class _ExportPlan:
+    """What an export writes, checked before anything is: the frame rate, the cameras, each episode's state and task,
+    and the features of ``meta/info.json``."""
+
+    fps: float  # as given (info.json records it as an int)
+    keys: list[str]  # camera observations
+    image_features: dict[str, str]  # observation.images.<key> -> key
+    states: list[np.ndarray]  # per episode, (T, S) float32
+    tasks: list[str]  # per episode
+    task_index: dict[str, int]
+    with_sim: bool  # every episode has simulator states of one width: exported as sim_state
+    features: dict[str, dict[str, Any]]
+
+
+def _plan_export(
+    episodes: Sequence[Any],
+    out: Path,
+    repo_id: str,
+    *,
+    fps: int | None,
+    state_key: str,
+    image_keys: Sequence[str] | None,
+) -> _ExportPlan:
+    """Check the request and the episodes (one-line errors naming the bad value) and plan the export."""
     if not _REPO_ID.match(repo_id or ""):
         raise ValueError(f"bad repo id {repo_id!r}: expected 'name' or 'user/name' (letters, digits, . _ -)")
     if out.exists():
@@ -193,53 +280,64 @@ def export_lerobot(
             import PIL  # noqa: F401
         except ImportError:
             raise ValueError("exporting images needs Pillow: pip install 'tempovla[lerobot]'") from None
-
     action_dim = first.actions.shape[1]
     states_list, tasks, task_index = [], [], {}
     for ep in episodes:
-        if ep.actions.ndim != 2 or ep.actions.shape[1] != action_dim:
-            raise ValueError(
-                f"episode {ep.name!r} has actions of shape {ep.actions.shape}, the first has width {action_dim}"
-            )
-        if state_key in ep.obs:
-            state = np.asarray(ep.obs[state_key]).reshape(len(ep.actions), -1)
-        elif ep.states is not None:
-            state = np.asarray(ep.states).reshape(len(ep.actions), -1)
-        else:
-            raise ValueError(f"episode {ep.name!r} has neither obs/{state_key} nor simulator states (see --state-key)")
-        if states_list and state.shape[1] != states_list[0].shape[1]:
-            raise ValueError(
-                f"episode {ep.name!r} has state width {state.shape[1]}, the first has {states_list[0].shape[1]}"
-            )
-        for key in keys:
-            if key not in ep.obs:
-                raise ValueError(f"episode {ep.name!r} has no camera obs/{key}")
-        states_list.append(state.astype(np.float32))
+        states_list.append(_export_state(ep, state_key, keys, action_dim, states_list[0] if states_list else None))
         task = str(ep.attrs.get("language_instruction") or DEFAULT_TASK)
         tasks.append(task)
         task_index.setdefault(task, len(task_index))
     sim_widths = {None if ep.states is None else ep.states.reshape(len(ep.states), -1).shape[1] for ep in episodes}
     with_sim = len(sim_widths) == 1 and None not in sim_widths
+    image_features = {f"observation.images.{k}": k for k in keys}
+    features = _features(
+        first, states_list[0].shape[1], action_dim, image_features, sim_widths.pop() if with_sim else None
+    )
+    return _ExportPlan(fps, keys, image_features, states_list, tasks, task_index, with_sim, features)
 
+
+def _export_state(
+    ep: Any, state_key: str, keys: Sequence[str], action_dim: int, first: np.ndarray | None
+) -> np.ndarray:
+    """One episode's ``(T, S)`` float32 state, after checking its actions, state and cameras against the first's."""
+    if ep.actions.ndim != 2 or ep.actions.shape[1] != action_dim:
+        raise ValueError(
+            f"episode {ep.name!r} has actions of shape {ep.actions.shape}, the first has width {action_dim}"
+        )
+    if state_key in ep.obs:
+        state = np.asarray(ep.obs[state_key]).reshape(len(ep.actions), -1)
+    elif ep.states is not None:
+        state = np.asarray(ep.states).reshape(len(ep.actions), -1)
+    else:
+        raise ValueError(f"episode {ep.name!r} has neither obs/{state_key} nor simulator states (see --state-key)")
+    if first is not None and state.shape[1] != first.shape[1]:
+        raise ValueError(f"episode {ep.name!r} has state width {state.shape[1]}, the first has {first.shape[1]}")
+    for key in keys:
+        if key not in ep.obs:
+            raise ValueError(f"episode {ep.name!r} has no camera obs/{key}")
+    return state.astype(np.float32)
+
+
+def _features(
+    first: Any, state_dim: int, action_dim: int, image_features: dict[str, str], sim_width: int | None
+) -> dict[str, dict[str, Any]]:
+    """The ``features`` of ``meta/info.json``: dtype, shape and names of every column."""
     features: dict[str, dict[str, Any]] = {
-        "observation.state": {"dtype": "float32", "shape": [states_list[0].shape[1]], "names": None},
+        "observation.state": {"dtype": "float32", "shape": [state_dim], "names": None},
         "action": {"dtype": "float32", "shape": [action_dim], "names": None},
     }
-    image_features = {f"observation.images.{k}": k for k in keys}
     for lkey, key in image_features.items():
         h, w, c = first.obs[key].shape[1:]
         features[lkey] = {"dtype": "image", "shape": [h, w, c], "names": ["height", "width", "channels"]}
-    if with_sim:
-        features["sim_state"] = {"dtype": "float64", "shape": [sim_widths.pop()], "names": None}
-    for key, dtype in (
-        ("timestamp", "float32"),
-        ("frame_index", "int64"),
-        ("episode_index", "int64"),
-        ("index", "int64"),
-        ("task_index", "int64"),
-    ):
+    if sim_width is not None:
+        features["sim_state"] = {"dtype": "float64", "shape": [sim_width], "names": None}
+    for key, dtype in INDEX_COLUMNS:
         features[key] = {"dtype": dtype, "shape": [1], "names": None}
+    return features
 
+
+def _hf_metadata(features: dict[str, dict[str, Any]]) -> dict[bytes, bytes]:
+    """The Hugging Face ``datasets`` schema a data file carries in its parquet metadata (LeRobot reads it)."""
     hf_features = {}
     for key, ft in features.items():
         if ft["dtype"] == "image":
@@ -252,173 +350,141 @@ def export_lerobot(
                 "length": ft["shape"][0],
                 "_type": "List",
             }
-    hf_meta = {b"huggingface": json.dumps({"info": {"features": hf_features}}).encode()}
+    return {b"huggingface": json.dumps({"info": {"features": hf_features}}).encode()}
+
+
+class _DataFiles:
+    """``data/chunk-CCC/file-FFF.parquet``: episode tables gathered into files of about ``DATA_FILE_SIZE_MB``."""
+
+    def __init__(self, root: Path, pa: Any, pq: Any, metadata: dict[bytes, bytes]) -> None:
+        self.root, self.pa, self.pq, self.metadata = root, pa, pq, metadata
+        self.pending: list[Any] = []
+        self.pending_bytes = 0
+        self.counter = 0  # the file the next table goes into
+
+    def add(self, table: Any) -> None:
+        if self.pending and self.pending_bytes + table.nbytes > DATA_FILE_SIZE_MB * 2**20:
+            self.flush()
+        self.pending.append(table)
+        self.pending_bytes += table.nbytes
+
+    def flush(self) -> None:
+        if not self.pending:
+            return
+        table = self.pa.concat_tables(self.pending).replace_schema_metadata(self.metadata)
+        path = self.root / DATA_PATH.format(
+            chunk_index=self.counter // CHUNKS_SIZE, file_index=self.counter % CHUNKS_SIZE
+        )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.pq.write_table(table, path)
+        self.pending, self.pending_bytes = [], 0
+        self.counter += 1
+
+
+def _episode_table(pa: Any, plan: _ExportPlan, i: int, ep: Any, first_index: int) -> tuple[Any, dict[str, Any]]:
+    """Episode ``i``'s rows (one per frame) and its per-feature statistics."""
+    t = len(ep.actions)
+    frame = np.arange(t, dtype=np.int64)
+    actions = np.asarray(ep.actions, dtype=np.float32)
+    state = plan.states[i]
+    columns: dict[str, Any] = {
+        "observation.state": pa.FixedSizeListArray.from_arrays(pa.array(state.ravel()), state.shape[1]),
+        "action": pa.FixedSizeListArray.from_arrays(pa.array(actions.ravel()), actions.shape[1]),
+    }
+    stats = {"observation.state": _stats(state), "action": _stats(actions)}
     image_type = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+    for lkey, key in plan.image_features.items():
+        frames = np.asarray(ep.obs[key], dtype=np.uint8)
+        columns[lkey] = pa.array([{"bytes": _png(f), "path": None} for f in frames], type=image_type)
+        pick = np.unique(np.linspace(0, t - 1, min(t, IMAGE_STATS_FRAMES)).round().astype(int))
+        stats[lkey] = _image_stats(frames[pick])
+    if plan.with_sim:
+        sim = np.asarray(ep.states, dtype=np.float64).reshape(t, -1)
+        columns["sim_state"] = pa.FixedSizeListArray.from_arrays(pa.array(sim.ravel()), sim.shape[1])
+        stats["sim_state"] = _stats(sim)
+    index_cols = {
+        "timestamp": (frame / plan.fps).astype(np.float32),
+        "frame_index": frame,
+        "episode_index": np.full(t, i, dtype=np.int64),
+        "index": frame + first_index,
+        "task_index": np.full(t, plan.task_index[plan.tasks[i]], dtype=np.int64),
+    }
+    for key, arr in index_cols.items():
+        columns[key] = pa.array(arr)
+        stats[key] = _stats(arr[:, None])
+    return pa.table(columns), stats
 
-    tmp = out.parent / f".{out.name}.{os.getpid()}.tmp"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    try:
-        from tqdm import tqdm
 
-        pending: list[Any] = []
-        pending_bytes = 0
-        file_counter = 0
-        episode_rows: list[dict[str, Any]] = []
-        episode_stats: list[dict[str, dict[str, np.ndarray]]] = []
-        total = 0
-
-        def flush() -> None:
-            nonlocal pending, pending_bytes, file_counter
-            if not pending:
-                return
-            table = pa.concat_tables(pending).replace_schema_metadata(hf_meta)
-            path = tmp / DATA_PATH.format(
-                chunk_index=file_counter // CHUNKS_SIZE, file_index=file_counter % CHUNKS_SIZE
-            )
-            path.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(table, path)
-            pending, pending_bytes = [], 0
-            file_counter += 1
-
-        for i, ep in enumerate(tqdm(episodes, desc="export", unit="ep", disable=len(episodes) < 20)):
-            t = len(ep.actions)
-            frame = np.arange(t, dtype=np.int64)
-            actions = np.asarray(ep.actions, dtype=np.float32)
-            columns: dict[str, Any] = {
-                "observation.state": pa.FixedSizeListArray.from_arrays(
-                    pa.array(states_list[i].ravel()), states_list[i].shape[1]
-                ),
-                "action": pa.FixedSizeListArray.from_arrays(pa.array(actions.ravel()), action_dim),
-            }
-            stats = {"observation.state": _stats(states_list[i]), "action": _stats(actions)}
-            for lkey, key in image_features.items():
-                frames = np.asarray(ep.obs[key], dtype=np.uint8)
-                columns[lkey] = pa.array([{"bytes": _png(f), "path": None} for f in frames], type=image_type)
-                pick = np.unique(np.linspace(0, t - 1, min(t, IMAGE_STATS_FRAMES)).round().astype(int))
-                stats[lkey] = _image_stats(frames[pick])
-            if with_sim:
-                sim = np.asarray(ep.states, dtype=np.float64).reshape(t, -1)
-                columns["sim_state"] = pa.FixedSizeListArray.from_arrays(pa.array(sim.ravel()), sim.shape[1])
-                stats["sim_state"] = _stats(sim)
-            index_cols = {
-                "timestamp": (frame / fps).astype(np.float32),
-                "frame_index": frame,
-                "episode_index": np.full(t, i, dtype=np.int64),
-                "index": frame + total,
-                "task_index": np.full(t, task_index[tasks[i]], dtype=np.int64),
-            }
-            for key, arr in index_cols.items():
-                columns[key] = pa.array(arr)
-                stats[key] = _stats(arr[:, None])
-            table = pa.table(columns)
-            if pending and pending_bytes + table.nbytes > DATA_FILE_SIZE_MB * 2**20:
-                flush()
-            pending.append(table)
-            pending_bytes += table.nbytes
-            episode_rows.append(
-                {
-                    "episode_index": i,
-                    "tasks": [tasks[i]],
-                    "length": t,
-                    "data/chunk_index": file_counter // CHUNKS_SIZE,
-                    "data/file_index": file_counter % CHUNKS_SIZE,
-                    "dataset_from_index": total,
-                    "dataset_to_index": total + t,
-                }
-            )
-            episode_stats.append(stats)
-            total += t
-        flush()
-
-        meta = tmp / "meta"
-        meta.mkdir(parents=True, exist_ok=True)
-        stat_keys = list(episode_stats[0])
-        lengths = [row["length"] for row in episode_rows]
-        dataset_stats = {}
-        for key in stat_keys:
-            merged = _merge_stats([s[key] for s in episode_stats], lengths)
-            dataset_stats[key] = {k: v.tolist() for k, v in merged.items()}
-            dataset_stats[key]["count"] = [total]
-
-        ep_columns: dict[str, Any] = {k: [row[k] for row in episode_rows] for k in episode_rows[0]}
-        ep_columns["tasks"] = pa.array(ep_columns["tasks"], type=pa.list_(pa.string()))
-        for key in stat_keys:
-            for name in ("min", "max", "mean", "std", "count", *QUANTILES):
-                if name == "count":
-                    ep_columns[f"stats/{key}/count"] = pa.array([[n] for n in lengths], type=pa.list_(pa.int64()))
-                else:
-                    ep_columns[f"stats/{key}/{name}"] = [s[key][name].tolist() for s in episode_stats]
-        ep_columns["meta/episodes/chunk_index"] = [0] * len(episode_rows)
-        ep_columns["meta/episodes/file_index"] = [0] * len(episode_rows)
-        (tmp / EPISODES_PATH).parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(pa.table(ep_columns), tmp / EPISODES_PATH)
-
-        # LeRobot reads tasks with pandas and expects the task string as the index: write pandas' own metadata.
-        ordered = sorted(task_index, key=task_index.get)
-        pandas_meta = {
-            "index_columns": ["task"],
-            "column_indexes": [],
-            "columns": [
-                {
-                    "name": "task_index",
-                    "field_name": "task_index",
-                    "pandas_type": "int64",
-                    "numpy_type": "int64",
-                    "metadata": None,
-                },
-                {
-                    "name": "task",
-                    "field_name": "task",
-                    "pandas_type": "unicode",
-                    "numpy_type": "object",
-                    "metadata": None,
-                },
-            ],
-            "attributes": {},
-            "creator": {"library": "pyarrow", "version": pa.__version__},
-        }
-        tasks_table = pa.table(
-            {"task_index": pa.array(range(len(ordered)), type=pa.int64()), "task": pa.array(ordered, type=pa.string())}
-        ).replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
-        pq.write_table(tasks_table, meta / "tasks.parquet")
-
-        info = {
-            "codebase_version": CODEBASE_VERSION,
-            "fps": int(fps),
-            "features": features,
-            "total_episodes": len(episodes),
-            "total_frames": total,
-            "total_tasks": len(task_index),
-            "chunks_size": CHUNKS_SIZE,
-            "data_files_size_in_mb": DATA_FILE_SIZE_MB,
-            "video_files_size_in_mb": 200,
-            "data_path": DATA_PATH,
-            "video_path": None,
-            "robot_type": robot_type,
-            "splits": {"train": f"0:{len(episodes)}"},
-        }
-        (meta / "info.json").write_text(json.dumps(info, indent=4))
-        (meta / "stats.json").write_text(json.dumps(dataset_stats, indent=4))
-        sidecar = {
-            "format": "tempovla.lerobot_export",
-            "version": EXPORT_VERSION,
-            "repo_id": repo_id,
-            "source": source,
-            "state_key": state_key,
-            "image_keys": image_features,
-            "episodes": [{"name": ep.name, "attrs": {k: _jsonable(v) for k, v in ep.attrs.items()}} for ep in episodes],
-        }
-        (tmp / SIDECAR).write_text(json.dumps(sidecar, indent=1, default=str))
-        try:
-            os.rename(tmp, out)
-        except OSError as exc:
-            raise ValueError(f"{out}: could not move the finished dataset into place ({exc})") from None
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
+def _dataset_stats(rows: list[dict[str, Any]], stats: list[dict[str, Any]], total: int) -> dict[str, Any]:
+    """``meta/stats.json``: every feature's statistics over the whole dataset, merged from the episodes'."""
+    lengths = [row["length"] for row in rows]
+    out = {}
+    for key in stats[0]:
+        merged = _merge_stats([s[key] for s in stats], lengths)
+        out[key] = {k: v.tolist() for k, v in merged.items()}
+        out[key]["count"] = [total]
     return out
+
+
+def _write_episodes_table(pa: Any, pq: Any, root: Path, rows: list[dict[str, Any]], stats: list[dict]) -> None:
+    """``meta/episodes/chunk-000/file-000.parquet``: per episode its length, task, rows and statistics."""
+    lengths = [row["length"] for row in rows]
+    columns: dict[str, Any] = {k: [row[k] for row in rows] for k in rows[0]}
+    columns["tasks"] = pa.array(columns["tasks"], type=pa.list_(pa.string()))
+    for key in stats[0]:
+        for name in ("min", "max", "mean", "std", "count", *QUANTILES):
+            if name == "count":
+                columns[f"stats/{key}/count"] = pa.array([[n] for n in lengths], type=pa.list_(pa.int64()))
+            else:
+                columns[f"stats/{key}/{name}"] = [s[key][name].tolist() for s in stats]
+    columns["meta/episodes/chunk_index"] = [0] * len(rows)
+    columns["meta/episodes/file_index"] = [0] * len(rows)
+    (root / EPISODES_PATH).parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.table(columns), root / EPISODES_PATH)
+
+
+def _write_tasks_table(pa: Any, pq: Any, root: Path, task_index: dict[str, int]) -> None:
+    """``meta/tasks.parquet``. LeRobot reads it with pandas and expects the task string as the index: the file
+    carries pandas' own metadata."""
+    ordered = sorted(task_index, key=task_index.get)
+    column = {"metadata": None}
+    pandas_meta = {
+        "index_columns": ["task"],
+        "column_indexes": [],
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", **column},
+            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", **column},
+        ],
+        "attributes": {},
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+    }
+    table = pa.table(
+        {"task_index": pa.array(range(len(ordered)), type=pa.int64()), "task": pa.array(ordered, type=pa.string())}
+    ).replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
+    pq.write_table(table, root / "meta" / "tasks.parquet")
+
+
+def _write_info(
+    root: Path, plan: _ExportPlan, episodes: int, total: int, robot_type: str | None, stats: dict[str, Any]
+) -> None:
+    """``meta/info.json`` and ``meta/stats.json``."""
+    info = {
+        "codebase_version": CODEBASE_VERSION,
+        "fps": int(plan.fps),
+        "features": plan.features,
+        "total_episodes": episodes,
+        "total_frames": total,
+        "total_tasks": len(plan.task_index),
+        "chunks_size": CHUNKS_SIZE,
+        "data_files_size_in_mb": DATA_FILE_SIZE_MB,
+        "video_files_size_in_mb": 200,
+        "data_path": DATA_PATH,
+        "video_path": None,
+        "robot_type": robot_type,
+        "splits": {"train": f"0:{episodes}"},
+    }
+    (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+    (root / "meta" / "stats.json").write_text(json.dumps(stats, indent=4))
 
 
 def read_lerobot(path: str | os.PathLike, *, load_obs: bool = True) -> list[Any]:
@@ -433,10 +499,27 @@ def read_lerobot(path: str | os.PathLike, *, load_obs: bool = True) -> list[Any]
     Raises:
         ValueError: one line naming the file and the problem (another codebase version, a missing ``action``, ...).
     """
-    from tempovla.data.episodes import Episode
-
     _, pq = _pyarrow()
     root = Path(path)
+    info = _read_info(root)
+    features: dict[str, dict] = info.get("features", {})
+    try:
+        tasks_table = pq.read_table(root / "meta" / "tasks.parquet").to_pydict()
+    except OSError as exc:
+        raise ValueError(f"{root}/meta/tasks.parquet: not readable ({exc})") from None
+    tasks = dict(zip(tasks_table["task_index"], tasks_table["task"], strict=True))
+    sidecar = _read_sidecar(root)
+    obs_keys = _obs_columns(features, sidecar, load_obs)
+    columns = ["action", "episode_index", "frame_index", "task_index"]
+    if "sim_state" in features:
+        columns.append("sim_state")
+    columns += list(obs_keys)
+    cat = _read_data(pq, root, columns, features)
+    return _split_episodes(cat, obs_keys, tasks, info, sidecar.get("episodes") or [])
+
+
+def _read_info(root: Path) -> dict[str, Any]:
+    """``meta/info.json`` of a v3 dataset with an ``action`` feature (anything else is a one-line error)."""
     try:
         info = json.loads((root / "meta" / "info.json").read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -447,26 +530,24 @@ def read_lerobot(path: str | os.PathLike, *, load_obs: bool = True) -> list[Any]
             f"{root}: LeRobot codebase_version {version!r}; tempovla reads v3.x "
             "(convert with lerobot's convert_dataset_v21_to_v30)"
         )
-    features: dict[str, dict] = info.get("features", {})
-    if "action" not in features:
+    if "action" not in info.get("features", {}):
         raise ValueError(f"{root}: feature 'action' missing from meta/info.json")
-    try:
-        tasks_table = pq.read_table(root / "meta" / "tasks.parquet").to_pydict()
-    except OSError as exc:
-        raise ValueError(f"{root}/meta/tasks.parquet: not readable ({exc})") from None
-    tasks = dict(zip(tasks_table["task_index"], tasks_table["task"], strict=True))
-    sidecar: dict[str, Any] = {}
-    if (root / SIDECAR).is_file():
-        sidecar = json.loads((root / SIDECAR).read_text())
-        if sidecar.get("version") != EXPORT_VERSION:
-            raise ValueError(
-                f"{root}/{SIDECAR}: version {sidecar.get('version')!r}, this tempovla reads {EXPORT_VERSION}"
-            )
-    image_names = sidecar.get("image_keys") or {}
+    return info
 
-    columns = ["action", "episode_index", "frame_index", "task_index"]
-    if "sim_state" in features:
-        columns.append("sim_state")
+
+def _read_sidecar(root: Path) -> dict[str, Any]:
+    """Our ``meta/tempovla.json`` (episode names and attributes), or ``{}`` for a dataset not exported by us."""
+    if not (root / SIDECAR).is_file():
+        return {}
+    sidecar = json.loads((root / SIDECAR).read_text())
+    if sidecar.get("version") != EXPORT_VERSION:
+        raise ValueError(f"{root}/{SIDECAR}: version {sidecar.get('version')!r}, this tempovla reads {EXPORT_VERSION}")
+    return sidecar
+
+
+def _obs_columns(features: dict[str, dict], sidecar: dict[str, Any], load_obs: bool) -> dict[str, str]:
+    """``{observation.<...> column: obs key}`` to read (videos are not decoded; without ``load_obs`` the state only)."""
+    image_names = sidecar.get("image_keys") or {}
     obs_keys: dict[str, str] = {}
     for key, ft in features.items():
         if not key.startswith("observation."):
@@ -480,8 +561,11 @@ def read_lerobot(path: str | os.PathLike, *, load_obs: bool = True) -> list[Any]
         if ft["dtype"] == "video" or (not load_obs and key != "observation.state"):
             continue
         obs_keys[key] = name
-    columns += list(obs_keys)
+    return obs_keys
 
+
+def _read_data(pq: Any, root: Path, columns: list[str], features: dict[str, dict]) -> dict[str, np.ndarray]:
+    """Every data file's ``columns``, concatenated in file order (images decoded)."""
     files = sorted((root / "data").glob("*/*.parquet"))
     if not files:
         raise ValueError(f"{root}: no data/*/*.parquet files")
@@ -497,10 +581,21 @@ def read_lerobot(path: str | os.PathLike, *, load_obs: bool = True) -> list[Any]
                 arrays[c].append(np.stack([_decode_image(v, root) for v in col.to_pylist()]))
             else:
                 arrays[c].append(_column_numpy(col))
-    cat = {c: np.concatenate(v) if v else np.empty(0) for c, v in arrays.items()}
+    return {c: np.concatenate(v) if v else np.empty(0) for c, v in arrays.items()}
+
+
+def _split_episodes(
+    cat: dict[str, np.ndarray],
+    obs_keys: dict[str, str],
+    tasks: dict[int, str],
+    info: dict[str, Any],
+    episodes_meta: list[dict[str, Any]],
+) -> list[Any]:
+    """The frames of the whole dataset as episodes, each in frame order, with its name and attributes."""
+    from tempovla.data.episodes import Episode
+
     episode_of = cat["episode_index"]
     order = np.lexsort((cat["frame_index"], episode_of))
-    episodes_meta = sidecar.get("episodes") or []
     out = []
     for e in np.unique(episode_of):
         rows = order[episode_of[order] == e]

@@ -367,45 +367,77 @@ def apply_time_map(
     Returns:
         ``(T', D)`` re-timed actions.
     """
-    t = len(actions)
     out = np.empty((len(lo) - 1, actions.shape[1]))
+    _write_additive(out, actions, layout, lo, hi, weight, start_frame, whole)
+    _write_poses(out, actions, layout, lo, hi, weight, episode_starts)
+    for part in layout.parts:
+        if part.kind == "gripper":  # a switch, not a motion: each step keeps the value of the frame it begins in
+            out[:, part.cols] = actions[start_frame, part.cols]
+    return out
 
+
+def _write_additive(
+    out: np.ndarray,
+    actions: np.ndarray,
+    layout: ActionLayout,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    weight: np.ndarray,
+    start_frame: np.ndarray,
+    whole: np.ndarray,
+) -> None:
+    """The additive columns (translation, rotation in so(3), joint velocity) of :func:`apply_time_map`: each output
+    step is the motion of the cumulative path between its two time points."""
     add_parts = [part for part in layout.parts if part.kind in ADDITIVE_KINDS]
-    if add_parts:
-        widths = [3 if pt.kind == "rotation" else pt.width for pt in add_parts]
-        incr = np.empty((t + 1, sum(widths)))  # one extra row: frame T moves nothing
-        incr[t] = 0.0
-        col = 0
-        for pt, w in zip(add_parts, widths, strict=True):
-            incr[:t, col : col + w] = _as_tangent(actions[:, pt.cols], pt)
-            col += w
-        # With C the cumulative motion, linear between knots, and D(i) = C[hi_i] - C[lo_i] the motion of point i's
-        # knot interval: out_j = C(tau_{j+1}) - C(tau_j) = (C[lo_{j+1}] - C[lo_j]) + w_{j+1} D(j+1) - w_j D(j).
-        # Each bracket is summed locally (a few frames) instead of differencing a running total, so round-off stays
-        # at the scale of the step, not of the whole episode, and a batch equals its episodes re-timed one by one.
-        if np.all(hi - lo <= 1):  # knots at every frame (exact mode)
-            knot = incr[lo]
-        else:  # knots at chunk ends (paper mode): sum each knot interval once, then share it between its points
-            first = np.concatenate([[True], lo[1:] != lo[:-1]])
-            interval_sums = np.add.reduceat(incr, lo[first], axis=0)
-            knot = interval_sums[np.cumsum(first) - 1]
-        knot[hi == lo] = 0.0
-        wk = weight[:, None] * knot
-        if np.all((lo[1:] == lo[:-1]) | (lo[1:] == hi[:-1])):  # no step spans more than one knot interval
-            bracket = np.where((lo[1:] > lo[:-1])[:, None], knot[:-1], 0.0)
-        else:
-            bracket = _range_sum(incr, lo[:-1], lo[1:])
-        steps = bracket + wk[1:] - wk[:-1]
-        steps[whole] = incr[start_frame[whole]]
-        col = 0
-        for part, w in zip(add_parts, widths, strict=True):
-            block = steps[:, col : col + w]
-            col += w
-            if part.kind == "rotation" and part.rotation != "axis_angle":
-                block = from_rotvec(block, part.rotation)
-                block[whole] = actions[start_frame[whole], part.cols]
-            out[:, part.cols] = block
+    if not add_parts:
+        return
+    t = len(actions)
+    widths = [3 if pt.kind == "rotation" else pt.width for pt in add_parts]
+    incr = np.empty((t + 1, sum(widths)))  # one extra row: frame T moves nothing
+    incr[t] = 0.0
+    col = 0
+    for pt, w in zip(add_parts, widths, strict=True):
+        incr[:t, col : col + w] = _as_tangent(actions[:, pt.cols], pt)
+        col += w
+    # With C the cumulative motion, linear between knots, and D(i) = C[hi_i] - C[lo_i] the motion of point i's
+    # knot interval: out_j = C(tau_{j+1}) - C(tau_j) = (C[lo_{j+1}] - C[lo_j]) + w_{j+1} D(j+1) - w_j D(j).
+    # Each bracket is summed locally (a few frames) instead of differencing a running total, so round-off stays
+    # at the scale of the step, not of the whole episode, and a batch equals its episodes re-timed one by one.
+    if np.all(hi - lo <= 1):  # knots at every frame (exact mode)
+        knot = incr[lo]
+    else:  # knots at chunk ends (paper mode): sum each knot interval once, then share it between its points
+        first = np.concatenate([[True], lo[1:] != lo[:-1]])
+        interval_sums = np.add.reduceat(incr, lo[first], axis=0)
+        knot = interval_sums[np.cumsum(first) - 1]
+    knot[hi == lo] = 0.0
+    wk = weight[:, None] * knot
+    if np.all((lo[1:] == lo[:-1]) | (lo[1:] == hi[:-1])):  # no step spans more than one knot interval
+        bracket = np.where((lo[1:] > lo[:-1])[:, None], knot[:-1], 0.0)
+    else:
+        bracket = _range_sum(incr, lo[:-1], lo[1:])
+    steps = bracket + wk[1:] - wk[:-1]
+    steps[whole] = incr[start_frame[whole]]
+    col = 0
+    for part, w in zip(add_parts, widths, strict=True):
+        block = steps[:, col : col + w]
+        col += w
+        if part.kind == "rotation" and part.rotation != "axis_angle":
+            block = from_rotvec(block, part.rotation)
+            block[whole] = actions[start_frame[whole], part.cols]
+        out[:, part.cols] = block
 
+
+def _write_poses(
+    out: np.ndarray,
+    actions: np.ndarray,
+    layout: ActionLayout,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    weight: np.ndarray,
+    episode_starts: np.ndarray | None,
+) -> None:
+    """The absolute columns (positions, joint targets, orientations) of :func:`apply_time_map`: each output step's
+    target is the pose path read at the step's end point (SLERP for orientations)."""
     end_lo, end_hi, end_w = lo[1:], hi[1:], weight[1:]
     exact_end = end_w == 0
     starts = np.zeros(0, np.int64) if episode_starts is None else np.asarray(episode_starts, np.int64)
@@ -421,17 +453,15 @@ def apply_time_map(
         return restarted, plain
 
     for part in layout.parts:
-        if part.kind in ("abs_position", "abs_joint", "abs_rotation"):
-            lower, upper = pose_paths(actions[:, part.cols])
-            if part.kind == "abs_rotation":
-                q_lower, q_upper = pose_paths(to_quat(actions[:, part.cols], part.rotation))
-                val = from_quat(slerp(q_lower[end_lo], q_upper[end_hi], end_w), part.rotation)
-            else:
-                val = lower[end_lo] + end_w[:, None] * (upper[end_hi] - lower[end_lo])
-            out[:, part.cols] = np.where(exact_end[:, None], upper[end_lo], val)
-        elif part.kind == "gripper":
-            out[:, part.cols] = actions[start_frame, part.cols]
-    return out
+        if part.kind not in ("abs_position", "abs_joint", "abs_rotation"):
+            continue
+        lower, upper = pose_paths(actions[:, part.cols])
+        if part.kind == "abs_rotation":
+            q_lower, q_upper = pose_paths(to_quat(actions[:, part.cols], part.rotation))
+            val = from_quat(slerp(q_lower[end_lo], q_upper[end_hi], end_w), part.rotation)
+        else:
+            val = lower[end_lo] + end_w[:, None] * (upper[end_hi] - lower[end_lo])
+        out[:, part.cols] = np.where(exact_end[:, None], upper[end_lo], val)
 
 
 def _range_sum(incr: np.ndarray, start: np.ndarray, stop: np.ndarray) -> np.ndarray:
