@@ -192,29 +192,7 @@ def export_lerobot(
     if tmp.exists():
         shutil.rmtree(tmp)
     try:
-        from tqdm import tqdm
-
-        files = _DataFiles(tmp, pa, pq, _hf_metadata(plan.features))
-        episode_rows: list[dict[str, Any]] = []
-        episode_stats: list[dict[str, dict[str, np.ndarray]]] = []
-        total = 0
-        for i, ep in enumerate(tqdm(episodes, desc="export", unit="ep", disable=len(episodes) < 20)):
-            table, stats = _episode_table(pa, plan, i, ep, total)
-            files.add(table)
-            episode_rows.append(
-                {
-                    "episode_index": i,
-                    "tasks": [plan.tasks[i]],
-                    "length": len(ep.actions),
-                    "data/chunk_index": files.counter // CHUNKS_SIZE,
-                    "data/file_index": files.counter % CHUNKS_SIZE,
-                    "dataset_from_index": total,
-                    "dataset_to_index": total + len(ep.actions),
-                }
-            )
-            episode_stats.append(stats)
-            total += len(ep.actions)
-        files.flush()
+        episode_rows, episode_stats, total = _write_data(pa, pq, tmp, episodes, plan)
         (tmp / "meta").mkdir(parents=True, exist_ok=True)
         _write_episodes_table(pa, pq, tmp, episode_rows, episode_stats)
         _write_tasks_table(pa, pq, tmp, plan.task_index)
@@ -237,6 +215,37 @@ def export_lerobot(
         if tmp.exists():
             shutil.rmtree(tmp)
     return out
+
+
+def _write_data(
+    pa: Any, pq: Any, root: Path, episodes: Sequence[Any], plan: _ExportPlan
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], int]:
+    """The data files; returns each episode's row of the episodes table, its statistics, and the frame count."""
+    from tqdm import tqdm
+
+    files = _DataFiles(root, pa, pq, _hf_metadata(plan.features))
+    rows: list[dict[str, Any]] = []
+    stats: list[dict[str, Any]] = []
+    total = 0
+    for i, ep in enumerate(tqdm(episodes, desc="export", unit="ep", disable=len(episodes) < 20)):
+        table, episode_stats = _episode_table(pa, plan, i, ep, total)
+        files.add(table)
+        t = len(ep.actions)
+        rows.append(
+            {
+                "episode_index": i,
+                "tasks": [plan.tasks[i]],
+                "length": t,
+                "data/chunk_index": files.counter // CHUNKS_SIZE,
+                "data/file_index": files.counter % CHUNKS_SIZE,
+                "dataset_from_index": total,
+                "dataset_to_index": total + t,
+            }
+        )
+        stats.append(episode_stats)
+        total += t
+    files.flush()
+    return rows, stats, total
 
 
 @dataclass(frozen=True)
