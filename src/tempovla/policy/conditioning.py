@@ -119,10 +119,6 @@ class SoftPromptBank(nn.Module):
         self.out_of_range = out_of_range
         self.tolerance = tolerance
 
-    @property
-    def num_anchors(self) -> int:
-        return self.tokens.shape[0]
-
     def index(self, speed: torch.Tensor | float | Sequence[float]) -> torch.Tensor:
         """``(B,)`` speeds -> ``(B,)`` long index of the nearest anchor (ties go to the slower anchor)."""
         s = _speed_tensor(speed).to(self.anchors.device)
