@@ -33,6 +33,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import NamedTuple
 
 import numpy as np
 
@@ -368,26 +369,29 @@ def apply_time_map(
         ``(T', D)`` re-timed actions.
     """
     out = np.empty((len(lo) - 1, actions.shape[1]))
-    _write_additive(out, actions, layout, lo, hi, weight, start_frame, whole)
-    _write_poses(out, actions, layout, lo, hi, weight, episode_starts)
+    tmap = _TimeMap(lo, hi, weight, start_frame, whole)
+    _write_additive(out, actions, layout, tmap)
+    _write_poses(out, actions, layout, tmap, episode_starts)
     for part in layout.parts:
         if part.kind == "gripper":  # a switch, not a motion: each step keeps the value of the frame it begins in
             out[:, part.cols] = actions[start_frame, part.cols]
     return out
 
 
-def _write_additive(
-    out: np.ndarray,
-    actions: np.ndarray,
-    layout: ActionLayout,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    weight: np.ndarray,
-    start_frame: np.ndarray,
-    whole: np.ndarray,
-) -> None:
+class _TimeMap(NamedTuple):
+    """:func:`apply_time_map`'s time map (its arguments of the same names)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    weight: np.ndarray
+    start_frame: np.ndarray
+    whole: np.ndarray
+
+
+def _write_additive(out: np.ndarray, actions: np.ndarray, layout: ActionLayout, tmap: _TimeMap) -> None:
     """The additive columns (translation, rotation in so(3), joint velocity) of :func:`apply_time_map`: each output
     step is the motion of the cumulative path between its two time points."""
+    lo, hi, weight, start_frame, whole = tmap
     add_parts = [part for part in layout.parts if part.kind in ADDITIVE_KINDS]
     if not add_parts:
         return
@@ -428,17 +432,11 @@ def _write_additive(
 
 
 def _write_poses(
-    out: np.ndarray,
-    actions: np.ndarray,
-    layout: ActionLayout,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    weight: np.ndarray,
-    episode_starts: np.ndarray | None,
+    out: np.ndarray, actions: np.ndarray, layout: ActionLayout, tmap: _TimeMap, episode_starts: np.ndarray | None
 ) -> None:
     """The absolute columns (positions, joint targets, orientations) of :func:`apply_time_map`: each output step's
     target is the pose path read at the step's end point (SLERP for orientations)."""
-    end_lo, end_hi, end_w = lo[1:], hi[1:], weight[1:]
+    end_lo, end_hi, end_w = tmap.lo[1:], tmap.hi[1:], tmap.weight[1:]
     exact_end = end_w == 0
     starts = np.zeros(0, np.int64) if episode_starts is None else np.asarray(episode_starts, np.int64)
 
