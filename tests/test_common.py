@@ -12,6 +12,7 @@ import pytest
 
 from tempovla.common import (
     atomic_path,
+    check_at_least,
     check_speed,
     did_you_mean,
     format_speed,
@@ -203,3 +204,19 @@ def test_importing_common_imports_nothing_heavy():
     code = f"import sys, tempovla.common; print(','.join(m for m in {heavy!r} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == ""
+
+
+# ------------------------------------------------------------------------------------------------------ config bounds
+def test_check_at_least_names_the_first_field_below_its_minimum_and_passes_unset_ones():
+    from types import SimpleNamespace
+
+    cfg = SimpleNamespace(workers=0, steps=-1, budget=None)
+    check_at_least(cfg, budget=1)  # None: not set
+    with pytest.raises(ValueError, match=r"^workers must be >= 1, got 0$"):
+        check_at_least(cfg, workers=1, steps=0)
+    with pytest.raises(ValueError, match=r"^steps must be >= 0, got -1$"):
+        check_at_least(cfg, steps=0, workers=1)
+    from tempovla.control.rollout import RolloutConfig
+
+    with pytest.raises(ValueError, match=r"^settle_steps must be >= 0, got -2$"):
+        RolloutConfig(settle_steps=-2)

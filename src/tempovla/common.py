@@ -69,6 +69,15 @@ def format_speed(speed: float) -> str:
 # ------------------------------------------------------------------------------------------------------------- names
 
 
+def check_at_least(config: Any, **minimums: int) -> None:
+    """Each named field of ``config`` is at least its minimum (a None field is not set, and passes): the first that
+    is not is a one-line ``ValueError``, ``"<field> must be >= <minimum>, got <value>"``."""
+    for name, minimum in minimums.items():
+        value = getattr(config, name)
+        if value is not None and value < minimum:
+            raise ValueError(f"{name} must be >= {minimum}, got {value}")
+
+
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
     """``" (did you mean 'libero'?)"`` for the closest of ``choices`` (difflib), or ``""`` when none is close."""
     import difflib  # only on an error path: not paid at import

@@ -25,6 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from tempovla.common import check_at_least
 from tempovla.control.schedulers import ChunkContext, FixedScheduler, Scheduler
 from tempovla.retime.rotations import quat_to_matrix
 from tempovla.sim.controller import step_gap
@@ -59,12 +60,7 @@ class RolloutConfig:
     settle_steps: int = SETTLE_STEPS
 
     def __post_init__(self) -> None:
-        if self.execute_steps < 1:
-            raise ValueError(f"execute_steps must be >= 1, got {self.execute_steps}")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
-        if self.settle_steps < 0:
-            raise ValueError(f"settle_steps must be >= 0, got {self.settle_steps}")
+        check_at_least(self, execute_steps=1, max_steps=1, settle_steps=0)
 
 
 def quat_gap(action: np.ndarray, pos0, quat0, pos1, quat1, *, action_range: float = 1.0) -> tuple[float, float]:

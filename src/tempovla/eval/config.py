@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from tempovla.common import format_speed
+from tempovla.common import check_at_least, format_speed
 
 #: Written into every results JSON and episodes log, so a reader can tell the file and its layout version.
 RESULTS_FORMAT = "tempovla.eval"
@@ -70,16 +70,7 @@ class EvalConfig:
         for s in self.speeds:
             if not (s > 0 and math.isfinite(s)):
                 raise ValueError(f"commanded speeds must be positive and finite, got {s!r}")
-        if self.episodes_per_task < 1:
-            raise ValueError(f"episodes_per_task must be >= 1, got {self.episodes_per_task}")
-        if self.first_episode < 0:
-            raise ValueError(f"first_episode must be >= 0, got {self.first_episode}")
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
-        if self.max_steps is not None and self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
-        if self.settle_steps < 0:
-            raise ValueError(f"settle_steps must be >= 0, got {self.settle_steps}")
+        check_at_least(self, episodes_per_task=1, first_episode=0, workers=1, max_steps=1, settle_steps=0)
         if self.backend not in BACKENDS:
             raise ValueError(f"unknown backend {self.backend!r}; backends: {', '.join(BACKENDS)}")
         if self.ray_address and self.backend != "ray":
