@@ -1,9 +1,10 @@
 """A policy as the rollout's chunk-policy call, ``(obs, instruction, speed) -> (H, D)`` actions: a trained model loaded
 here (:class:`TorchChunkPolicy`) or one served by ``tempovla serve`` (:class:`ServedChunkPolicy`).
 
-Both build the policy input from the simulator's observation with the one convention
-(:func:`tempovla.policy.transforms.observation_inputs`) and draw the same noise per chunk, so a served policy gives
-the same episodes as the same run evaluated locally. torch is imported only by :class:`TorchChunkPolicy` (on use), the
+The local one builds the policy input from the simulator's observation with the one convention
+(:func:`tempovla.policy.transforms.observation_inputs`); the served one hands the raw observation to
+``tempovla_client``, which applies the wire side of it (and the served model's ``state_keys``). Both draw the same
+noise per chunk, so a served policy gives the same episodes as the same run evaluated locally. torch is imported only by :class:`TorchChunkPolicy` (on use), the
 websocket client only by :class:`ServedChunkPolicy`: importing this module is free.
 """
 
@@ -112,8 +113,9 @@ class ServedChunkPolicy:
             from tempovla.policy.config import resolve_speed
 
             speed = resolve_speed(speed, self.metadata["speed_range"], self.out_of_range)
-        inputs = observation_inputs(self.image_keys, instruction)(obs)
-        chunk = self.client.infer(inputs, instruction, speed, seed=self.seed, draw=self.draw, num_steps=self.num_steps)
+        # The raw observation goes to the client: tempovla_client owns the wire-side convention (it composes the
+        # served model's `state_keys` and picks its cameras from the simulator's own keys), and it cannot import ours.
+        chunk = self.client.infer(obs, instruction, speed, seed=self.seed, draw=self.draw, num_steps=self.num_steps)
         self.draw += 1
         return chunk
 
