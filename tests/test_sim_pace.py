@@ -15,6 +15,12 @@ def test_config_validation() -> None:
         PaceConfig(pause_prob=1.5)
     with pytest.raises(ValueError, match="accel_steps"):
         PaceConfig(accel_steps=(0, 3))
+    with pytest.raises(ValueError, match="axis_cap must be in"):
+        PaceConfig(axis_cap=1.5)
+    with pytest.raises(ValueError, match=r"grasp_dwell range .* \(9, 3\)"):
+        PaceConfig(grasp_dwell=(9, 3))
+    with pytest.raises(ValueError, match="unknown dwell kind 'lift'"):
+        HUMAN_PACE.sample(np.random.default_rng(0)).dwell("lift")
 
 
 def test_episode_pace_is_a_function_of_the_seed() -> None:
@@ -45,6 +51,25 @@ def test_rotation_dead_band_and_cap() -> None:
     assert np.all(p.rotation(np.array([0.0, 0.0, 0.5 * HUMAN_PACE.rot_deadband])) == 0.0)
     big = p.rotation(np.array([0.0, 0.0, 3.0]))
     assert np.linalg.norm(big) == pytest.approx(HUMAN_PACE.rot_max)
+
+
+def test_axis_cap_keeps_direction_and_two_merged_steps_inside_the_controller_range() -> None:
+    p = PaceConfig(axis_cap=0.5).sample(np.random.default_rng(0))
+    v = np.array([0.9, -0.3, 0.45])
+    c = p.cap(v)
+    assert np.abs(c).max() == pytest.approx(0.5)
+    assert np.allclose(c / np.linalg.norm(c), v / np.linalg.norm(v))  # scaled as a whole, not clipped per axis
+    small = np.array([0.2, -0.5, 0.1])
+    assert np.array_equal(p.cap(small), small)
+    # the reason for 0.5: a 2x re-timing merges two steps, and their sum stays inside [-1, 1]
+    assert np.abs(p.cap(v) + p.cap(-0.3 * v + 0.8)).max() <= 1.0
+
+
+def test_dwell_draws_from_its_range() -> None:
+    p = PaceConfig(grasp_dwell=(10, 12), release_dwell=(3, 3)).sample(np.random.default_rng(1))
+    grasp = {p.dwell("grasp") for _ in range(200)}
+    assert grasp == {10, 11, 12}
+    assert {p.dwell("release") for _ in range(20)} == {3}
 
 
 def test_idle_and_pause_detection() -> None:

@@ -228,7 +228,8 @@ class Expert:
             direction = err / max(dist, 1e-9)
             noise = self.pace.trans_noise(mag) * (0.4 if precise else 1.0)
             rot = self._rot_cmd(target_r) + self.pace.rot_noise(mag)
-            self._act(np.concatenate([direction * mag + noise, rot, [self.gripper]]))
+            # per-axis cap: a re-timed (faster) copy of this step must still fit the controller's range
+            self._act(np.concatenate([self.pace.cap(direction * mag + noise), rot, [self.gripper]]))
 
     def hold(self, steps: int, *, gripper: float | None = None) -> None:
         """Stay (almost) still for ``steps`` steps, optionally switching the gripper."""
@@ -239,6 +240,16 @@ class Expert:
             jitter = self.rng.normal(0.0, 0.004, 3)
             rot = self.rng.normal(0.0, 0.002, 3)
             self._act(np.concatenate([jitter, rot, [self.gripper]]))
+
+    def watch_fingers(self, max_steps: int = 30) -> None:
+        """Stay still while the fingers are still moving (a person watches them close or open), at least 4 steps."""
+        last = self.scene.gripper_width()
+        for k in range(max_steps):
+            self.hold(1)
+            w = self.scene.gripper_width()
+            if k >= 3 and abs(w - last) < 5e-4:
+                break
+            last = w
 
     def pause(self) -> None:
         n = self.pace.pause_length()
@@ -329,7 +340,11 @@ class Expert:
         self.yaw = yaw
         self.move(pt, tol=0.006, precise=True, max_steps=60)
         z0 = self.scene.box(obj)[0][2]
-        self.hold(int(self.rng.integers(8, 14)), gripper=GRIP_CLOSE)
+        # close, watch the fingers until they stop, then react: the still time is the fingers' time plus a reaction
+        # time at least as long, so a copy re-timed to 2x (half the still time) still lifts a closed grasp
+        self.gripper = GRIP_CLOSE
+        self.watch_fingers()
+        self.hold(self.pace.dwell("grasp"))
         self.move(pt + np.array([0.0, 0.0, 0.12]), tol=0.015, scale=0.8, max_steps=60)
         lifted = self.scene.box(obj)[0][2] > z0 + 0.04 and self.scene.gripper_width() > 0.004
         return bool(lifted)
@@ -359,12 +374,11 @@ class Expert:
             return np.array([release[0], release[1], max(p[2] + surface + 0.012 - bottom, clearance)])
 
         self.move(lower, tol=0.008, precise=True, max_steps=60)
-        self.hold(int(self.rng.integers(6, 12)), gripper=GRIP_OPEN)
-        # do not pull away before the fingers have let go: a tall bottle held by its neck gets dragged out otherwise
-        for _ in range(20):
-            if self.scene.gripper_width() > 0.07:
-                break
-            self.hold(1)
+        # do not pull away before the fingers have let go (a tall bottle held by its neck gets dragged out otherwise),
+        # and then only after a reaction time: the same headroom for re-timing as at the grasp
+        self.gripper = GRIP_OPEN
+        self.watch_fingers()
+        self.hold(self.pace.dwell("release"))
         pos, _ = self.env.eef_pose()
         self.move(pos + np.array([0.0, 0.0, 0.08]), tol=0.015, max_steps=40)
 

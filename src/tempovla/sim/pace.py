@@ -9,7 +9,17 @@ demonstrations with uneven pace, hesitation and corrections. This module gives t
   coefficient of variation seen in teleoperation;
 * short pauses at waypoints, with lengths drawn from the pauses of the real teleop demos;
 * small overshoots past a waypoint followed by a correction back (a direction reversal, as humans do);
-* low-pass (Ornstein-Uhlenbeck) noise on the translation and rotation command.
+* low-pass (Ornstein-Uhlenbeck) noise on the translation and rotation command;
+* dwells at the grasp and at the release: a person watches the fingers close (or open) and reacts only after they
+  have stopped, so the still time there is the fingers' own time plus a reaction time (:meth:`EpisodePace.dwell`);
+* a per-axis cap on the translation command (:meth:`EpisodePace.cap`), which leaves re-timing headroom (below).
+
+Why the dwell and the cap (issue 15, traced with ``benchmarks/trace_replay.py``): re-timing at speed s multiplies a
+step's command by about s, and the OSC controller clips each component at 1, so every 1x component above 1/s loses
+motion that an open-loop replay never makes up. Demos that cruised at 0.55 to 0.95 closed their fingers 1.5 to 2 cm
+(1.5x) and 2.5 to 7 cm (2x) away from where the 1x replay closed them, and missed the object; a dwell that the fingers fill exactly at 1x is halved at 2x and the hand lifts
+before they have closed. A reaction time at least as long as the fingers' time keeps a 2x grasp closed; a cap of 0.5
+keeps a 2x step inside the controller's range.
 
 Everything is driven by one ``numpy.random.Generator``, so an episode is a pure function of its seed.
 
@@ -65,6 +75,12 @@ class PaceConfig:
         overshoot_prob: probability that a free-space move overshoots its waypoint before correcting.
         overshoot: range of the overshoot distance (m).
         hesitate_prob: probability that a movement starts with a slow, hesitant creep.
+        pauses: pause lengths (steps) to draw from.
+        axis_cap: the largest translation command per axis (action units); a command above it is scaled down as a
+            whole (its direction kept). 0.5 leaves a demo re-timed to 2x inside the controller's [-1, 1].
+        grasp_dwell: range of the reaction time (steps) a person stays still after the fingers have closed on an
+            object, before lifting.
+        release_dwell: the same after the fingers have opened, before pulling away.
     """
 
     peak: tuple[float, float] = (0.55, 0.95)
@@ -84,6 +100,9 @@ class PaceConfig:
     overshoot: tuple[float, float] = (0.015, 0.04)
     hesitate_prob: float = 0.2
     pauses: tuple[int, ...] = field(default=TELEOP_PAUSES)
+    axis_cap: float = 0.5
+    grasp_dwell: tuple[int, int] = (10, 18)
+    release_dwell: tuple[int, int] = (8, 14)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.peak[0] <= self.peak[1] <= 1.0:
@@ -95,6 +114,12 @@ class PaceConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if not self.pauses or min(self.pauses) < 1:
             raise ValueError("pauses must be a non-empty tuple of positive step counts")
+        if not 0.0 < self.axis_cap <= 1.0:
+            raise ValueError(f"axis_cap must be in (0, 1], got {self.axis_cap}")
+        for name in ("grasp_dwell", "release_dwell"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ValueError(f"{name} range must satisfy 0 <= lo <= hi, got {getattr(self, name)}")
 
     def sample(self, rng: np.random.Generator) -> EpisodePace:
         """Draw one episode's pace."""
@@ -165,7 +190,20 @@ class EpisodePace:
         n = float(np.linalg.norm(cmd))
         return cmd * (self.config.rot_max / n) if n > self.config.rot_max else cmd
 
+    def cap(self, command: np.ndarray) -> np.ndarray:
+        """A translation command scaled down as a whole so that no axis exceeds ``axis_cap`` (direction kept)."""
+        v = np.asarray(command, dtype=np.float64)
+        peak = float(np.abs(v).max()) if v.size else 0.0
+        return v * (self.config.axis_cap / peak) if peak > self.config.axis_cap else v
+
     # ----------------------------------------------------------------------------------------- discrete decisions
+    def dwell(self, kind: str) -> int:
+        """Reaction time (steps) after the fingers have stopped, ``kind`` ``"grasp"`` or ``"release"``."""
+        if kind not in ("grasp", "release"):
+            raise ValueError(f"unknown dwell kind {kind!r}; valid kinds: grasp, release")
+        lo, hi = self.config.grasp_dwell if kind == "grasp" else self.config.release_dwell
+        return int(self.rng.integers(lo, hi + 1))
+
     def pause_length(self) -> int:
         """0 (no pause) or a pause length drawn from the teleop pauses."""
         if self.rng.random() >= self.config.pause_prob:
