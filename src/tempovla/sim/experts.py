@@ -345,7 +345,7 @@ class Expert:
         self.gripper = GRIP_CLOSE
         self.watch_fingers()
         self.hold(self.pace.dwell("grasp"))
-        self.move(pt + np.array([0.0, 0.0, 0.12]), tol=0.015, scale=0.8, max_steps=60)
+        self.move(pt + np.array([0.0, 0.0, 0.15]), tol=0.015, scale=0.8, max_steps=60)
         lifted = self.scene.box(obj)[0][2] > z0 + 0.04 and self.scene.gripper_width() > 0.004
         return bool(lifted)
 

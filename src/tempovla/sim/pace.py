@@ -83,7 +83,7 @@ class PaceConfig:
         release_dwell: the same after the fingers have opened, before pulling away.
     """
 
-    peak: tuple[float, float] = (0.55, 0.95)
+    peak: tuple[float, float] = (0.75, 1.0)
     accel_steps: tuple[int, int] = (5, 12)
     approach_gain: float = 1.1
     min_command: float = 0.12
