@@ -251,6 +251,21 @@ class Expert:
                 break
             last = w
 
+    def watch_hand(self, max_steps: int = 20) -> None:
+        """Stay still until the hand has stopped (the controller is still carrying it when a move ends), then react.
+
+        The still time is the arm's braking time plus a reaction time at least as long: a copy re-timed to 2x
+        reaches the gripper switch after half the still time, and the arm brakes in the same wall time at any speed,
+        so the fingers still close (or open) where the 1x demo had them."""
+        last, _ = self.env.eef_pose()
+        for k in range(max_steps):
+            self.hold(1)
+            pos, _ = self.env.eef_pose()
+            if k >= 1 and np.linalg.norm(pos - last) < 5e-4:
+                break
+            last = pos
+        self.hold(self.pace.dwell("settle"))
+
     def pause(self) -> None:
         n = self.pace.pause_length()
         if n:
@@ -339,6 +354,7 @@ class Expert:
         pt, yaw, _ = self.grasp_plan(obj)
         self.yaw = yaw
         self.move(pt, tol=0.006, precise=True, max_steps=60)
+        self.watch_hand()
         z0 = self.scene.box(obj)[0][2]
         # close, watch the fingers until they stop, then react: the still time is the fingers' time plus a reaction
         # time at least as long, so a copy re-timed to 2x (half the still time) still lifts a closed grasp
@@ -374,6 +390,7 @@ class Expert:
             return np.array([release[0], release[1], max(p[2] + surface + 0.012 - bottom, clearance)])
 
         self.move(lower, tol=0.008, precise=True, max_steps=60)
+        self.watch_hand()
         # do not pull away before the fingers have let go (a tall bottle held by its neck gets dragged out otherwise),
         # and then only after a reaction time: the same headroom for re-timing as at the grasp
         self.gripper = GRIP_OPEN

@@ -10,8 +10,9 @@ demonstrations with uneven pace, hesitation and corrections. This module gives t
 * short pauses at waypoints, with lengths drawn from the pauses of the real teleop demos;
 * small overshoots past a waypoint followed by a correction back (a direction reversal, as humans do);
 * low-pass (Ornstein-Uhlenbeck) noise on the translation and rotation command;
-* dwells at the grasp and at the release: a person watches the fingers close (or open) and reacts only after they
-  have stopped, so the still time there is the fingers' own time plus a reaction time (:meth:`EpisodePace.dwell`);
+* dwells at the grasp and at the release: a person waits for the hand to stop before switching the gripper, and
+  watches the fingers close (or open) and reacts only after they have stopped, so each still time there is the arm's
+  or the fingers' own time plus a reaction time (:meth:`EpisodePace.dwell`);
 * a per-axis cap on the translation command (:meth:`EpisodePace.cap`), which leaves re-timing headroom (below).
 
 Why the dwell and the cap (issue 15, traced with ``benchmarks/trace_replay.py``): re-timing at speed s multiplies a
@@ -19,7 +20,9 @@ step's command by about s, and the OSC controller clips each component at 1, so 
 motion that an open-loop replay never makes up. Demos that cruised at 0.55 to 0.95 closed their fingers 1.5 to 2 cm
 (1.5x) and 2.5 to 7 cm (2x) away from where the 1x replay closed them, and missed the object; a dwell that the fingers fill exactly at 1x is halved at 2x and the hand lifts
 before they have closed. A reaction time at least as long as the fingers' time keeps a 2x grasp closed; a cap of 0.5
-keeps a 2x step inside the controller's range.
+keeps a 2x step inside the controller's range. Without any clipping, a wrist turn commanded at 0.35 while the hand
+translates (0.7 at 2x) still cost 1.4 to 3 cm of the translation at 2x (the OSC's translation is linear in the command
+alone, not under a fast concurrent turn); at 0.2 (0.4 at 2x) the loss is under 1 mm, hence ``rot_max`` 0.2.
 
 Everything is driven by one ``numpy.random.Generator``, so an episode is a pure function of its seed.
 
@@ -69,7 +72,7 @@ class PaceConfig:
         noise_rot: std of the OU noise on the rotation command (action units, 1.0 = 0.5 rad).
         noise_tau: correlation time (steps) of the command noise.
         rot_gain: rotation command per radian of orientation error (action units / rad).
-        rot_max: cap of the rotation command.
+        rot_max: cap of the rotation command (norm); re-timed to 2x it must stay below about 0.4, see above.
         rot_deadband: orientation error (rad) below which no correction is commanded.
         pause_prob: probability of a pause after reaching a waypoint.
         overshoot_prob: probability that a free-space move overshoots its waypoint before correcting.
@@ -81,6 +84,8 @@ class PaceConfig:
         grasp_dwell: range of the reaction time (steps) a person stays still after the fingers have closed on an
             object, before lifting.
         release_dwell: the same after the fingers have opened, before pulling away.
+        settle_dwell: range of the reaction time (steps) a person stays still after the hand has stopped at a grasp
+            or release point, before switching the gripper.
     """
 
     peak: tuple[float, float] = (0.75, 1.0)
@@ -93,7 +98,7 @@ class PaceConfig:
     noise_rot: float = 0.05
     noise_tau: float = 20.0
     rot_gain: float = 1.6
-    rot_max: float = 0.35
+    rot_max: float = 0.2
     rot_deadband: float = 0.07
     pause_prob: float = 0.25
     overshoot_prob: float = 0.3
@@ -103,6 +108,7 @@ class PaceConfig:
     axis_cap: float = 0.5
     grasp_dwell: tuple[int, int] = (10, 18)
     release_dwell: tuple[int, int] = (8, 14)
+    settle_dwell: tuple[int, int] = (4, 8)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.peak[0] <= self.peak[1] <= 1.0:
@@ -116,7 +122,7 @@ class PaceConfig:
             raise ValueError("pauses must be a non-empty tuple of positive step counts")
         if not 0.0 < self.axis_cap <= 1.0:
             raise ValueError(f"axis_cap must be in (0, 1], got {self.axis_cap}")
-        for name in ("grasp_dwell", "release_dwell"):
+        for name in ("grasp_dwell", "release_dwell", "settle_dwell"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(f"{name} range must satisfy 0 <= lo <= hi, got {getattr(self, name)}")
@@ -198,10 +204,13 @@ class EpisodePace:
 
     # ----------------------------------------------------------------------------------------- discrete decisions
     def dwell(self, kind: str) -> int:
-        """Reaction time (steps) after the fingers have stopped, ``kind`` ``"grasp"`` or ``"release"``."""
-        if kind not in ("grasp", "release"):
-            raise ValueError(f"unknown dwell kind {kind!r}; valid kinds: grasp, release")
-        lo, hi = self.config.grasp_dwell if kind == "grasp" else self.config.release_dwell
+        """Reaction time (steps): after the fingers have stopped (``kind`` ``"grasp"`` or ``"release"``) or after the
+        hand has stopped at a grasp or release point (``"settle"``)."""
+        ranges = {"grasp": self.config.grasp_dwell, "release": self.config.release_dwell}
+        ranges["settle"] = self.config.settle_dwell
+        if kind not in ranges:
+            raise ValueError(f"unknown dwell kind {kind!r}; valid kinds: {', '.join(ranges)}")
+        lo, hi = ranges[kind]
         return int(self.rng.integers(lo, hi + 1))
 
     def pause_length(self) -> int:
