@@ -27,12 +27,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from tempovla.common import parse_speeds, write_json_atomic
+from tempovla.quiet import QUIET_ENV
 
 
 def _trace(env: Any, scene: Any, obj: str, start: np.ndarray, settle: int, actions: np.ndarray, budget: int) -> dict:
@@ -170,6 +172,7 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="write the per-replay rows here")
     ap.add_argument("--controller", default="default", help="execution-side preset (tempovla.sim.controller)")
     args = ap.parse_args()
+    os.environ.setdefault(QUIET_ENV, "1")  # LIBERO's [info] lines would land in the printed table
     from tempovla.sim.controller import make_controlled_env
     from tempovla.sim.experts import goal_predicates
     from tempovla.sim.replay import dataset_files, load_units

@@ -15,14 +15,18 @@ demonstrations with uneven pace, hesitation and corrections. This module gives t
   or the fingers' own time plus a reaction time (:meth:`EpisodePace.dwell`);
 * a per-axis cap on the translation command (:meth:`EpisodePace.cap`), which leaves re-timing headroom (below).
 
-Why the dwell and the cap (issue 15, traced with ``benchmarks/trace_replay.py``): re-timing at speed s multiplies a
-step's command by about s, and the OSC controller clips each component at 1, so every 1x component above 1/s loses
-motion that an open-loop replay never makes up. Demos that cruised at 0.55 to 0.95 closed their fingers 1.5 to 2 cm
-(1.5x) and 2.5 to 7 cm (2x) away from where the 1x replay closed them, and missed the object; a dwell that the fingers fill exactly at 1x is halved at 2x and the hand lifts
-before they have closed. A reaction time at least as long as the fingers' time keeps a 2x grasp closed; a cap of 0.5
-keeps a 2x step inside the controller's range. Without any clipping, a wrist turn commanded at 0.35 while the hand
-translates (0.7 at 2x) still cost 1.4 to 3 cm of the translation at 2x (the OSC's translation is linear in the command
-alone, not under a fast concurrent turn); at 0.2 (0.4 at 2x) the loss is under 1 mm, hence ``rot_max`` 0.2.
+Why the dwells and the caps (issue 15, traced with ``benchmarks/trace_replay.py``; numbers in docs/testbed.md):
+
+* re-timing at speed s multiplies a step's command by about s and the OSC controller clips each component at 1, so
+  every 1x component above 1/s loses motion that an open-loop replay never makes up: demos that cruised at 0.55 to
+  0.95 closed their fingers a median 1.6 cm (1.5x) and 5.3 cm (2x) away from where their 1x replay closed them. A
+  per-axis cap of 0.5 keeps a 2x step inside the controller's range.
+* the fingers take their own time (the Panda gripper's command moves 0.01 per simulation step: 8 policy steps from
+  open to closed) and the arm its own time to brake; a still time that they fill exactly at 1x is halved at 2x, and
+  the hand lifts before the fingers have closed. A reaction time at least as long as theirs keeps a 2x grasp.
+* without any clipping, a wrist turn commanded at 0.35 while the hand translates (0.7 at 2x) still cost 1.4 to 3 cm
+  of the translation at 2x (the OSC's translation is linear in its command alone, not under a fast concurrent turn);
+  at 0.2 (0.4 at 2x) the loss is under 1 mm, hence ``rot_max`` 0.2.
 
 Everything is driven by one ``numpy.random.Generator``, so an episode is a pure function of its seed.
 
