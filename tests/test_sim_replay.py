@@ -102,6 +102,29 @@ def test_retimed_replay_across_speeds(dataset: Path) -> None:
     assert np.isfinite([s["controller_gap_rot"] for s in res["speeds"]]).all()
 
 
+def test_demo_commands_leave_re_timing_headroom(dataset: Path) -> None:
+    """The experts cap every translation axis (issue 15): a 2x re-timing, which sums two steps, stays inside the
+    controller's [-1, 1] wherever it does not straddle a segment boundary."""
+    from tempovla.data import read_episodes
+    from tempovla.sim.pace import HUMAN_PACE, idle_mask
+
+    (ep,) = read_episodes(dataset, load_obs=False)
+    assert np.abs(ep.actions[:, :3]).max() <= HUMAN_PACE.axis_cap + 1e-9
+    close = int(np.argmax(ep.actions[:, 6] > 0))
+    moving = np.nonzero(~idle_mask(ep.actions[close:]))[0]
+    # the hand stays still after the close command while the fingers close (at least 4 steps, until they stop)
+    # and then for a reaction time: a 2x copy gets half of that still time
+    assert moving[0] >= 4 + HUMAN_PACE.grasp_dwell[0]
+
+
+@pytest.mark.slow
+def test_the_demo_survives_fast_re_timing(dataset: Path) -> None:
+    """The issue-15 property itself: the demo replayed open-loop at 1.5x and 2x still succeeds (replays of the
+    earlier experts' demos succeeded 1 time in 10 at 2x, docs/testbed.md)."""
+    res = replay(ReplayConfig(str(dataset), speeds=(1.5, 2.0)), show_progress=False)
+    assert [s["successes"] for s in res["speeds"]] == [1, 1]
+
+
 def test_json_stdout_is_one_object(dataset: Path) -> None:
     """LIBERO prints on stdout while building suites; ``replay --json`` must still emit exactly one JSON object."""
     import json
