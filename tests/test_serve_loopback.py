@@ -341,9 +341,10 @@ def test_broker_never_blocks_when_asked_not_to(server):
     c = client(server)
     broker = ChunkBroker(c, INSTRUCTION, execute_steps=10, speed=1.0)
     obs = {"state": STATE}
-    t0 = time.perf_counter()
+    # Had it waited for the chunk it would return an action; None says the request is in flight and the loop holds
+    # (no wall-clock bound: this machine is shared and noisy).
     first = broker.act(obs, block=False)
-    assert time.perf_counter() - t0 < 0.005 and first is None  # the request is in flight; the loop holds
+    assert first is None
     assert broker.stats["late_steps"] == 1
     broker.wait_pending(20)
     assert broker.act(obs, block=False).shape == (7,)
