@@ -457,8 +457,11 @@ def run_expert(
     Returns:
         The recorded episode; ``success`` tells whether the task's goal held at the end.
     """
+    # the skills (drawers, doors, knobs, pushes) subclass this module's Expert, so they are imported here
+    from tempovla.sim.skills import SkillExpert
+
     obs = env.reset(init_state, settle_steps=settle_steps)
-    expert = Expert(env, rng, pace=pace, max_steps=max_steps)
+    expert = SkillExpert(env, rng, pace=pace, max_steps=max_steps)
     expert.obs = obs
     reason = ""
     skipped: list[str] = []

@@ -1,0 +1,664 @@
+"""Skills beyond a single pick-and-place, planned from the task's BDDL goal predicates and the scene's geometry.
+
+The plan is a pure function of the goal and of what each named thing *is* in the scene (:class:`Thing`, read from the
+live environment by :func:`scene_things`), never of the task's name:
+
+========================================  ==========================================================================
+goal predicate                            plan
+========================================  ==========================================================================
+``open d`` / ``close d``, d a drawer       grasp the drawer's handle (the collision geom furthest out along the slide
+region (a site on a slide joint)           joint), pull it along the joint; close: push the handle back in
+``open f`` / ``close f``, f a door         push the door's free edge along its arc around the hinge
+fixture (a hinge and ``is_open``)
+``turnon k`` / ``turnoff k``, k a          grasp the knob on its axis and turn the wrist about the joint axis
+fixture with ``turn_on`` (a hinge)
+``in o r`` / ``on o r``                    pick-and-place (:meth:`~tempovla.sim.experts.Expert.pick_place`); a region
+                                           of a closed drawer is opened first; a flat object (under 3 cm) onto a
+                                           table region is pushed there instead; objects that share one target get
+                                           distinct spots in it
+========================================  ==========================================================================
+
+A ``close`` goes after every step that puts something into what it closes (libero_10 lists "close the drawer" before
+"put the bowl in it"). At run time a step whose predicate already holds is skipped (LIBERO's own predicate functions
+decide), and a step that did not reach its predicate is tried once more. A goal with a predicate no skill covers is
+refused before any attempt: :class:`UnsupportedGoal` names the predicate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from tempovla.sim.experts import GRIP_CLOSE, GRIP_OPEN, Expert, _yaw_for_axis, rotvec_of
+
+#: Predicate heads that have a skill, with their arity (arguments after the head).
+SKILL_HEADS = {"in": 2, "on": 2, "open": 1, "close": 1, "turnon": 1, "turnoff": 1}
+#: What a name in a goal can be (see :class:`Thing`).
+KINDS = ("object", "fixture", "region", "drawer", "door", "knob")
+#: Objects lower than this (m) are pushed onto a table region rather than grasped (a plate is 1.9 cm tall).
+FLAT_HEIGHT = 0.03
+
+
+class UnsupportedGoal(ValueError):
+    """A goal predicate no expert skill covers (raised before any attempt, naming the predicate)."""
+
+
+@dataclass(frozen=True)
+class Thing:
+    """What the planner needs to know about one name in a goal.
+
+    Args:
+        name: the BDDL name.
+        kind: ``object`` (movable), ``fixture`` (static), ``region`` (a site: on the table when ``parent`` is None,
+            else on / in ``parent``), ``drawer`` (a site on a slide joint: opens and closes, holds things), ``door``
+            (a fixture with a hinge that opens and closes), ``knob`` (a fixture turned on by a hinge).
+        parent: the object or fixture a site belongs to.
+        height: vertical extent of an object's collision geometry (m), 0 for the others.
+    """
+
+    name: str
+    kind: str
+    parent: str | None = None
+    height: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown kind {self.kind!r} for {self.name!r}; valid kinds: {', '.join(KINDS)}")
+
+
+@dataclass(frozen=True)
+class Step:
+    """One skill call of a plan.
+
+    Args:
+        skill: ``pick_place``, ``push``, ``open``, ``close``, ``turnon`` or ``turnoff``.
+        args: its arguments (names).
+        predicate: the BDDL predicate the step makes true; the step is skipped when it already holds.
+        slot: index of this object among those that share its target (``pick_place`` only).
+        slots: how many objects share that target.
+    """
+
+    skill: str
+    args: tuple[str, ...]
+    predicate: tuple[str, ...]
+    slot: int = 0
+    slots: int = 1
+
+
+def _text(pred: Sequence[str]) -> str:
+    return "(" + " ".join(pred) + ")"
+
+
+def check_heads(goal: Sequence[Sequence[str]]) -> None:
+    """Refuse a goal whose predicates have no skill at all, from the predicates' names and arity alone.
+
+    Raises:
+        UnsupportedGoal: naming the first such predicate.
+    """
+    for pred in goal:
+        head = str(pred[0]).lower() if pred else ""
+        if SKILL_HEADS.get(head) != len(pred) - 1:
+            raise UnsupportedGoal(
+                f"no expert skill for the goal predicate {_text(pred)}; skills cover "
+                + ", ".join(f"{h} ({n} argument{'s' if n > 1 else ''})" for h, n in SKILL_HEADS.items())
+            )
+
+
+def container_of(target: Thing, things: dict[str, Thing]) -> str | None:
+    """The drawer or door that must be open for something to go into ``target`` (None when nothing closes it)."""
+    if target.kind == "drawer":
+        return target.name
+    if target.kind == "region" and target.parent is not None:
+        parent = things.get(target.parent)
+        if parent is not None and parent.kind == "door":
+            return parent.name
+    return None
+
+
+def plan(goal: Sequence[Sequence[str]], things: dict[str, Thing]) -> list[Step]:
+    """The skill steps for a goal (a list of BDDL predicates), in execution order.
+
+    Args:
+        goal: the predicates, e.g. ``[["close", "white_cabinet_1_bottom_region"], ["in", "bowl_1", ...]]``.
+        things: what each name is (:func:`scene_things`).
+
+    Raises:
+        UnsupportedGoal: for a predicate no skill covers, naming it (and why).
+    """
+    check_heads(goal)
+
+    def thing(name: str, pred: Sequence[str]) -> Thing:
+        if name not in things:
+            raise UnsupportedGoal(f"goal predicate {_text(pred)} names {name!r}, which is not in the scene")
+        return things[name]
+
+    def refuse(pred: Sequence[str], what: Thing, wanted: str) -> UnsupportedGoal:
+        return UnsupportedGoal(
+            f"no expert skill for the goal predicate {_text(pred)}: {what.name!r} is a {what.kind}, the skill "
+            f"needs {wanted}"
+        )
+
+    steps: list[Step] = []
+    for pred in goal:
+        head, args = str(pred[0]).lower(), tuple(str(a) for a in pred[1:])
+        key = (head, *args)
+        if head in ("in", "on"):
+            obj, target = thing(args[0], pred), thing(args[1], pred)
+            if obj.kind != "object":
+                raise refuse(pred, obj, "a movable object")
+            if target.kind not in ("object", "fixture", "region", "drawer"):
+                raise refuse(pred, target, "an object, a fixture, a region or a drawer to put it on or in")
+            box = container_of(target, things)
+            if box is not None:
+                steps.append(Step("open", (box,), ("open", box)))
+            flat_onto_table = obj.height < FLAT_HEIGHT and target.kind == "region" and target.parent is None
+            steps.append(Step("push" if flat_onto_table else "pick_place", (obj.name, target.name), key))
+        elif head in ("open", "close"):
+            what = thing(args[0], pred)
+            if what.kind not in ("drawer", "door"):
+                raise refuse(pred, what, "a drawer or a door")
+            steps.append(Step(head, (what.name,), key))
+        else:  # turnon / turnoff
+            what = thing(args[0], pred)
+            if what.kind != "knob":
+                raise refuse(pred, what, "a knob (a fixture with a turn-on hinge)")
+            steps.append(Step(head, (what.name,), key))
+    steps = _dedupe(steps)
+    steps = _close_last(steps, things)
+    return _assign_slots(steps)
+
+
+def _dedupe(steps: list[Step]) -> list[Step]:
+    seen: set[tuple[str, ...]] = set()
+    out = []
+    for s in steps:
+        if (s.skill, *s.args) not in seen:
+            seen.add((s.skill, *s.args))
+            out.append(s)
+    return out
+
+
+def _close_last(steps: list[Step], things: dict[str, Thing]) -> list[Step]:
+    """Move each ``close X`` after the last step that puts something into X (nothing goes in once X is shut)."""
+    out = list(steps)
+    for s in [s for s in steps if s.skill == "close"]:
+        i = out.index(s)
+        out.pop(i)
+        fills = [
+            k
+            for k, t in enumerate(out)
+            if t.skill in ("pick_place", "push") and container_of(things[t.args[1]], things) == s.args[0]
+        ]
+        out.insert(max(i, fills[-1] + 1) if fills else i, s)
+    return out
+
+
+def _assign_slots(steps: list[Step]) -> list[Step]:
+    """Objects put onto one target get slots 0..n-1, so the second is not dropped onto the first."""
+    counts: dict[str, int] = {}
+    for s in steps:
+        if s.skill == "pick_place":
+            counts[s.args[1]] = counts.get(s.args[1], 0) + 1
+    seen: dict[str, int] = {}
+    out = []
+    for s in steps:
+        if s.skill == "pick_place" and counts[s.args[1]] > 1:
+            k = seen.get(s.args[1], 0)
+            seen[s.args[1]] = k + 1
+            s = Step(s.skill, s.args, s.predicate, slot=k, slots=counts[s.args[1]])
+        out.append(s)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------------ the scene
+def _joint_types(env: object, joints: Sequence[str] | None) -> list[int]:
+    model = env.sim.model  # type: ignore[attr-defined]
+    return [int(model.jnt_type[model.joint_name2id(j)]) for j in joints or []]
+
+
+def _implements(obj: object, method: str) -> bool:
+    fn = getattr(obj, method, None)
+    if not callable(fn):
+        return False
+    try:
+        fn(0.0)
+    except NotImplementedError:
+        return False
+    return True
+
+
+SLIDE, HINGE = 2, 3  # MuJoCo's mjJNT_SLIDE, mjJNT_HINGE
+
+
+def scene_things(env: object) -> dict[str, Thing]:
+    """What every object, fixture and site of a live LIBERO scene is, for :func:`plan`.
+
+    A site on slide joints is a drawer; a fixture with a hinge is a knob when it has LIBERO's ``turn_on`` and a door
+    when it implements ``is_open``; an object's height comes from its collision geometry.
+    """
+    from tempovla.sim.experts import Scene
+
+    raw = env.raw  # type: ignore[attr-defined]
+    scene = Scene(env)  # type: ignore[arg-type]
+    things: dict[str, Thing] = {}
+    for name in raw.objects_dict:
+        lo, hi = scene.box(name)
+        things[name] = Thing(name, "object", height=float(hi[2] - lo[2]))
+    for name, fixture in raw.fixtures_dict.items():
+        types = _joint_types(env, getattr(fixture, "joints", None))
+        kind = "fixture"
+        if HINGE in types and callable(getattr(fixture, "turn_on", None)):
+            kind = "knob"
+        elif HINGE in types and _implements(fixture, "is_open"):
+            kind = "door"
+        things[name] = Thing(name, kind)
+    for name, site in raw.object_sites_dict.items():
+        types = _joint_types(env, getattr(site, "joints", None))
+        kind = "drawer" if types and all(t == SLIDE for t in types) else "region"
+        things[name] = Thing(name, kind, parent=getattr(site, "parent_name", None))
+    return things
+
+
+def plan_for_env(env: object) -> list[Step]:
+    """The plan of the env's task (raises :class:`UnsupportedGoal` naming a predicate no skill covers)."""
+    from tempovla.sim.experts import goal_predicates
+
+    return plan(goal_predicates(env), scene_things(env))  # type: ignore[arg-type]
+
+
+# ------------------------------------------------------------------------------------------------------ the expert
+@dataclass(frozen=True)
+class Articulation:
+    """One joint of a drawer, door or knob, as the skills see it (world frame, read when the skill starts)."""
+
+    joint: str
+    qpos_addr: int
+    body: int
+    axis: np.ndarray  # (3,) world joint axis
+    anchor: np.ndarray  # (3,) world point on the axis
+    q: float  # current position
+    q_open: float  # the range end where LIBERO calls it open (or on)
+    q_close: float  # the range end where LIBERO calls it closed (or off)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-9)
+
+
+class SkillExpert(Expert):
+    """The :class:`~tempovla.sim.experts.Expert` with the skills of :func:`plan` (drawers, doors, knobs, pushes,
+    shared targets). ``run`` plans from the goal predicates and runs the steps."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.things = scene_things(self.env)
+        #: an orientation to hold instead of the top-down one (a horizontal grasp of a drawer handle)
+        self.orient: np.ndarray | None = None
+        self._slot = (0, 1)
+
+    # --------------------------------------------------------------------------------------------- plumbing
+    def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
+        return super()._rot_cmd(self.orient if self.orient is not None else target_r)
+
+    def holds(self, predicate: Sequence[str]) -> bool:
+        """Whether a goal predicate holds now, by LIBERO's own predicate functions."""
+        return bool(self.env.raw._eval_predicate(list(predicate)))
+
+    def run(self, goal: list[list[str]]) -> list[str]:
+        """Plan the goal's steps and run them; a step that did not reach its predicate is tried once more."""
+        steps = plan(goal, self.things)
+        for step in steps:
+            for _ in range(2):
+                if self.env.check_success() or self.holds(step.predicate):
+                    break
+                self.do(step)
+        # a released object may still be settling: wait a moment (recording stops as soon as the goal holds)
+        for _ in range(60):
+            self.hold(1)
+        return []
+
+    def do(self, step: Step) -> None:
+        kind = self.things[step.args[0]].kind
+        if step.skill == "pick_place":
+            self._slot = (step.slot, step.slots)
+            try:
+                self.pick_place(*step.args)
+            finally:
+                self._slot = (0, 1)
+        elif step.skill == "push":
+            self.push(*step.args)
+        elif step.skill in ("open", "close") and kind == "drawer":
+            self.slide(step.args[0], opening=step.skill == "open")
+        elif step.skill in ("open", "close"):
+            self.swing(step.args[0], opening=step.skill == "open")
+        else:
+            self.turn(step.args[0], on=step.skill == "turnon")
+
+    def articulation(self, name: str) -> Articulation:
+        """The joint of a drawer site or a door / knob fixture, with the range ends LIBERO calls open and closed."""
+        raw, model = self.env.raw, self.env.sim.model
+        owner = raw.object_sites_dict.get(name)
+        fixture = raw.get_object(owner.parent_name) if owner is not None else raw.get_object(name)
+        joints = getattr(owner if owner is not None else fixture, "joints", None) or []
+        joints = [j for j in joints if _joint_types(self.env, [j])[0] in (SLIDE, HINGE)]
+        joint = joints[0]
+        jid = model.joint_name2id(joint)
+        lo, hi = (float(x) for x in model.jnt_range[jid])
+        addr = int(model.jnt_qposadr[jid])
+        if callable(getattr(fixture, "turn_on", None)):
+            q_open = hi if fixture.turn_on(hi) else lo
+        else:
+            q_open = lo if fixture.is_open(lo) else hi
+        q_close = hi if q_open == lo else lo
+        return Articulation(
+            joint=joint,
+            qpos_addr=addr,
+            body=int(model.jnt_bodyid[jid]),
+            axis=np.array(self.scene.d.xaxis[jid]),
+            anchor=np.array(self.scene.d.xanchor[jid]),
+            q=float(self.scene.d.qpos[addr]),
+            q_open=q_open,
+            q_close=q_close,
+        )
+
+    def _geoms(self, body: int) -> list[int]:
+        m = self.scene.m
+        return [
+            g
+            for g in range(m.ngeom)
+            if int(m.geom_bodyid[g]) == body and (m.geom_contype[g] or m.geom_conaffinity[g])
+        ]
+
+    def _body_box(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.scene.box(self.env.sim.model.body_id2name(body))
+
+    def _drive(
+        self,
+        target: Callable[[], np.ndarray],
+        done: Callable[[], bool],
+        *,
+        scale: float = 0.6,
+        max_steps: int = 150,
+        stall: int = 15,
+    ) -> None:
+        """Move toward a target that may move with the world (a door, a pushed object) until ``done`` holds, the
+        budget is spent or nothing has moved for ``stall`` steps: a person pushing stops when it stops giving."""
+        last, still = None, 0
+        for k in range(max_steps):
+            if done():
+                return
+            pos, _ = self.env.eef_pose()
+            err = target() - pos
+            dist = float(np.linalg.norm(err))
+            if last is not None and float(np.linalg.norm(pos - last)) < 0.0015:
+                still += 1
+                if still > stall:
+                    return
+            else:
+                still = 0
+            last = pos
+            mag = self.pace.speed(k, dist, scale=scale)
+            noise = self.pace.trans_noise(mag) * 0.4
+            rot = self._rot_cmd(self._down()) + self.pace.rot_noise(mag)
+            self._act(np.concatenate([err / max(dist, 1e-9) * mag + noise, rot, [self.gripper]]))
+
+    def _down(self) -> np.ndarray:
+        from tempovla.sim.experts import R_DOWN, rot_z
+
+        return rot_z(self.yaw) @ R_DOWN
+
+    def _align(self, max_steps: int = 40, tol: float = 0.12) -> None:
+        """Turn the hand in place until its orientation is within ``tol`` rad of the one asked for."""
+        hold_at, _ = self.env.eef_pose()
+        for _ in range(max_steps):
+            pos, r = self.env.eef_pose()
+            want = self.orient if self.orient is not None else self._down()
+            if float(np.linalg.norm(rotvec_of(want @ r.T))) < tol:
+                return
+            rot = self._rot_cmd(self._down())
+            if not rot.any():
+                rot = 0.35 * _unit(rotvec_of(want @ r.T))
+            self._act(np.concatenate([np.clip((hold_at - pos) / 0.05, -0.3, 0.3), rot, [self.gripper]]))
+
+    def _retreat(self, direction: np.ndarray, dist: float = 0.06, up: float = 0.05) -> None:
+        pos, _ = self.env.eef_pose()
+        self.move(pos + direction * dist + np.array([0.0, 0.0, up]), tol=0.015, max_steps=40)
+
+    # -------------------------------------------------------------------------------------------- drawers
+    def _handle(self, art: Articulation, out: np.ndarray) -> np.ndarray:
+        """The handle of a drawer: its collision geom furthest out along the opening direction."""
+        geoms = self._geoms(art.body)
+        d = self.scene.d
+        g = max(geoms, key=lambda g: float(d.geom_xpos[g] @ out))
+        return np.array(d.geom_xpos[g])
+
+    def _opening_dir(self, art: Articulation) -> np.ndarray:
+        """World direction the drawer's front moves when it opens (horizontal)."""
+        out = art.axis * np.sign(art.q_open - art.q_close)
+        out[2] = 0.0
+        return _unit(out)
+
+    def slide(self, site: str, *, opening: bool) -> None:
+        """Open a drawer (grasp the handle from the front, fingers above and below it, pull along the slide) or
+        close it (from above, push the handle back in with the closed fingers)."""
+        art = self.articulation(site)
+        out = self._opening_dir(art)
+        handle = self._handle(art, out)
+        if opening:
+            self.gripper = GRIP_OPEN
+            inward = -out
+            # the hand points into the drawer, fingers vertical: the bar is gripped from above and below, and the
+            # handles of the drawers above and below stay clear of the fingers
+            x = np.array([0.0, 0.0, 1.0])
+            self.orient = np.column_stack([x, np.cross(inward, x), inward])
+            try:
+                self.move(handle + out * 0.11 + np.array([0.0, 0.0, 0.02]), tol=0.015, overshoot=True)
+                self._align()
+                self.move(handle + out * 0.11, tol=0.01, precise=True, max_steps=40)
+                self.pause()
+                self.move(handle + inward * 0.004, tol=0.006, precise=True, max_steps=80)
+                self.hold(int(self.rng.integers(8, 13)), gripper=GRIP_CLOSE)
+                travel = abs(art.q_open - self.articulation(site).q) + 0.02
+                self.move(handle + out * travel, tol=0.01, scale=0.6, max_steps=120)
+                self.hold(int(self.rng.integers(5, 9)), gripper=GRIP_OPEN)
+                self._retreat(out, 0.07, 0.0)
+            finally:
+                self.orient = None
+            self._retreat(out, 0.0, 0.06)
+        else:
+            self.yaw = _yaw_for_axis(np.array([-out[1], out[0]]))  # fingers side by side across the push
+            self.hold(4, gripper=GRIP_CLOSE)
+            start = handle + out * 0.045
+            self.move(start + np.array([0.0, 0.0, 0.08]), tol=0.015, overshoot=True)
+            self.move(start, tol=0.01, precise=True, max_steps=60)
+            self.pause()
+            travel = abs(self.articulation(site).q - art.q_close) + 0.02
+            self.move(handle - out * travel, tol=0.01, scale=0.7, max_steps=120)
+            self._retreat(out, 0.05, 0.05)
+            self.gripper = GRIP_OPEN
+
+    # ---------------------------------------------------------------------------------------------- doors
+    def swing(self, name: str, *, opening: bool) -> None:
+        """Push a hinged door along its arc with the closed fingers, from the side it moves away from."""
+        art = self.articulation(name)
+        d = self.scene.d
+        geoms = self._geoms(art.body)
+        axis_z = float(np.sign(art.axis[2])) or 1.0
+        q_goal = art.q_open if opening else art.q_close
+        turn = np.sign(q_goal - art.q) * axis_z  # +1: the door turns counter-clockwise seen from above
+
+        def radial(g: int) -> np.ndarray:
+            v = np.array(d.geom_xpos[g] - art.anchor)
+            v[2] = 0.0
+            return v
+
+        far = max(geoms, key=lambda g: float(np.linalg.norm(radial(g))))
+        length = float(np.linalg.norm(radial(far)))
+        zs = [float(d.geom_xpos[g][2]) for g in geoms]
+        lo, hi = self._body_box(art.body)
+        z = float(np.mean(zs)) - 0.02
+        r = 0.8 * length
+
+        def at(angle: float, behind: float) -> np.ndarray:
+            u = np.array([np.cos(angle), np.sin(angle), 0.0])
+            t = turn * np.array([-np.sin(angle), np.cos(angle), 0.0])  # the way the door surface moves
+            p = art.anchor + u * r - t * behind
+            return np.array([p[0], p[1], z])
+
+        def angle_now() -> float:
+            v = radial(far)
+            return float(np.arctan2(v[1], v[0]))
+
+        def q_now() -> float:
+            return float(d.qpos[art.qpos_addr])
+
+        self.yaw = 0.0
+        self.hold(4, gripper=GRIP_CLOSE)
+        start = at(angle_now(), 0.06)
+        self.move(np.array([start[0], start[1], hi[2] + 0.05]), tol=0.015, overshoot=True)
+        self.move(start, tol=0.012, precise=True, max_steps=60)
+        self.pause()
+        lead = 0.3 * turn
+
+        def done() -> bool:
+            return abs(q_now() - q_goal) < 0.003 or self.holds(("open" if opening else "close", name))
+
+        self._drive(lambda: at(angle_now() + lead, 0.0), done, scale=0.6, max_steps=160)
+        t = at(angle_now(), 0.0) - at(angle_now() - 0.05 * turn, 0.0)
+        self._retreat(-_unit(t), 0.05, 0.08)
+        self.gripper = GRIP_OPEN
+
+    # ---------------------------------------------------------------------------------------------- knobs
+    def turn(self, name: str, *, on: bool) -> None:
+        """Grasp a knob on its axis and turn the wrist about the joint axis past LIBERO's on (off) threshold."""
+        art = self.articulation(name)
+        d = self.scene.d
+        lo, hi = self._body_box(art.body)
+        center = np.array(d.xpos[art.body])
+        knob = self.env.sim.model.body_id2name(art.body)
+        half, axes = self.scene.local_extent(knob)
+        short = axes[:, int(np.argmin(half))]
+        self.yaw = _yaw_for_axis(_unit(short[:2]))
+        grip = np.array([center[0], center[1], hi[2] - 0.012])
+        self.gripper = GRIP_OPEN
+        self.move(grip + np.array([0.0, 0.0, 0.07]), tol=0.008, overshoot=True)
+        self.pause()
+        self.move(grip, tol=0.006, precise=True, max_steps=60)
+        self.hold(int(self.rng.integers(8, 13)), gripper=GRIP_CLOSE)
+        q_goal = (art.q_open if on else art.q_close) if not on else min(art.q_open, 1.1)
+        sign = float(np.sign(q_goal - art.q)) * (float(np.sign(art.axis[2])) or 1.0)
+        self.yaw += sign * (abs(q_goal - art.q) + 0.1)
+        self._align(max_steps=50, tol=0.05)
+        self.hold(int(self.rng.integers(4, 8)), gripper=GRIP_OPEN)
+        for _ in range(20):
+            if self.scene.gripper_width() > 0.06:
+                break
+            self.hold(1)
+        pos, _ = self.env.eef_pose()
+        self.move(pos + np.array([0.0, 0.0, 0.08]), tol=0.015, max_steps=40)
+        self.yaw = 0.0
+
+    # --------------------------------------------------------------------------------------------- pushing
+    def _finger_drop(self) -> float:
+        """How far the fingertips reach below the end-effector point (m)."""
+        robot = self.env.raw.robots[0]
+        names = [n for n in robot.gripper.contact_geoms if "finger" in n]
+        pos, _ = self.env.eef_pose()
+        lows = [float(self.scene.d.geom_xpos[self.env.sim.model.geom_name2id(n)][2]) for n in names]
+        return max(0.0, pos[2] - min(lows)) if lows else 0.0
+
+    def push(self, obj: str, target: str) -> None:
+        """Push a flat object across the table onto a region with the closed fingers, from behind it."""
+        goal = self.scene.site_pos(target)[:2]
+        lo, hi = self.scene.box(obj)
+        c = (lo[:2] + hi[:2]) / 2.0
+        u2 = _unit(goal - c)
+        u = np.array([u2[0], u2[1], 0.0])
+        reach = 0.5 * float(abs(hi[0] - lo[0]) * abs(u2[0]) + abs(hi[1] - lo[1]) * abs(u2[1]))
+        self.yaw = _yaw_for_axis(np.array([-u2[1], u2[0]]))
+        self.hold(4, gripper=GRIP_CLOSE)
+        z = lo[2] + 0.01 + self._finger_drop()
+        start = np.array([c[0], c[1], z]) - u * (reach + 0.035)
+        self.move(start + np.array([0.0, 0.0, 0.08]), tol=0.012, overshoot=True)
+        self.move(start, tol=0.008, precise=True, max_steps=60)
+        self.pause()
+
+        def centre() -> np.ndarray:
+            a, b = self.scene.box(obj)
+            return (a[:2] + b[:2]) / 2.0
+
+        def target_of_hand() -> np.ndarray:
+            pos, _ = self.env.eef_pose()
+            err = goal - centre()
+            p = pos[:2] + err
+            return np.array([p[0], p[1], z])
+
+        self._drive(target_of_hand, lambda: bool(np.linalg.norm(goal - centre()) < 0.012), scale=0.5, stall=12)
+        self._retreat(-u, 0.05, 0.06)
+        self.gripper = GRIP_OPEN
+
+    # ------------------------------------------------------------------------------------------- placing
+    def grasp_plan(self, obj: str) -> tuple[np.ndarray, float, float]:
+        """As the base skill, except that an object wider than the open fingers everywhere (a mug) is held by its
+        rim, like a bowl."""
+        pt, yaw, up = super().grasp_plan(obj)
+        half, _ = self.scene.local_extent(obj)
+        lo, hi = self.scene.box(obj)
+        if 2.0 * float(half.min()) > 0.075 and hi[2] - lo[2] < 0.13:
+            center = (lo + hi) / 2.0
+            radius = float(min(half.min(), (hi[0] - lo[0]) / 2.0))
+            pt = np.array([center[0] - (radius - 0.015), center[1], hi[2] - 0.022])
+            return pt, _yaw_for_axis(np.array([-1.0, 0.0])), up
+        return pt, yaw, up
+
+    def place_point(self, target: str, obj: str) -> tuple[np.ndarray, float, float, float]:
+        """As the base skill, plus: into a drawer, onto its floor, in the part that stands out of the cabinet and
+        over its walls; several objects onto one target, each to its own spot."""
+        release, surface, clearance, carry = super().place_point(target, obj)
+        thing = self.things.get(target)
+        sites = self.env.raw.object_sites_dict
+        if thing is not None and thing.kind == "drawer":
+            p = self.scene.site_pos(target)
+            half = np.abs(np.asarray(self.env.sim.data.get_site_xmat(target)) @ np.asarray(sites[target].size))
+            surface = float(p[2] - half[2] + 0.008)
+            art = self.articulation(target)
+            out = self._opening_dir(art)
+            handle = self._handle(art, out)
+            # the drawer's front wall is just inside the handle; the cabinet's front is where the wall is when shut
+            wall = float(handle @ out) - 0.03
+            front = wall - abs(art.q - art.q_close)
+            shift = ((wall + front) / 2.0 - float(p @ out)) * out
+            release = release + np.array([shift[0], shift[1], 0.0])
+            top = self._body_box(art.body)[1][2]
+            olo, _ = self.scene.box(obj)
+            pos, _ = self.env.eef_pose()
+            hang = max(pos[2] - olo[2], 0.0)
+            release[2] = max(surface + hang + 0.015, clearance)
+            carry = max(carry, top + hang + 0.03)
+        k, n = self._slot
+        if n > 1:
+            release = release + self._slot_offset(target, obj, k, n)
+        return release, surface, clearance, carry
+
+    def _slot_offset(self, target: str, obj: str, k: int, n: int) -> np.ndarray:
+        """Where the k-th of n objects sharing a target goes, relative to the target's centre: spread along the
+        target's longer side, or its diagonal when it is square, as far apart as the objects are wide."""
+        sites = self.env.raw.object_sites_dict
+        if target in sites:
+            half = np.abs(np.asarray(self.env.sim.data.get_site_xmat(target)) @ np.asarray(sites[target].size))[:2]
+        else:
+            lo, hi = self.scene.box(target)
+            half = (hi[:2] - lo[:2]) / 2.0
+        olo, ohi = self.scene.box(obj)
+        width = float(np.min(ohi[:2] - olo[:2]))
+        if abs(half[0] - half[1]) < 0.01:
+            u = np.array([1.0, 1.0]) / np.sqrt(2.0)
+        else:
+            u = np.eye(2)[int(np.argmax(half))]
+        spacing = width + 0.01
+        along = (k - (n - 1) / 2.0) * spacing
+        limit = float(np.min(half / np.maximum(np.abs(u), 1e-9))) - 0.01
+        along = float(np.clip(along, -limit, limit))
+        return np.array([u[0] * along, u[1] * along, 0.0])
