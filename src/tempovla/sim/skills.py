@@ -576,11 +576,13 @@ class SkillExpert(Expert):
         c = (lo[:2] + hi[:2]) / 2.0
         u2 = _unit(goal - c)
         u = np.array([u2[0], u2[1], 0.0])
-        reach = 0.5 * float(abs(hi[0] - lo[0]) * abs(u2[0]) + abs(hi[1] - lo[1]) * abs(u2[1]))
+        # round flat things (a plate) reach their smaller half extent from the centre in any direction; the
+        # fingers go down just behind the edge: a fixture is often close behind (the plate beside the cabinet)
+        reach = 0.5 * float(np.min(hi[:2] - lo[:2]))
         self.yaw = _yaw_for_axis(np.array([-u2[1], u2[0]]))
         self.hold(4, gripper=GRIP_CLOSE)
-        z = lo[2] + 0.01 + self._finger_drop()
-        start = np.array([c[0], c[1], z]) - u * (reach + 0.035)
+        z = lo[2] + 0.008 + self._finger_drop()
+        start = np.array([c[0], c[1], z]) - u * (reach + 0.014)
         self.move(start + np.array([0.0, 0.0, 0.08]), tol=0.012, overshoot=True)
         self.move(start, tol=0.008, precise=True, max_steps=60)
         self.pause()
@@ -600,16 +602,36 @@ class SkillExpert(Expert):
         self.gripper = GRIP_OPEN
 
     # ------------------------------------------------------------------------------------------- placing
+    def pick_place(self, obj: str, target: str) -> None:
+        """The base skill's pick (retried once) and place, with one more waypoint: straight up to the carry height
+        when the target stands higher than the lift (a drawer's walls, the top of a cabinet), since the straight
+        line from the lift to above the target would sweep the held object through the fixture's edge."""
+        for attempt in range(2):
+            if self.pick(obj):
+                break
+            self.hold(6, gripper=GRIP_OPEN)
+            pos, _ = self.env.eef_pose()
+            self.move(pos + np.array([0.0, 0.0, 0.06]), tol=0.015, max_steps=30)
+            if attempt == 1:
+                return
+        carry = self.place_point(target, obj)[3]
+        pos, _ = self.env.eef_pose()
+        if carry > pos[2] + 0.02:
+            # gently: a bowl held by its rim slips out of the fingers when the hand accelerates upward
+            self.move(np.array([pos[0], pos[1], carry]), tol=0.015, scale=0.4, max_steps=100)
+        self.place(obj, target)
+
     def grasp_plan(self, obj: str) -> tuple[np.ndarray, float, float]:
         """As the base skill, except that an object wider than the open fingers everywhere (a mug) is held by its
         rim, like a bowl."""
         pt, yaw, up = super().grasp_plan(obj)
         half, _ = self.scene.local_extent(obj)
         lo, hi = self.scene.box(obj)
-        if 2.0 * float(half.min()) > 0.075 and hi[2] - lo[2] < 0.13:
-            center = (lo + hi) / 2.0
+        center = (lo + hi) / 2.0
+        middle = float(np.linalg.norm(pt[:2] - center[:2])) < 1e-6  # the base skill grips across the middle
+        if middle and 2.0 * float(half.min()) > 0.075 and hi[2] - lo[2] < 0.13:
             radius = float(min(half.min(), (hi[0] - lo[0]) / 2.0))
-            pt = np.array([center[0] - (radius - 0.015), center[1], hi[2] - 0.022])
+            pt = np.array([center[0] - (radius - 0.017), center[1], hi[2] - 0.028])
             return pt, _yaw_for_axis(np.array([-1.0, 0.0])), up
         return pt, yaw, up
 
