@@ -363,6 +363,9 @@ class SkillExpert(Expert):
             q_close=q_close,
         )
 
+    def _q(self, art: Articulation) -> float:
+        return float(self.scene.d.qpos[art.qpos_addr])
+
     def _geoms(self, body: int) -> list[int]:
         m = self.scene.m
         return [
@@ -460,23 +463,42 @@ class SkillExpert(Expert):
                 self.pause()
                 self.move(handle + inward * 0.004, tol=0.006, precise=True, max_steps=80)
                 self.hold(int(self.rng.integers(8, 13)), gripper=GRIP_CLOSE)
-                travel = abs(art.q_open - self.articulation(site).q) + 0.02
-                self.move(handle + out * travel, tol=0.01, scale=0.6, max_steps=120)
+                # pull with the handle, a little ahead of it, until LIBERO calls the drawer open with some margin
+                self._drive(
+                    lambda: self._handle(art, out) + out * 0.03,
+                    lambda: self.holds(("open", site)) and abs(self._q(art) - art.q_open) < 0.012,
+                    scale=0.6,
+                    max_steps=120,
+                )
                 self.hold(int(self.rng.integers(5, 9)), gripper=GRIP_OPEN)
                 self._retreat(out, 0.07, 0.0)
             finally:
                 self.orient = None
             self._retreat(out, 0.0, 0.06)
         else:
-            self.yaw = _yaw_for_axis(np.array([-out[1], out[0]]))  # fingers side by side across the push
+            # fingers side by side across the push, the hand tilted so that it trails the fingertips: upright,
+            # the forearm meets the cabinet's top edge before a low drawer is shut
+            inward = -out
+            x = np.array([-inward[1], inward[0], 0.0])
+            z = _unit(np.array([0.0, 0.0, -np.cos(0.6)]) + inward * np.sin(0.6))
+            self.orient = np.column_stack([x, np.cross(z, x), z])
             self.hold(4, gripper=GRIP_CLOSE)
             start = handle + out * 0.045
-            self.move(start + np.array([0.0, 0.0, 0.08]), tol=0.015, overshoot=True)
-            self.move(start, tol=0.01, precise=True, max_steps=60)
-            self.pause()
-            travel = abs(self.articulation(site).q - art.q_close) + 0.02
-            self.move(handle - out * travel, tol=0.01, scale=0.7, max_steps=120)
-            self._retreat(out, 0.05, 0.05)
+            try:
+                self.move(start + np.array([0.0, 0.0, 0.08]), tol=0.015, overshoot=True)
+                self._align()
+                self.move(start, tol=0.01, precise=True, max_steps=60)
+                self.pause()
+                # the drawer's damping resists: keep the hand a little ahead of the handle until it is shut
+                self._drive(
+                    lambda: self._handle(art, out) - out * 0.03,
+                    lambda: self.holds(("close", site)),
+                    scale=0.7,
+                    max_steps=120,
+                )
+                self._retreat(out, 0.05, 0.05)
+            finally:
+                self.orient = None
             self.gripper = GRIP_OPEN
 
     # ---------------------------------------------------------------------------------------------- doors
