@@ -31,7 +31,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Write one LIBERO/robomimic HDF5 file per task (successful episodes only), each episode from a "
         "fresh placement (LIBERO's samplers, seeded) after LIBERO's 10 settle steps; atomic and resumable.",
     )
-    g.add_argument("--suite", required=True, help="libero_spatial, libero_object, libero_goal or libero_10")
+    g.add_argument(
+        "--suite",
+        required=True,
+        help="libero_spatial, libero_object, libero_goal or libero_10; a comma list of them or all (each suite then "
+        "goes to OUT/<suite>, with one summary line per suite)",
+    )
     g.add_argument("--episodes-per-task", type=int, required=True, help="successful episodes to keep per task")
     g.add_argument("--out", required=True, help="output folder")
     g.add_argument("--tasks", type=_int_list, default=None, help="task indices, e.g. 0,3 (default: all)")
@@ -73,10 +78,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_generate(args: argparse.Namespace) -> int:
-    from tempovla.sim.generate import GenerateConfig, generate
+    from tempovla.sim.generate import GenerateConfig, generate, generate_suites, parse_suites
 
+    suites = parse_suites(args.suite)
     cfg = GenerateConfig(
-        suite=args.suite,
+        suite=suites[0],
         episodes_per_task=args.episodes_per_task,
         out=args.out,
         tasks=args.tasks,
@@ -86,7 +92,11 @@ def run_generate(args: argparse.Namespace) -> int:
         max_attempts=args.max_attempts,
         init_states=args.init_states,
     )
-    summaries = generate(cfg, show_progress=not args.no_progress)
+    if len(suites) == 1:
+        summaries = generate(cfg, show_progress=not args.no_progress)
+    else:
+        results = generate_suites(suites, cfg, show_progress=not args.no_progress)
+        summaries = [s for suite in suites for s in results[suite]]
     return 0 if all(s["kept"] == cfg.episodes_per_task for s in summaries) else 1
 
 

@@ -145,6 +145,7 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
     """Worker: generate the missing attempts of one task, then assemble its file. Returns the task's summary."""
     from tempovla.sim.env import init_states, make_env, state_keys_json, task_info
     from tempovla.sim.experts import run_expert
+    from tempovla.sim.skills import plan_for_env
 
     info = task_info(cfg.suite, task)
     out = Path(cfg.out)
@@ -173,6 +174,9 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
             else:
                 if env is None:
                     env = make_env(cfg.suite, task, images=cfg.images)
+                    # refused before the first attempt, not after all of them: a goal no skill covers raises
+                    # UnsupportedGoal (a ValueError naming the predicate), outside the per-attempt fault handler
+                    plan_for_env(env)
                 if cfg.init_states == "fixed":
                     init_index, pseed = attempt % len(starts), -1
                 else:
@@ -361,8 +365,15 @@ def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[st
 
     total_tasks = n_tasks(cfg.suite)
     tasks = list(cfg.tasks) if cfg.tasks is not None else list(range(total_tasks))
+    from tempovla.sim.skills import bddl_goal, check_heads
+
     for t in tasks:
-        _check_resumable(cfg, t, task_info(cfg.suite, t).name)  # task_info raises for an out-of-range index
+        info = task_info(cfg.suite, t)  # raises for an out-of-range index
+        _check_resumable(cfg, t, info.name)
+        try:
+            check_heads(bddl_goal(info.bddl_file))
+        except ValueError as exc:
+            raise type(exc)(f"{cfg.suite} task {t} ({info.name}): {exc}") from None
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     summaries: dict[int, dict[str, Any]] = {}
     from tqdm import tqdm
@@ -422,3 +433,75 @@ def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[st
         f"over {att} attempts -> {cfg.out}"
     )
     return ordered
+
+
+def parse_suites(text: str) -> tuple[str, ...]:
+    """``all`` or a comma list of suite names, each checked (one-line error naming a bad one)."""
+    from tempovla.sim.env import SUITES, check_suite
+
+    if text.strip() == "all":
+        return SUITES
+    names = tuple(x.strip() for x in text.split(",") if x.strip())
+    if not names:
+        raise ValueError(f"--suite needs a suite name, a comma list of them, or all; got {text!r}")
+    for name in names:
+        check_suite(name)
+    if len(set(names)) != len(names):
+        raise ValueError(f"--suite names a suite twice: {text!r}")
+    return names
+
+
+def suite_summary(suite: str, summaries: Sequence[dict[str, Any]], episodes_per_task: int) -> dict[str, Any]:
+    """One suite's totals: kept demos, attempts, expert success and the core-seconds spent per kept demo (each
+    task runs in one process on one core, so a task's seconds are core-seconds; a resumed task counts the seconds
+    of the run that made it)."""
+    kept = sum(s["kept"] for s in summaries)
+    attempts = sum(s["attempts"] for s in summaries)
+    seconds = sum(float(s["seconds"]) for s in summaries)
+    return {
+        "suite": suite,
+        "tasks": len(summaries),
+        "kept": kept,
+        "asked": episodes_per_task * len(summaries),
+        "attempts": attempts,
+        "success_rate": kept / max(attempts, 1),
+        "core_seconds": round(seconds, 1),
+        "core_seconds_per_kept": round(seconds / kept, 1) if kept else None,
+        "tasks_short": [s["task"] for s in summaries if s["kept"] < episodes_per_task],
+    }
+
+
+def generate_suites(
+    suites: Sequence[str], cfg: GenerateConfig, *, show_progress: bool = True
+) -> dict[str, list[dict[str, Any]]]:
+    """Generate several suites one after the other into ``<cfg.out>/<suite>`` (resumable like :func:`generate`),
+    then print one summary line per suite. ``cfg.suite`` is ignored; every other setting applies to each suite.
+
+    Every suite's goals are checked before any suite starts, so a goal no skill covers stops the run at once.
+    """
+    from dataclasses import replace
+
+    if cfg.tasks is not None and len(suites) > 1:
+        raise ValueError("--tasks applies to one suite; with several suites every task of each is generated")
+    from tempovla.sim.env import n_tasks, task_info
+    from tempovla.sim.skills import bddl_goal, check_heads
+
+    configs = [replace(cfg, suite=s, out=str(Path(cfg.out) / s)) for s in suites]
+    for c in configs:
+        for t in c.tasks if c.tasks is not None else range(n_tasks(c.suite)):
+            info = task_info(c.suite, t)
+            try:
+                check_heads(bddl_goal(info.bddl_file))
+            except ValueError as exc:
+                raise type(exc)(f"{c.suite} task {t} ({info.name}): {exc}") from None
+    results = {c.suite: generate(c, show_progress=show_progress) for c in configs}
+    rows = [suite_summary(s, results[s], cfg.episodes_per_task) for s in suites]
+    write_json_atomic(Path(cfg.out) / "summary.json", {"suites": rows}, sort_keys=True)
+    print(f"{'suite':16s} {'kept':>9s} {'attempts':>8s} {'success':>8s} {'core-s':>8s} {'core-s/demo':>11s}")
+    for r in rows:
+        per = f"{r['core_seconds_per_kept']:.1f}" if r["core_seconds_per_kept"] is not None else "-"
+        print(
+            f"{r['suite']:16s} {r['kept']:4d}/{r['asked']:<4d} {r['attempts']:8d} {100 * r['success_rate']:7.1f}% "
+            f"{r['core_seconds']:8.0f} {per:>11s}"
+        )
+    return results

@@ -106,6 +106,13 @@ def check_heads(goal: Sequence[Sequence[str]]) -> None:
             )
 
 
+def bddl_goal(bddl_file: str) -> list[list[str]]:
+    """A task's goal predicates read from its BDDL file with LIBERO's own parser (no simulator built)."""
+    from libero.libero.envs.bddl_utils import robosuite_parse_problem
+
+    return [list(map(str, p)) for p in robosuite_parse_problem(bddl_file)["goal_state"]]
+
+
 def container_of(target: Thing, things: dict[str, Thing]) -> str | None:
     """The drawer or door that must be open for something to go into ``target`` (None when nothing closes it)."""
     if target.kind == "drawer":
@@ -296,11 +303,27 @@ class SkillExpert(Expert):
         self.things = scene_things(self.env)
         #: an orientation to hold instead of the top-down one (a horizontal grasp of a drawer handle)
         self.orient: np.ndarray | None = None
+        #: a pitch applied to the top-down orientation (a grasp at the far, low edge of the workspace)
+        self.tilt: np.ndarray | None = None
         self._slot = (0, 1)
 
     # --------------------------------------------------------------------------------------------- plumbing
     def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
-        return super()._rot_cmd(self.orient if self.orient is not None else target_r)
+        if self.orient is not None:
+            target_r = self.orient
+        elif self.tilt is not None:
+            target_r = self.tilt @ target_r
+        return super()._rot_cmd(target_r)
+
+    def _tilt_toward(self, point: np.ndarray, angle: float) -> np.ndarray:
+        """A world rotation that pitches the fingers ``angle`` rad away from the robot's base, toward ``point``: the
+        wrist then trails the fingertips, which reach further and lower than an upright hand."""
+        f = point - self.scene.pos("robot0_base")
+        f[2] = 0.0
+        a = _unit(np.cross(np.array([0.0, 0.0, 1.0]), _unit(f)))
+        k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        t = -angle  # about z x f, a positive angle pitches the fingers back toward the base
+        return np.eye(3) + np.sin(t) * k + (1.0 - np.cos(t)) * (k @ k)
 
     def holds(self, predicate: Sequence[str]) -> bool:
         """Whether a goal predicate holds now, by LIBERO's own predicate functions."""
@@ -369,9 +392,7 @@ class SkillExpert(Expert):
     def _geoms(self, body: int) -> list[int]:
         m = self.scene.m
         return [
-            g
-            for g in range(m.ngeom)
-            if int(m.geom_bodyid[g]) == body and (m.geom_contype[g] or m.geom_conaffinity[g])
+            g for g in range(m.ngeom) if int(m.geom_bodyid[g]) == body and (m.geom_contype[g] or m.geom_conaffinity[g])
         ]
 
     def _body_box(self, body: int) -> tuple[np.ndarray, np.ndarray]:
@@ -519,7 +540,7 @@ class SkillExpert(Expert):
         far = max(geoms, key=lambda g: float(np.linalg.norm(radial(g))))
         length = float(np.linalg.norm(radial(far)))
         zs = [float(d.geom_xpos[g][2]) for g in geoms]
-        lo, hi = self._body_box(art.body)
+        hi = self._body_box(art.body)[1]
         z = float(np.mean(zs)) - 0.02
         r = 0.8 * length
 
@@ -557,7 +578,7 @@ class SkillExpert(Expert):
         """Grasp a knob on its axis and turn the wrist about the joint axis past LIBERO's on (off) threshold."""
         art = self.articulation(name)
         d = self.scene.d
-        lo, hi = self._body_box(art.body)
+        hi = self._body_box(art.body)[1]
         center = np.array(d.xpos[art.body])
         knob = self.env.sim.model.body_id2name(art.body)
         half, axes = self.scene.local_extent(knob)
@@ -629,13 +650,20 @@ class SkillExpert(Expert):
         when the target stands higher than the lift (a drawer's walls, the top of a cabinet), since the straight
         line from the lift to above the target would sweep the held object through the fixture's edge."""
         for attempt in range(2):
-            if self.pick(obj):
-                break
-            self.hold(6, gripper=GRIP_OPEN)
+            try:
+                if self.pick(obj):
+                    break
+            finally:
+                self.tilt = None
             pos, _ = self.env.eef_pose()
+            pt = self.grasp_plan(obj)[0]
+            self.hold(6, gripper=GRIP_OPEN)
             self.move(pos + np.array([0.0, 0.0, 0.06]), tol=0.015, max_steps=30)
             if attempt == 1:
                 return
+            if pos[2] > pt[2] + 0.02:
+                # the hand stopped well above the grasp: the object lies beyond an upright hand's reach
+                self.tilt = self._tilt_toward(pt, 0.5)
         carry = self.place_point(target, obj)[3]
         pos, _ = self.env.eef_pose()
         if carry > pos[2] + 0.02:
@@ -655,7 +683,34 @@ class SkillExpert(Expert):
             radius = float(min(half.min(), (hi[0] - lo[0]) / 2.0))
             pt = np.array([center[0] - (radius - 0.017), center[1], hi[2] - 0.028])
             return pt, _yaw_for_axis(np.array([-1.0, 0.0])), up
+        if middle:
+            pt = pt + self._clutter_shift(obj, pt, yaw)
         return pt, yaw, up
+
+    def _clutter_shift(self, obj: str, pt: np.ndarray, yaw: float) -> np.ndarray:
+        """Shift a grasp along the finger axis, away from a neighbour that an open finger would land on (the
+        cream cheese beside the milk): the fingers open 4 cm either side of the grasp, and closing still centres
+        the object between them."""
+        axis = np.array([-np.sin(yaw), np.cos(yaw)])  # R_DOWN's finger axis (world +y) turned by yaw
+        side = np.array([-axis[1], axis[0]])
+        reach = 0.045  # an open finger's outer face from the grasp point
+        room = {}
+        for sign in (1.0, -1.0):
+            free = reach
+            for other in self.env.raw.objects_dict:
+                if other == obj:
+                    continue
+                olo, ohi = self.scene.box(other)
+                if ohi[2] < pt[2] - 0.01:
+                    continue  # below the fingers' height
+                corners = np.array([[x, y] for x in (olo[0], ohi[0]) for y in (olo[1], ohi[1])]) - pt[:2]
+                along, across = corners @ axis * sign, corners @ side
+                if across.max() < -0.012 or across.min() > 0.012 or along.max() < 0:
+                    continue  # not in the finger's path
+                free = min(free, max(float(along.min()), 0.0))
+            room[sign] = free
+        shift = float(np.clip((room[1.0] - room[-1.0]) / 2.0, -0.013, 0.013)) if min(room.values()) < reach else 0.0
+        return np.array([axis[0] * shift, axis[1] * shift, 0.0])
 
     def place_point(self, target: str, obj: str) -> tuple[np.ndarray, float, float, float]:
         """As the base skill, plus: into a drawer, onto its floor, in the part that stands out of the cabinet and
