@@ -161,7 +161,8 @@ def plan(goal: Sequence[Sequence[str]], things: dict[str, Thing]) -> list[Step]:
             if box is not None:
                 steps.append(Step("open", (box,), ("open", box)))
             flat_onto_table = obj.height < FLAT_HEIGHT and target.kind == "region" and target.parent is None
-            steps.append(Step("push" if flat_onto_table else "pick_place", (obj.name, target.name), key))
+            skill = "push" if flat_onto_table else "insert" if box is not None and box != target.name else "pick_place"
+            steps.append(Step(skill, (obj.name, target.name), key))
         elif head in ("open", "close"):
             what = thing(args[0], pred)
             if what.kind not in ("drawer", "door"):
@@ -196,7 +197,7 @@ def _close_last(steps: list[Step], things: dict[str, Thing]) -> list[Step]:
         fills = [
             k
             for k, t in enumerate(out)
-            if t.skill in ("pick_place", "push") and container_of(things[t.args[1]], things) == s.args[0]
+            if t.skill in ("pick_place", "push", "insert") and container_of(things[t.args[1]], things) == s.args[0]
         ]
         out.insert(max(i, fills[-1] + 1) if fills else i, s)
     return out
@@ -352,6 +353,8 @@ class SkillExpert(Expert):
                 self._slot = (0, 1)
         elif step.skill == "push":
             self.push(*step.args)
+        elif step.skill == "insert":
+            self.insert(*step.args)
         elif step.skill in ("open", "close") and kind == "drawer":
             self.slide(step.args[0], opening=step.skill == "open")
         elif step.skill in ("open", "close"):
@@ -643,6 +646,89 @@ class SkillExpert(Expert):
         self._drive(target_of_hand, lambda: bool(np.linalg.norm(goal - centre()) < 0.012), scale=0.5, stall=12)
         self._retreat(-u, 0.05, 0.06)
         self.gripper = GRIP_OPEN
+
+    # ------------------------------------------------------------------------------------------ inserting
+    def insert(self, obj: str, target: str) -> None:
+        """Put an object into a region inside a fixture with a door (the microwave): carried in low through the
+        doorway, released on the floor as deep as the hand fits under the fixture's top, then pushed further in
+        with the closed fingers."""
+        sites = self.env.raw.object_sites_dict
+        door = self.things[target].parent
+        assert door is not None
+        p = self.scene.site_pos(target)
+        half = np.abs(np.asarray(self.env.sim.data.get_site_xmat(target)) @ np.asarray(sites[target].size))
+        art = self.articulation(door)
+        # the doorway is the region's face nearest the door's hinge (a door hangs at the edge of its doorway);
+        # inward is the fixture's own horizontal axis through that face
+        r = np.asarray(self.scene.d.xmat[self.scene.body_id(door)]).reshape(3, 3)
+
+        def gap(a: np.ndarray) -> float:
+            return abs(float((art.anchor - p)[:2] @ a[:2]) + float(half[:2] @ np.abs(a[:2])))
+
+        inward = min((r[:, 0], -r[:, 0], r[:, 1], -r[:, 1]), key=gap).copy()
+        inward[2] = 0.0
+        inward = _unit(inward)
+        extent = float(abs(half[:2] @ np.abs(inward[:2])))
+        floor = float(p[2] - half[2])
+        if not self.pick(obj):
+            self.hold(6, gripper=GRIP_OPEN)
+            self._retreat(np.zeros(3), 0.0, 0.06)
+            return
+        lo, hi = self.scene.box(obj)
+        pos, _ = self.env.eef_pose()
+        hang = max(pos[2] - lo[2], 0.0)
+        size = float(abs((hi[:2] - lo[:2]) @ np.abs(inward[:2]))) / 2.0
+        centre_now = (lo + hi) / 2.0
+        grip_off = pos[:2] - centre_now[:2]
+        z = floor + hang + 0.04
+        mouth = p - inward * (extent + size + 0.04)
+        # the fingers lean into the doorway: the hand trails them and stays out from under the fixture's top
+        lean = self._tilt_toward(p + inward, 0.45)
+        self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], max(z, pos[2])]), tol=0.012, scale=0.7)
+        self.tilt = lean
+        try:
+            self._align(max_steps=30, tol=0.15)
+            self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], z]), tol=0.01, precise=True)
+            self.pause()
+            deep = p - inward * 0.01
+            self.move(np.array([deep[0] + grip_off[0], deep[1] + grip_off[1], z]), tol=0.01, scale=0.5, max_steps=90)
+            pos, _ = self.env.eef_pose()
+            self.move(pos - np.array([0.0, 0.0, 0.02]), tol=0.006, precise=True, max_steps=20)
+            self.hold(int(self.rng.integers(6, 10)), gripper=GRIP_OPEN)
+            for _ in range(20):
+                if self.scene.gripper_width() > 0.07:
+                    break
+                self.hold(1)
+            self._retreat(-inward, 0.05, 0.0)
+            if self.holds(("in", obj, target)) and self._inside(obj, p, inward, extent):
+                self._retreat(-inward, 0.03, 0.06)
+                return
+            # push it the rest of the way from behind, fingers closed and low
+            lo, hi = self.scene.box(obj)
+            c = (lo + hi) / 2.0
+            self.hold(4, gripper=GRIP_CLOSE)
+            back = np.array([c[0], c[1], lo[2] + 0.03 + self._finger_drop()]) - inward * (size + 0.03)
+            pos, _ = self.env.eef_pose()
+            self.move(np.array([back[0], back[1], max(pos[2], back[2])]), tol=0.012)
+            self.move(back, tol=0.01, precise=True, max_steps=40)
+            self._drive(
+                lambda: self.env.eef_pose()[0] + inward * 0.05,
+                lambda: self.holds(("in", obj, target)) and self._inside(obj, p, inward, extent),
+                scale=0.4,
+                max_steps=60,
+            )
+            self._retreat(-inward, 0.06, 0.0)
+        finally:
+            self.tilt = None
+        self._retreat(-inward, 0.0, 0.06)
+        self.gripper = GRIP_OPEN
+
+    def _inside(self, obj: str, p: np.ndarray, inward: np.ndarray, extent: float) -> bool:
+        """Whether the whole object is past the doorway (LIBERO's ``in`` looks at its centre only, and a door
+        closing on an object half in would push it back out)."""
+        lo, hi = self.scene.box(obj)
+        corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - p[:2]
+        return bool((corners @ inward[:2]).min() > -extent + 0.005)
 
     # ------------------------------------------------------------------------------------------- placing
     def pick_place(self, obj: str, target: str) -> None:

@@ -1,0 +1,201 @@
+"""Planning skills from BDDL goal predicates (pure, no simulator) and the up-front refusal; real scenes where marked."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+
+from tempovla.sim.generate import parse_suites, suite_summary
+from tempovla.sim.skills import Step, Thing, UnsupportedGoal, check_heads, plan
+
+HAS_LIBERO = importlib.util.find_spec("libero") is not None
+needs_libero = pytest.mark.skipif(not HAS_LIBERO, reason="needs the sim extra: pip install -e '.[sim]'")
+
+
+def _things(*items: Thing) -> dict[str, Thing]:
+    return {t.name: t for t in items}
+
+
+KITCHEN = _things(
+    Thing("bowl_1", "object", height=0.05),
+    Thing("plate_1", "object", height=0.019),
+    Thing("mug_1", "object", height=0.10),
+    Thing("pot_1", "object", height=0.15),
+    Thing("pot_2", "object", height=0.15),
+    Thing("cabinet_1", "fixture"),
+    Thing("cabinet_1_bottom_region", "drawer", parent="cabinet_1"),
+    Thing("cabinet_1_top_side", "region", parent="cabinet_1"),
+    Thing("stove_1", "knob"),
+    Thing("stove_1_cook_region", "region", parent="stove_1"),
+    Thing("microwave_1", "door"),
+    Thing("microwave_1_heating_region", "region", parent="microwave_1"),
+    Thing("table_front_region", "region"),
+)
+
+
+def test_open_a_drawer() -> None:
+    assert plan([["open", "cabinet_1_bottom_region"]], KITCHEN) == [
+        Step("open", ("cabinet_1_bottom_region",), ("open", "cabinet_1_bottom_region"))
+    ]
+
+
+def test_into_a_drawer_then_close_it_is_reordered_and_opens_first() -> None:
+    # libero_10 lists the close before the put; the drawer is opened first when it is shut (skipped if open)
+    goal = [["close", "cabinet_1_bottom_region"], ["in", "bowl_1", "cabinet_1_bottom_region"]]
+    assert [(s.skill, s.args) for s in plan(goal, KITCHEN)] == [
+        ("open", ("cabinet_1_bottom_region",)),
+        ("pick_place", ("bowl_1", "cabinet_1_bottom_region")),
+        ("close", ("cabinet_1_bottom_region",)),
+    ]
+
+
+def test_into_the_microwave_then_close_the_door() -> None:
+    goal = [["in", "mug_1", "microwave_1_heating_region"], ["close", "microwave_1"]]
+    assert [(s.skill, s.args, s.predicate) for s in plan(goal, KITCHEN)] == [
+        ("open", ("microwave_1",), ("open", "microwave_1")),
+        ("insert", ("mug_1", "microwave_1_heating_region"), ("in", "mug_1", "microwave_1_heating_region")),
+        ("close", ("microwave_1",), ("close", "microwave_1")),
+    ]
+
+
+def test_stove_on_then_pot_on_it() -> None:
+    goal = [["turnon", "stove_1"], ["on", "pot_1", "stove_1_cook_region"]]
+    assert [(s.skill, s.args) for s in plan(goal, KITCHEN)] == [
+        ("turnon", ("stove_1",)),
+        ("pick_place", ("pot_1", "stove_1_cook_region")),
+    ]
+
+
+def test_objects_sharing_a_target_get_slots() -> None:
+    goal = [["on", "pot_1", "stove_1_cook_region"], ["on", "pot_2", "stove_1_cook_region"], ["turnon", "stove_1"]]
+    steps = plan(goal, KITCHEN)
+    assert [(s.skill, s.slot, s.slots) for s in steps] == [("pick_place", 0, 2), ("pick_place", 1, 2), ("turnon", 0, 1)]
+
+
+def test_flat_object_onto_a_table_region_is_pushed_but_not_onto_a_fixture() -> None:
+    assert plan([["on", "plate_1", "table_front_region"]], KITCHEN)[0].skill == "push"
+    assert plan([["on", "plate_1", "cabinet_1_top_side"]], KITCHEN)[0].skill == "pick_place"
+    assert plan([["on", "bowl_1", "table_front_region"]], KITCHEN)[0].skill == "pick_place"
+
+
+def test_unknown_predicate_is_refused_naming_it() -> None:
+    with pytest.raises(UnsupportedGoal, match=r"no expert skill for the goal predicate \(stack bowl_1 plate_1\)"):
+        plan([["on", "bowl_1", "plate_1"], ["stack", "bowl_1", "plate_1"]], KITCHEN)
+    with pytest.raises(UnsupportedGoal, match=r"\(open\)"):
+        check_heads([["open"]])  # wrong arity
+
+
+def test_wrong_kind_is_refused_naming_predicate_and_kind() -> None:
+    with pytest.raises(UnsupportedGoal, match=r"\(open bowl_1\): 'bowl_1' is a object, the skill needs a drawer"):
+        plan([["open", "bowl_1"]], KITCHEN)
+    with pytest.raises(UnsupportedGoal, match=r"\(turnon microwave_1\): 'microwave_1' is a door"):
+        plan([["turnon", "microwave_1"]], KITCHEN)
+    with pytest.raises(UnsupportedGoal, match=r"names 'fork_1', which is not in the scene"):
+        plan([["in", "fork_1", "cabinet_1_bottom_region"]], KITCHEN)
+
+
+def test_thing_kind_is_checked() -> None:
+    with pytest.raises(ValueError, match=r"unknown kind 'lid' for 'x'"):
+        Thing("x", "lid")
+
+
+def test_parse_suites() -> None:
+    assert parse_suites("all") == ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+    assert parse_suites("libero_goal, libero_10") == ("libero_goal", "libero_10")
+    with pytest.raises(ValueError, match=r"unknown suite 'libero_gaol'.*did you mean 'libero_goal'"):
+        parse_suites("libero_goal,libero_gaol")
+    with pytest.raises(ValueError, match="names a suite twice"):
+        parse_suites("libero_10,libero_10")
+
+
+def test_suite_summary_counts_core_seconds_per_kept_demo() -> None:
+    rows = [
+        {"task": 0, "kept": 2, "attempts": 2, "seconds": 30.0},
+        {"task": 1, "kept": 1, "attempts": 3, "seconds": 45.0},
+    ]
+    s = suite_summary("libero_goal", rows, 2)
+    got = (s["kept"], s["asked"], s["attempts"], s["core_seconds"], s["core_seconds_per_kept"])
+    assert got == (3, 4, 5, 75.0, 25.0)
+    assert s["success_rate"] == pytest.approx(0.6) and s["tasks_short"] == [1]
+    assert (
+        suite_summary("libero_10", [{"task": 0, "kept": 0, "attempts": 4, "seconds": 9.0}], 1)["core_seconds_per_kept"]
+        is None
+    )
+
+
+def test_cli_refuses_tasks_with_several_suites(capsys: pytest.CaptureFixture[str]) -> None:
+    from tempovla.sim.cli import main
+
+    argv = ["generate", "--suite", "libero_goal,libero_10", "--tasks", "0", "--episodes-per-task", "1", "--out", "x"]
+    rc = main(argv)
+    assert rc == 2 and "--tasks applies to one suite" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------- real LIBERO
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.parametrize("suite", ["libero_goal", "libero_10"])
+def test_every_goal_of_the_suite_has_skills(suite: str) -> None:
+    from tempovla.sim.env import n_tasks, task_info
+    from tempovla.sim.skills import bddl_goal
+
+    for t in range(n_tasks(suite)):
+        check_heads(bddl_goal(task_info(suite, t).bddl_file))
+
+
+@needs_libero
+@pytest.mark.sim
+def test_scene_things_read_from_the_real_scene() -> None:
+    from tempovla.sim.env import make_env
+    from tempovla.sim.skills import plan_for_env, scene_things
+
+    with make_env("libero_goal", 0) as env:
+        things = scene_things(env)
+        assert things["wooden_cabinet_1_middle_region"].kind == "drawer"
+        assert things["wooden_cabinet_1_middle_region"].parent == "wooden_cabinet_1"
+        assert things["flat_stove_1"].kind == "knob"
+        assert things["wooden_cabinet_1"].kind == "fixture"
+        assert things["plate_1"].kind == "object" and things["plate_1"].height < 0.03
+        assert things["main_table_stove_front_region"] == Thing("main_table_stove_front_region", "region")
+        assert [s.skill for s in plan_for_env(env)] == ["open"]
+    with make_env("libero_10", 9) as env:  # the yellow-and-white mug into the microwave, then close it
+        things = scene_things(env)
+        assert things["microwave_1"].kind == "door"
+        assert [s.skill for s in plan_for_env(env)] == ["open", "insert", "close"]
+
+
+@needs_libero
+@pytest.mark.sim
+def test_generate_refuses_an_unsupported_goal_before_any_attempt(
+    tmp_path: object, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pathlib import Path
+
+    from tempovla.sim import skills
+    from tempovla.sim.generate import GenerateConfig, generate
+
+    monkeypatch.setattr(skills, "bddl_goal", lambda path: [["open", "x"], ["up", "bowl_1"]])
+    out = Path(str(tmp_path)) / "d"
+    with pytest.raises(UnsupportedGoal, match=r"libero_goal task 0 \(open_the_middle_drawer.*\(up bowl_1\)"):
+        generate(GenerateConfig("libero_goal", 1, str(out), tasks=(0,)), show_progress=False)
+    assert not any(out.rglob("*.npz")) and not any(out.rglob("*.hdf5"))
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
+@pytest.mark.parametrize(("suite", "task"), [("libero_goal", 0), ("libero_10", 3)])
+def test_a_drawer_task_keeps_a_demo(suite: str, task: int, tmp_path: object) -> None:
+    """libero_goal 0 opens the middle drawer; libero_10 3 puts the bowl into the open bottom drawer and shuts it."""
+    import h5py
+
+    from tempovla.sim.generate import GenerateConfig, generate
+
+    (summary,) = generate(
+        GenerateConfig(suite, 1, str(tmp_path), tasks=(task,), seed=0, max_attempts=3), show_progress=False
+    )
+    assert summary["kept"] == 1
+    (path,) = list(__import__("pathlib").Path(str(tmp_path)).glob("*.hdf5"))
+    with h5py.File(path, "r") as f:
+        assert f["data"].attrs["num_demos"] == 1 and f["data/demo_0/actions"].shape[1] == 7
