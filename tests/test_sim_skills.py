@@ -199,3 +199,36 @@ def test_a_drawer_task_keeps_a_demo(suite: str, task: int, tmp_path: object) -> 
     (path,) = list(__import__("pathlib").Path(str(tmp_path)).glob("*.hdf5"))
     with h5py.File(path, "r") as f:
         assert f["data"].attrs["num_demos"] == 1 and f["data/demo_0/actions"].shape[1] == 7
+
+
+@needs_libero
+@pytest.mark.sim
+def test_generate_suites_writes_one_summary_per_suite(
+    tmp_path: object, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+    from pathlib import Path
+
+    from tempovla.sim import generate as gen
+
+    calls = []
+
+    def fake(cfg: gen.GenerateConfig, *, show_progress: bool = True) -> list[dict[str, object]]:
+        calls.append((cfg.suite, cfg.out))
+        return [
+            {"task": 0, "kept": 2, "attempts": 4, "seconds": 10.0},
+            {"task": 1, "kept": 2, "attempts": 2, "seconds": 6.0},
+        ]
+
+    monkeypatch.setattr(gen, "generate", fake)
+    out = Path(str(tmp_path))
+    cfg = gen.GenerateConfig("libero_goal", 2, str(out))
+    gen.generate_suites(("libero_goal", "libero_10"), cfg, show_progress=False)
+    assert calls == [("libero_goal", str(out / "libero_goal")), ("libero_10", str(out / "libero_10"))]
+    rows = json.loads((out / "summary.json").read_text())["suites"]
+    assert [(r["suite"], r["kept"], r["attempts"], r["core_seconds_per_kept"]) for r in rows] == [
+        ("libero_goal", 4, 6, 4.0),
+        ("libero_10", 4, 6, 4.0),
+    ]
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-2].split() == ["libero_goal", "4/4", "6", "66.7%", "16", "4.0"]
