@@ -8,8 +8,9 @@ predicate                          skill
 ``in obj region`` / ``on obj x``   pick-and-place: above the object, descend, close, lift, carry above the target,
                                    lower, open, retreat. Grasp pose from the object's collision-geometry box: boxes
                                    are grasped across their short side, bowls by the rim.
-``open`` / ``close`` drawer        not covered yet: skipped, the episode fails with reason "no expert skill for ..."
-``turnon`` / ``turnoff``           not covered yet (same)
+``open`` / ``close``, ``turnon``   in :mod:`tempovla.sim.skills`, whose :class:`~tempovla.sim.skills.SkillExpert`
+/ ``turnoff``, pushes, doorways    (this class plus drawers, doors, knobs, pushes and shared targets, planned from
+                                   the goal predicates) is what :func:`run_expert` runs
 =================================  ==================================================================================
 
 Every movement is closed-loop on the live end-effector pose (the OSC controller realizes only part of each request),
