@@ -593,7 +593,8 @@ class SkillExpert(Expert):
         self.pause()
         self.move(grip, tol=0.006, precise=True, max_steps=60)
         self.hold(int(self.rng.integers(8, 13)), gripper=GRIP_CLOSE)
-        q_goal = (art.q_open if on else art.q_close) if not on else min(art.q_open, 1.1)
+        # on: about 0.6 rad past LIBERO's threshold (0.5 rad for the stove), not all the way to the end stop
+        q_goal = min(art.q_open, 1.1) if on else art.q_close
         sign = float(np.sign(q_goal - art.q)) * (float(np.sign(art.axis[2])) or 1.0)
         self.yaw += sign * (abs(q_goal - art.q) + 0.1)
         self._align(max_steps=50, tol=0.05)
