@@ -8,8 +8,9 @@ predicate                          skill
 ``in obj region`` / ``on obj x``   pick-and-place: above the object, descend, close, lift, carry above the target,
                                    lower, open, retreat. Grasp pose from the object's collision-geometry box: boxes
                                    are grasped across their short side, bowls by the rim.
-``open`` / ``close`` drawer        not covered yet: skipped, the episode fails with reason "no expert skill for ..."
-``turnon`` / ``turnoff``           not covered yet (same)
+``open`` / ``close``, ``turnon``   in :mod:`tempovla.sim.skills`, whose :class:`~tempovla.sim.skills.SkillExpert`
+/ ``turnoff``, pushes, doorways    (this class plus drawers, doors, knobs, pushes and shared targets, planned from
+                                   the goal predicates) is what :func:`run_expert` runs
 =================================  ==================================================================================
 
 Every movement is closed-loop on the live end-effector pose (the OSC controller realizes only part of each request),
@@ -488,8 +489,11 @@ def run_expert(
     Returns:
         The recorded episode; ``success`` tells whether the task's goal held at the end.
     """
+    # the skills (drawers, doors, knobs, pushes) subclass this module's Expert, so they are imported here
+    from tempovla.sim.skills import SkillExpert
+
     obs = env.reset(init_state, settle_steps=settle_steps)
-    expert = Expert(env, rng, pace=pace, max_steps=max_steps)
+    expert = SkillExpert(env, rng, pace=pace, max_steps=max_steps)
     expert.obs = obs
     reason = ""
     skipped: list[str] = []
