@@ -3,9 +3,10 @@ here (:class:`TorchChunkPolicy`) or one served by ``tempovla serve`` (:class:`Se
 
 The local one builds the policy input from the simulator's observation with the one convention
 (:func:`tempovla.policy.transforms.observation_inputs`); the served one hands the raw observation to
-``tempovla_client``, which applies the wire side of it (and the served model's ``state_keys``). Both draw the same
-noise per chunk, so a served policy gives the same episodes as the same run evaluated locally. torch is imported only by :class:`TorchChunkPolicy` (on use), the
-websocket client only by :class:`ServedChunkPolicy`: importing this module is free.
+``tempovla_client``, which applies the wire side of it (and the served model's ``state_keys``). Both draw the same noise
+per chunk, so a served policy gives the same episodes as the same run evaluated locally. torch is imported only by
+:class:`TorchChunkPolicy` (on use), the websocket client only by :class:`ServedChunkPolicy`: importing this module is
+free.
 """
 
 from __future__ import annotations
