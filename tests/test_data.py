@@ -44,6 +44,21 @@ def test_directory_and_npz(tmp_path):
     assert eps[0].obs["state"].shape == (3, 2)
 
 
+def test_a_folder_skips_an_empty_task_file_but_an_empty_file_alone_is_an_error(tmp_path, capsys):
+    # `tempovla generate` leaves an empty file for a task that kept nothing; the folder is still a dataset
+    np.savez(tmp_path / "a.npz", actions=np.ones((3, 7)))
+    with h5py.File(tmp_path / "b.hdf5", "w") as f:
+        f.create_group("data")
+    assert [e.name for e in read_episodes(tmp_path)] == ["a/a"]
+    err = capsys.readouterr().err
+    assert "warning: skipping" in err and "b.hdf5" in err
+    with pytest.raises(ValueError, match=r"b\.hdf5: group 'data' holds no demonstrations"):
+        read_episodes(tmp_path / "b.hdf5")
+    (tmp_path / "a.npz").unlink()
+    with pytest.raises(ValueError, match="no file of the directory holds a demonstration"):
+        read_episodes(tmp_path)
+
+
 def test_truncated_file_names_the_file(tmp_path):
     path = tmp_path / "cut.hdf5"
     data = bundled_path("wipe").read_bytes()

@@ -140,3 +140,21 @@ def test_json_stdout_is_one_object(dataset: Path) -> None:
     res = json.loads(out)
     assert [s["success_rate"] for s in res["speeds"]] == [1.0]
     assert res["failures"] == []
+
+
+def test_empty_task_files_are_skipped_with_their_index_kept(tmp_path: Path, capsys) -> None:
+    # files 0 and 2 hold nothing (tasks that kept no demo), file 1 one demo: it keeps index 1, which seeds its re-timing
+    for name in ("t0.hdf5", "t1.hdf5", "t2.hdf5"):
+        with h5py.File(tmp_path / name, "w") as f:
+            data = f.create_group("data")
+            data.attrs["suite"], data.attrs["task_index"] = "libero_object", 0
+            if name == "t1.hdf5":
+                data.create_dataset("demo_0/actions", data=np.zeros((5, 7)))
+                data.create_dataset("demo_0/states", data=np.zeros((5, 3)))
+    files = sorted(tmp_path.glob("*.hdf5"))
+    assert replay_mod._replayable(files, None) == [(1, files[1])]
+    assert capsys.readouterr().err.count("warning: skipping") == 2
+    with pytest.raises(ValueError, match="holds no demonstrations"):
+        replay_mod._replayable([files[0]], None)
+    with pytest.raises(ValueError, match=r"no file of .* holds a demonstration"):
+        replay_mod._replayable([files[0], files[2]], None)

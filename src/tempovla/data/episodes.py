@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -94,8 +95,16 @@ def read_episodes(path: str | os.PathLike, *, load_obs: bool = True) -> list[Epi
             raise ValueError(f"{p}: directory holds no {'/'.join(EPISODE_SUFFIXES)} episode files")
         out: list[Episode] = []
         for f in files:
-            for ep in read_episodes(f, load_obs=load_obs):
+            try:
+                file_episodes = read_episodes(f, load_obs=load_obs)
+            except EmptyEpisodeFile as exc:
+                # a task that kept no demo leaves an empty file: the rest of the folder is still a dataset
+                print(f"warning: skipping {exc}", file=sys.stderr)
+                continue
+            for ep in file_episodes:
                 out.append(Episode(f"{f.stem}/{ep.name}", ep.actions, ep.obs, ep.states, ep.attrs, ep.extras))
+        if not out:
+            raise ValueError(f"{p}: no file of the directory holds a demonstration")
         return out
     if not p.exists():
         raise ValueError(f"{p}: no such file or directory")
@@ -104,6 +113,10 @@ def read_episodes(path: str | os.PathLike, *, load_obs: bool = True) -> list[Epi
     if p.suffix in (".hdf5", ".h5"):
         return _read_hdf5(p, load_obs)
     raise ValueError(f"{p}: unsupported file type {p.suffix!r}; expected one of {', '.join(EPISODE_SUFFIXES)}")
+
+
+class EmptyEpisodeFile(ValueError):
+    """An episode file with no demonstrations (``tempovla generate`` writes one for a task that kept nothing)."""
 
 
 def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
@@ -120,7 +133,7 @@ def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
         file_attrs = {k: _attr_value(v) for k, v in data.attrs.items()}
         names = sorted(data.keys(), key=_natural_key)
         if not names:
-            raise ValueError(f"{path}: group 'data' holds no demonstrations")
+            raise EmptyEpisodeFile(f"{path}: group 'data' holds no demonstrations")
         episodes = []
         for name in names:
             grp = data[name]

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -277,11 +278,30 @@ def aggregate(rows: Sequence[dict[str, Any]], speeds: Sequence[float]) -> list[d
     return out
 
 
+def _replayable(files: list[Path], episodes: int | None) -> list[tuple[int, Path]]:
+    """Validate every file before any simulation (fail fast on a bad one); a folder's empty task files (a task that
+    kept no demo) are skipped with a warning, a dataset with nothing left is an error. Each file keeps its index in
+    the folder, which seeds its re-timing: skipping one does not change the others' results."""
+    from tempovla.data.episodes import EmptyEpisodeFile
+
+    keep = []
+    for i, f in enumerate(files):
+        try:
+            load_units(f, episodes)
+        except EmptyEpisodeFile as exc:
+            if len(files) == 1:
+                raise
+            print(f"warning: skipping {exc}", file=sys.stderr)
+            continue
+        keep.append((i, f))
+    if not keep:
+        raise ValueError(f"no file of {files[0].parent} holds a demonstration")
+    return keep
+
+
 def replay(cfg: ReplayConfig, *, show_progress: bool = True) -> dict[str, Any]:
     """Replay a dataset at every speed; returns ``{"speeds": [...], "per_episode": [...], "mode", ...}``."""
-    files = dataset_files(cfg.dataset)
-    for f in files:
-        load_units(f, cfg.episodes)  # fail fast, before any simulation, on a bad file
+    files = _replayable(dataset_files(cfg.dataset), cfg.episodes)
     from tqdm import tqdm
 
     rows: list[dict[str, Any]] = []
@@ -289,13 +309,13 @@ def replay(cfg: ReplayConfig, *, show_progress: bool = True) -> dict[str, Any]:
         total=len(files), desc=f"replay {cfg.mode}", unit="file", disable=not show_progress, dynamic_ncols=True
     ) as bar:
         if cfg.workers == 1 or len(files) == 1:
-            for i, f in enumerate(files):
+            for i, f in files:
                 rows += _replay_file(cfg, i, str(f))
                 bar.update(1)
         else:
             ctx = mp.get_context("spawn")
             with ProcessPoolExecutor(max_workers=min(cfg.workers, len(files)), mp_context=ctx) as pool:
-                futures = [pool.submit(_replay_file, cfg, i, str(f)) for i, f in enumerate(files)]
+                futures = [pool.submit(_replay_file, cfg, i, str(f)) for i, f in files]
                 results: list[list[dict[str, Any]]] = []
                 for fut in futures:
                     results.append(fut.result())
