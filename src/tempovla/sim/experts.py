@@ -148,7 +148,8 @@ class Scene:
 
 
 class Expert:
-    """Runs the skills of one task on a :class:`LiberoEnv`, recording a human-paced demonstration.
+    """The human-paced motions on a :class:`LiberoEnv` (move, hold, pause) and the pick and place that
+    :class:`~tempovla.sim.skills.SkillExpert` composes into a task's skills, recording the demonstration.
 
     Args:
         env: the environment, already reset to the episode's initial state.
@@ -400,37 +401,6 @@ class Expert:
         pos, _ = self.env.eef_pose()
         self.move(pos + np.array([0.0, 0.0, 0.08]), tol=0.015, max_steps=40)
 
-    def pick_place(self, obj: str, target: str) -> None:
-        for attempt in range(2):
-            if self.pick(obj):
-                break
-            # a human lets go, backs off and tries again
-            self.hold(6, gripper=GRIP_OPEN)
-            pos, _ = self.env.eef_pose()
-            self.move(pos + np.array([0.0, 0.0, 0.06]), tol=0.015, max_steps=30)
-            if attempt == 1:
-                return
-        self.place(obj, target)
-
-    def run(self, goal: list[list[str]]) -> list[str]:
-        """Execute the skills for a goal (list of BDDL predicates), stopping early on success.
-
-        Returns:
-            The predicates that have no skill yet (skipped; the episode then usually fails).
-        """
-        skipped: list[str] = []
-        for pred in goal:
-            if self.env.check_success():
-                break
-            if not supported([pred]):
-                skipped.append(" ".join(pred))
-                continue
-            self.pick_place(pred[1], pred[2])
-        # a released object may still be falling into place: wait a moment (recording stops as soon as it holds)
-        for _ in range(60):
-            self.hold(1)
-        return skipped
-
 
 def _yaw_for_axis(axis_xy: np.ndarray) -> float:
     """Gripper yaw (about world z, relative to :data:`R_DOWN`) that aligns the finger axis with ``axis_xy``."""
@@ -447,11 +417,6 @@ def _yaw_for_axis(axis_xy: np.ndarray) -> float:
 def goal_predicates(env: LiberoEnv) -> list[list[str]]:
     """The task's goal as a list of predicates, e.g. ``[["in", "alphabet_soup_1", "basket_1_contain_region"]]``."""
     return [list(map(str, p)) for p in env.raw.parsed_problem["goal_state"]]
-
-
-def supported(goal: list[list[str]]) -> bool:
-    """Whether every predicate of a goal has an expert skill."""
-    return all(p[0].lower() in ("in", "on") and len(p) == 3 for p in goal)
 
 
 @dataclass(frozen=True)
@@ -496,16 +461,13 @@ def run_expert(
     expert = SkillExpert(env, rng, pace=pace, max_steps=max_steps)
     expert.obs = obs
     reason = ""
-    skipped: list[str] = []
     try:
-        skipped = expert.run(goal_predicates(env))
+        expert.run(goal_predicates(env))
     except TaskDone:
         pass
     except OutOfSteps:
         reason = "step budget"
     success = env.check_success()
-    if not success and skipped:
-        reason = "no expert skill for: " + "; ".join(skipped)
     rec = expert.rec
     n = len(rec.actions)
     return ExpertResult(

@@ -12,7 +12,7 @@ region (a site on a slide joint)           joint), pull it along the joint; clos
 fixture (a hinge and ``is_open``)
 ``turnon k`` / ``turnoff k``, k a          grasp the knob on its axis and turn the wrist about the joint axis
 fixture with ``turn_on`` (a hinge)
-``in o r`` / ``on o r``                    pick-and-place (:meth:`~tempovla.sim.experts.Expert.pick_place`); a region
+``in o r`` / ``on o r``                    pick-and-place (:meth:`SkillExpert.pick_place`); a region
                                            of a closed drawer is opened first; a flat object (under 3 cm) onto a
                                            table region is pushed there instead; objects that share one target get
                                            distinct spots in it
@@ -330,7 +330,7 @@ class SkillExpert(Expert):
         """Whether a goal predicate holds now, by LIBERO's own predicate functions."""
         return bool(self.env.raw._eval_predicate(list(predicate)))
 
-    def run(self, goal: list[list[str]]) -> list[str]:
+    def run(self, goal: list[list[str]]) -> None:
         """Plan the goal's steps and run them; a step that did not reach its predicate is tried once more."""
         steps = plan(goal, self.things)
         for step in steps:
@@ -341,7 +341,6 @@ class SkillExpert(Expert):
         # a released object may still be settling: wait a moment (recording stops as soon as the goal holds)
         for _ in range(60):
             self.hold(1)
-        return []
 
     def do(self, step: Step) -> None:
         kind = self.things[step.args[0]].kind
