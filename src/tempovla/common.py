@@ -23,7 +23,8 @@ from typing import Any
 def check_speed(speed: Any, what: str = "speed") -> float:
     """``speed`` as a float, or a one-line ``ValueError`` naming it when it is not a finite number > 0.
 
-    The one speed check of the library: re-timing, policies, schedulers and the robot-side client all use it.
+    The one speed check of the library: re-timing, policies and schedulers use it. The robot-side client
+    (``tempovla_client``, its own distribution, which cannot import tempovla) keeps a copy with the same messages.
     """
     try:
         value = float(speed)
