@@ -19,7 +19,7 @@ from tempovla.data.episodes import Episode, write_episodes  # noqa: E402
 from tempovla.policy.cli import add_train_arguments, build_configs, run_train  # noqa: E402
 from tempovla.policy.config import ModelConfig, TrainConfig  # noqa: E402
 from tempovla.policy.synthetic import reach_episodes  # noqa: E402
-from tempovla.policy.train import checkpoints, load_policy, lr_at, train  # noqa: E402
+from tempovla.policy.train import checkpoints, ema_decay_at, load_policy, lr_at, run_config, train  # noqa: E402
 
 pytestmark = pytest.mark.policy
 MODEL = dict(d_model=32, num_heads=4, prefix_layers=1, expert_layers=1, mod_hidden=16, max_text_tokens=16)
@@ -80,6 +80,43 @@ def test_two_steps_then_resume_two_equals_four_straight(data, tmp_path):
     assert {"loss", "lr", "samples_per_s", "grad_norm"} <= log[0].keys()
     straight = [json.loads(line)["loss"] for line in (tmp_path / "straight" / "log.jsonl").read_text().splitlines()]
     assert straight == [r["loss"] for r in log]
+
+
+def test_ema_is_the_saved_policy_resumes_bit_exactly_and_follows_its_recursion(data, tmp_path):
+    model_cfg, train_cfg = configs(data, "modulation", ema_decay=0.9)
+    train(train_cfg, model_cfg, tmp_path / "straight", progress=False)
+    train(train_cfg, model_cfg, tmp_path / "split", stop_after=2, progress=False)
+    train(train_cfg, model_cfg, tmp_path / "split", resume=True, progress=False)
+    a, b = checkpoints(tmp_path / "straight")[-1], checkpoints(tmp_path / "split")[-1]
+    for name in ("model.safetensors", "live.safetensors", "optimizer.safetensors"):
+        ta, tb = load_file(a / name), load_file(b / name)
+        assert ta.keys() == tb.keys() and all(torch.equal(ta[k], tb[k]) for k in ta), f"{name} differs after resume"
+    # The average by hand from the live weights of steps 0..4 (one checkpoint per step), against the saved average.
+    steps = tmp_path / "each"
+    train(TrainConfig(**{**train_cfg.to_dict(), "save_every": 1}), model_cfg, steps, progress=False)
+    from tempovla.policy.model import TempoPolicy
+
+    torch.manual_seed(train_cfg.seed)  # the initial weights, as train builds them
+    init = {n: p.detach().clone() for n, p in TempoPolicy(run_config(steps)[0]).named_parameters()}
+    live = [load_file(c / "live.safetensors") for c in checkpoints(steps)]
+    average, saved = dict(init), load_file(checkpoints(steps)[-1] / "model.safetensors")
+    for done, weights in enumerate(live, start=1):
+        d = ema_decay_at(done, 0.9)
+        average = {n: d * v + (1 - d) * weights[n] for n, v in average.items()}
+    for name, value in average.items():
+        torch.testing.assert_close(saved[name], value, rtol=1e-6, atol=1e-7)
+    assert not torch.equal(saved["action_out.weight"], live[-1]["action_out.weight"])
+    assert torch.equal(saved["normalizer.state_mean"], live[-1]["normalizer.state_mean"])
+    policy = load_policy(steps)
+    assert torch.equal(policy.state_dict()["action_out.weight"], saved["action_out.weight"])
+
+
+def test_ema_decay_warms_up_and_bad_decays_are_refused():
+    assert ema_decay_at(0, 0.999) == pytest.approx(0.1) and ema_decay_at(90, 0.999) == pytest.approx(0.91)
+    assert ema_decay_at(10**6, 0.999) == 0.999
+    for bad in (1.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="ema_decay must be in"):
+            TrainConfig(data="x", ema_decay=bad)
 
 
 def test_checkpoint_round_trip_and_bad_checkpoints(data, tmp_path):

@@ -36,6 +36,7 @@ _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
         "observation key of the state vector (default state; falls back to the simulator states)",
     ),
     ("--holdout", "train", "holdout", int, "hold out the last N demonstrations of each task"),
+    ("--ema-decay", "train", "ema_decay", float, "save an EMA of the weights as the policy (default 0: none)"),
     ("--log-every", "train", "log_every", int, "steps between log lines"),
     ("--save-every", "train", "save_every", int, "steps between checkpoints (0: only at the end)"),
     ("--conditioning", "model", "conditioning", str, "text (default), modulation or soft_prompt"),

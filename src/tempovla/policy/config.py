@@ -163,6 +163,8 @@ class TrainConfig:
         state_key: observation key of the state vector; the simulator ``states`` are used when the key is absent.
         instruction: used when an episode carries no ``language_instruction`` attribute.
         holdout: the last ``holdout`` episodes are left out of training (for the held-out speed evaluation).
+        ema_decay: decay of an exponential moving average of the weights, which then is the saved policy
+            (``0`` = none, the policy is the last weights; 0.999 is usual).
         log_every: steps between log lines.
         save_every: steps between checkpoints (0 = only at the end).
     """
@@ -183,6 +185,7 @@ class TrainConfig:
     state_key: str = "state"
     instruction: str = "perform the task"
     holdout: int = 0
+    ema_decay: float = 0.0
     log_every: int = 10
     save_every: int = 0
 
@@ -202,6 +205,8 @@ class TrainConfig:
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= float(self.ema_decay) < 1.0:
+            raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay!r}")
         if self.min_lr > self.lr:
             raise ValueError(f"min_lr {self.min_lr} is above lr {self.lr}")
         if self.retime_mode not in ("exact", "paper"):

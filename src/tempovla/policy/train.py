@@ -8,7 +8,9 @@ A run directory::
                                          (tempovla.policy.data_facts; read by tempovla eval)
     RUN/log.jsonl                        one JSON object per logged step (the loss curve)
     RUN/checkpoints/step_000400/         a directory renamed into place whole (never half-written):
-        model.safetensors                weights and the normalization statistics (buffers ``normalizer.*``)
+        model.safetensors                weights and the normalization statistics (buffers ``normalizer.*``): the
+                                         policy every consumer loads (with ``--ema-decay``, the averaged weights)
+        live.safetensors                 with ``--ema-decay`` only: the optimizer's own current weights (for resume)
         optimizer.safetensors            AdamW moments and step counts, keyed by parameter name
         meta.json                        step, version, the configs it was trained with
 
@@ -35,6 +37,8 @@ from tempovla.common import write_json_atomic
 from tempovla.policy.config import CHECKPOINT_VERSION, ModelConfig, TrainConfig
 
 FORMAT = "tempovla.policy"
+#: The optimizer's current weights in a checkpoint of a run with an EMA (``model.safetensors`` holds the average).
+LIVE_WEIGHTS = "live.safetensors"
 
 
 # ------------------------------------------------------------------------------------------------------------ schedule
@@ -48,6 +52,41 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     span = max(1, cfg.steps - cfg.warmup_steps)
     progress = min(1.0, (step - cfg.warmup_steps) / span)
     return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1.0 + math.cos(math.pi * progress))
+
+
+def ema_decay_at(done: int, decay: float) -> float:
+    """The EMA decay after ``done`` optimizer steps: ``min(decay, (1 + done) / (10 + done))``, so the first, nearly
+    random weights are forgotten within tens of steps instead of weighing on the average for ``1 / (1 - decay)``."""
+    return min(decay, (1.0 + done) / (10.0 + done))
+
+
+class WeightEMA:
+    """An exponential moving average of the trainable weights, updated after every optimizer step:
+    ``ema <- d * ema + (1 - d) * w`` with ``d = ema_decay_at(steps done, decay)``.
+
+    Flow-matching policies are sampled from their averaged weights (diffusion_policy, openpi): the live weights of a
+    small batch wander around the minimum, the average sits nearer it. Buffers (the normalization statistics) are
+    not averaged; they are the model's own.
+    """
+
+    def __init__(self, model: torch.nn.Module, decay: float) -> None:
+        self.decay = float(decay)
+        self.shadow = {n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module, done: int) -> None:
+        weight = 1.0 - ema_decay_at(done, self.decay)
+        params = dict(model.named_parameters())
+        for name, avg in self.shadow.items():
+            avg.lerp_(params[name].detach(), weight)
+
+    def policy_state(self, model: torch.nn.Module) -> dict[str, torch.Tensor]:
+        """The model's state dict with the averaged weights in place of the live ones."""
+        return {k: self.shadow.get(k, v) for k, v in model.state_dict().items()}
+
+    def load(self, state: dict[str, torch.Tensor]) -> None:
+        for name, avg in self.shadow.items():
+            avg.copy_(state[name])
 
 
 def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict[str, Any]]:
@@ -115,8 +154,10 @@ def save_checkpoint(
     optimizer: torch.optim.Optimizer,
     model_cfg: ModelConfig,
     train_cfg: TrainConfig,
+    ema: WeightEMA | None = None,
 ) -> Path:
-    """Write ``RUN/checkpoints/step_<step>`` atomically (a temporary directory, then one rename)."""
+    """Write ``RUN/checkpoints/step_<step>`` atomically (a temporary directory, then one rename); with ``ema``,
+    ``model.safetensors`` holds the averaged weights and ``live.safetensors`` the optimizer's."""
     from safetensors.torch import save_file
 
     root = run / "checkpoints"
@@ -125,8 +166,14 @@ def save_checkpoint(
     tmp = root / f".tmp_step_{step:06d}_{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    save_file(state, str(tmp / "model.safetensors"), metadata={"format": FORMAT, "version": str(CHECKPOINT_VERSION)})
+    metadata = {"format": FORMAT, "version": str(CHECKPOINT_VERSION)}
+    live = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    if ema is None:
+        save_file(live, str(tmp / "model.safetensors"), metadata=metadata)
+    else:
+        policy = {k: v.detach().cpu().contiguous() for k, v in ema.policy_state(model).items()}
+        save_file(policy, str(tmp / "model.safetensors"), metadata=metadata)
+        save_file(live, str(tmp / LIVE_WEIGHTS), metadata=metadata)
     save_file(_optimizer_tensors(model, optimizer), str(tmp / "optimizer.safetensors"))
     _write_configs(tmp / "meta.json", model_cfg, train_cfg, step=step)
     if final.exists():
@@ -275,14 +322,14 @@ def train(
     if rank == 0 and not resume:
         _create_run(run, model_cfg, train_cfg, episodes, train_demos)
     model, optimizer = _build_model(model_cfg, train_cfg, train_demos, device)
+    ema = WeightEMA(model, train_cfg.ema_decay) if train_cfg.ema_decay > 0 else None
     if ckpt is not None:
-        load_model_state(model, ckpt / "model.safetensors")
-        _load_optimizer(ckpt / "optimizer.safetensors", model, optimizer)
+        _load_training_state(ckpt, model, optimizer, ema)
         if rank == 0:
             _truncate_log(run / "log.jsonl", start_step)
     end = train_cfg.steps if stop_after is None else min(train_cfg.steps, stop_after)
     loader = _loader(train_demos, layout, model_cfg, train_cfg, start_step, end, rank, world)
-    loop = _Loop(run, model, optimizer, model_cfg, train_cfg, device, rank, world, dump_grads)
+    loop = _Loop(run, model, optimizer, model_cfg, train_cfg, device, rank, world, dump_grads, ema)
     last = loop.run(loader, start_step, end, progress=progress and rank == 0)
     if world > 1:
         torch.distributed.barrier()
@@ -293,6 +340,21 @@ def train(
             file=sys.stderr,
         )
     return last
+
+
+def _load_training_state(
+    ckpt: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, ema: WeightEMA | None
+) -> None:
+    """Weights, optimizer moments and the EMA of a checkpoint, as training left them."""
+    if ema is None:
+        load_model_state(model, ckpt / "model.safetensors")
+    else:
+        if not (ckpt / LIVE_WEIGHTS).is_file():
+            raise ValueError(f"{ckpt}: no {LIVE_WEIGHTS} (a checkpoint written without --ema-decay?)")
+        load_model_state(model, ckpt / "model.safetensors")
+        ema.load(dict(model.state_dict()))
+        load_model_state(model, ckpt / LIVE_WEIGHTS)
+    _load_optimizer(ckpt / "optimizer.safetensors", model, optimizer)
 
 
 def _init_distributed(device: str, world: int, local_rank: int) -> str:
@@ -396,8 +458,9 @@ class _Loop:
         rank: int,
         world: int,
         dump_grads: str | None,
+        ema: WeightEMA | None = None,
     ) -> None:
-        self.run_dir, self.model, self.optimizer = run, model, optimizer
+        self.run_dir, self.model, self.optimizer, self.ema = run, model, optimizer, ema
         self.model_cfg, self.cfg, self.device = model_cfg, train_cfg, device
         self.rank, self.world, self.dump_grads = rank, world, dump_grads
         self.net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
@@ -419,9 +482,9 @@ class _Loop:
                     bar.set_postfix(loss=f"{last['loss']:.4f}", samples_s=f"{last['samples_per_s']:.0f}")
                 bar.update(1)
                 if self.rank == 0 and self.cfg.save_every and done % self.cfg.save_every == 0 and done != end:
-                    save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.model_cfg, self.cfg)
+                    save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.model_cfg, self.cfg, self.ema)
             if self.rank == 0 and end > start_step:
-                save_checkpoint(self.run_dir, end, self.model, self.optimizer, self.model_cfg, self.cfg)
+                save_checkpoint(self.run_dir, end, self.model, self.optimizer, self.model_cfg, self.cfg, self.ema)
         finally:
             bar.close()
             if log_file is not None:
@@ -446,6 +509,8 @@ class _Loop:
             save_file(grads, self.dump_grads)
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
         self.optimizer.step()
+        if self.ema is not None:
+            self.ema.update(self.model, step + 1)
         self.window_n += self.cfg.batch_size
         return loss, grad_norm, lr
 
