@@ -220,3 +220,43 @@ def test_check_at_least_names_the_first_field_below_its_minimum_and_passes_unset
 
     with pytest.raises(ValueError, match=r"^settle_steps must be >= 0, got -2$"):
         RolloutConfig(settle_steps=-2)
+
+
+def _safetensors_bytes(tensors: dict, order: list) -> bytes:
+    """A safetensors file by hand, its header listing the tensors in ``order`` and the data laid out in that order."""
+    import struct
+
+    header, blobs, offset = {}, [], 0
+    for name in order:
+        dtype, shape, raw = tensors[name]
+        header[name] = {"dtype": dtype, "shape": shape, "data_offsets": [offset, offset + len(raw)]}
+        blobs.append(raw)
+        offset += len(raw)
+    header["__metadata__"] = {"format": "pt"}
+    text = json.dumps(header).encode()
+    return struct.pack("<Q", len(text)) + text + b"".join(blobs)
+
+
+def test_weights_fingerprint_ignores_header_order_and_sees_every_byte(tmp_path):
+    from tempovla.common import weights_fingerprint
+
+    tensors = {
+        "a.weight": ("F32", [2, 3], np.arange(6, dtype=np.float32).tobytes()),
+        "b.bias": ("BF16", [4], bytes(range(8))),  # bfloat16: no numpy dtype, still fingerprinted
+    }
+    one, two = tmp_path / "one.safetensors", tmp_path / "two.safetensors"
+    one.write_bytes(_safetensors_bytes(tensors, ["a.weight", "b.bias"]))
+    two.write_bytes(_safetensors_bytes(tensors, ["b.bias", "a.weight"]))
+    assert one.read_bytes() != two.read_bytes()
+    assert weights_fingerprint(one) == weights_fingerprint(two)
+    assert len(weights_fingerprint(one)) == 16
+    changed = dict(tensors, **{"b.bias": ("BF16", [4], bytes(range(1, 9)))})
+    two.write_bytes(_safetensors_bytes(changed, ["a.weight", "b.bias"]))
+    assert weights_fingerprint(one) != weights_fingerprint(two)
+    renamed = {"a.weight2": tensors["a.weight"], "b.bias": tensors["b.bias"]}
+    two.write_bytes(_safetensors_bytes(renamed, ["a.weight2", "b.bias"]))
+    assert weights_fingerprint(one) != weights_fingerprint(two)
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x05\x00")
+    with pytest.raises(ValueError, match=r"bad.safetensors: not a readable safetensors file"):
+        weights_fingerprint(bad)

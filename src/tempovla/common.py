@@ -154,3 +154,35 @@ def write_json_atomic(path: str | os.PathLike, obj: Any, *, indent: int = 1, sor
     """Write ``obj`` as JSON (numpy values and paths converted, a final newline) to ``path`` atomically."""
     text = json.dumps(obj, indent=indent, sort_keys=sort_keys, default=json_default) + "\n"
     return write_text_atomic(path, text)
+
+
+def weights_fingerprint(path: str | os.PathLike) -> str:
+    """16 hex digits of sha256 over a safetensors file's tensors (name, dtype, shape, bytes) in name order.
+
+    The file's own bytes are not a fingerprint: its JSON header may list the same tensors in another order from one
+    writing process to the next. Reads the format directly (an 8-byte little-endian header length, the header, the
+    data), so it needs no tensor library and takes any dtype (LeRobot checkpoints hold bfloat16).
+
+    Raises:
+        ValueError: ``path`` is not a readable safetensors file (names the file).
+    """
+    import hashlib
+    import struct
+
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            (header_len,) = struct.unpack("<Q", f.read(8))
+            header = json.loads(f.read(header_len))
+            data = f.read()
+        tensors = {k: v for k, v in header.items() if k != "__metadata__"}
+        digest = hashlib.sha256()
+        for name in sorted(tensors):
+            begin, end = tensors[name]["data_offsets"]
+            if not 0 <= begin <= end <= len(data):
+                raise ValueError("a tensor's data lies outside the file")
+            digest.update(json.dumps([name, tensors[name]["dtype"], tensors[name]["shape"]]).encode())
+            digest.update(data[begin:end])
+    except (OSError, struct.error, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable safetensors file ({exc})") from None
+    return digest.hexdigest()[:16]

@@ -32,17 +32,16 @@ def log_header(
 
 
 def checkpoint_fingerprint(run: str | os.PathLike) -> str:
-    """``<checkpoint>:<sha256 of its weights, 16 hex>`` of a run's latest checkpoint: a retrained run is another
-    policy, and its episodes must not be resumed into the old one's."""
-    import hashlib
-
+    """``<checkpoint>:<fingerprint of its weights>`` of a run's latest checkpoint
+    (:func:`~tempovla.common.weights_fingerprint`): a retrained run is another policy, and its episodes must not be
+    resumed into the old one's."""
+    from tempovla.common import weights_fingerprint
     from tempovla.policy.train import checkpoints
 
     ckpts = checkpoints(Path(run))
     if not ckpts:
         raise ValueError(f"{run}: no checkpoint to evaluate")
-    digest = hashlib.sha256((ckpts[-1] / "model.safetensors").read_bytes()).hexdigest()[:16]
-    return f"{ckpts[-1].name}:{digest}"
+    return f"{ckpts[-1].name}:{weights_fingerprint(ckpts[-1] / 'model.safetensors')}"
 
 
 def read_log(path: str | os.PathLike, header: dict[str, Any]) -> dict[tuple, dict]:

@@ -539,10 +539,10 @@ def load_server(run: str | Path, *, step: int | None = None, device: str = "cpu"
 
 
 def _fingerprint(checkpoint: Path) -> str:
-    """``<checkpoint>:<sha256 of its weights, 16 hex>``, as ``tempovla.eval.evaluate.checkpoint_fingerprint``."""
-    import hashlib
+    """``<checkpoint>:<fingerprint of its weights>``, as ``tempovla.eval.episodes_log.checkpoint_fingerprint``."""
+    from tempovla.common import weights_fingerprint
 
-    return f"{checkpoint.name}:{hashlib.sha256((checkpoint / 'model.safetensors').read_bytes()).hexdigest()[:16]}"
+    return f"{checkpoint.name}:{weights_fingerprint(checkpoint / 'model.safetensors')}"
 
 
 def _warm_up(server: PolicyServer) -> None:

@@ -26,7 +26,6 @@ preprocessor (the text prefix is tokenized there), within ``[min, max]`` of thei
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import sys
 from collections.abc import Iterator
@@ -260,10 +259,11 @@ class LeRobotChunkModel:
 
 
 def checkpoint_fingerprint(path: str | Path) -> str:
-    """``<dir name>:<sha256 of model.safetensors, 16 hex>``, as tempovla fingerprints its own checkpoints."""
+    """``<dir name>:<fingerprint of model.safetensors>``, as tempovla fingerprints its own checkpoints."""
+    from tempovla.common import weights_fingerprint
+
     path = Path(path)
-    digest = hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()[:16]
-    return f"{path.name}:{digest}"
+    return f"{path.name}:{weights_fingerprint(path / 'model.safetensors')}"
 
 
 def load_lerobot_model(path: str | Path, *, device: str = "cpu") -> LeRobotChunkModel:
