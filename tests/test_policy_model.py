@@ -163,7 +163,7 @@ def test_image_tokens_from_the_small_cnn(encoder):
     assert model.image_encoder.net[0].weight.grad.abs().sum() > 0
     obs = {"state": np.zeros(5, np.float32), "instruction": "x", "images/agentview_rgb": b["images/agentview_rgb"][0]}
     assert model.sample_actions(obs, speed=1.0).shape == (1, 10, 7)
-    with pytest.raises(ValueError, match="missing image 'agentview_rgb'"):
+    with pytest.raises(ValueError, match=r"the policy input has no 'images/agentview_rgb' \(keys: "):
         model.compute_loss({k: v for k, v in b.items() if not k.startswith("images/")})
 
 

@@ -342,7 +342,7 @@ class TempoPolicy(nn.Module):
         t = batch.get("time")
         t = flow.sample_time(actions.shape[0], c.time_sampling, generator=generator) if t is None else t
         t = t.to(actions)
-        images = camera_images(batch, c.image_keys, strict=False)
+        images = camera_images(batch, c.image_keys)
         prefix, pmask = self.embed_prefix(state, batch["instruction"], speed, images)
         kv, attn_mask = self._expert_inputs(prefix, pmask)
         pred = self.velocity(flow.interpolate(noise, actions, t), self.modulations(t, speed), kv, attn_mask)
