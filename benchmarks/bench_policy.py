@@ -10,7 +10,8 @@ load even where the absolute figure moves:
              steps in one call, 10 steps of the action expert), beside a naive sampler that re-encodes the prefix and
              the modulations at every Euler step.
 
-Usage:  python benchmarks/bench_policy.py [--data DIR] [--conditioning text] [--steps 20] [--json]
+Usage:  python benchmarks/bench_policy.py [--preset small|tiny] [--data DIR] [--conditioning text] [--steps 20] [--json]
+(``--preset tiny`` is the model ``tempovla demo`` trains.)
 Targets (issue #4): >= 200 training samples/s at batch 64 on 2 cores; <= 20 ms per chunk on one core.
 """
 
@@ -26,7 +27,7 @@ import numpy as np
 import torch
 
 from tempovla.policy import flow
-from tempovla.policy.config import ModelConfig, TrainConfig
+from tempovla.policy.config import ModelConfig, TrainConfig, preset
 from tempovla.policy.dataset import StepBatchSampler, VSTADataset, compute_stats, prepare_demos
 from tempovla.policy.model import TempoPolicy
 from tempovla.policy.synthetic import reach_episodes
@@ -45,17 +46,20 @@ def load_demos(data: str | None):
     return prepare_demos(reach_episodes(40, seed=0), LAYOUT)
 
 
-def build(demos, conditioning: str) -> TempoPolicy:
+def build(demos, conditioning: str, preset_name: str = "small") -> TempoPolicy:
     torch.manual_seed(0)
-    cfg = ModelConfig(state_dim=demos[0].states.shape[1], conditioning=conditioning, speed_anchors=SPEEDS)
+    shape = preset(preset_name).model
+    cfg = ModelConfig(**shape, state_dim=demos[0].states.shape[1], conditioning=conditioning, speed_anchors=SPEEDS)
     model = TempoPolicy(cfg)
     model.normalizer.set_stats(compute_stats(demos))
     return model
 
 
-def train_rate(demos, conditioning: str, speeds, steps: int, batch: int, warmup: int = 3) -> float:
+def train_rate(
+    demos, conditioning: str, speeds, steps: int, batch: int, preset_name: str = "small", warmup: int = 3
+) -> float:
     """Samples/s of the full training step, data loading included."""
-    model = build(demos, conditioning)
+    model = build(demos, conditioning, preset_name)
     cfg = TrainConfig(data="-", speeds=speeds, steps=steps + warmup, batch_size=batch)
     opt = torch.optim.AdamW(param_groups(model, cfg.weight_decay), lr=cfg.lr)
     ds = VSTADataset(demos, speeds, LAYOUT, model.config.horizon, seed=0)
@@ -104,6 +108,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", help="HDF5 file or directory (default: 40 synthetic reach demos)")
     p.add_argument("--conditioning", default="text")
+    p.add_argument("--preset", default="small", help="model shape: small (default) or tiny (the demo's)")
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--repeats", type=int, default=50)
@@ -118,12 +123,12 @@ def main() -> None:
     # Alternate the two loops and keep the median of each: other work on a shared machine comes in bursts.
     vstas, plains = [], []
     for _ in range(args.rounds):
-        vstas.append(train_rate(demos, args.conditioning, SPEEDS, args.steps, args.batch_size))
-        plains.append(train_rate(demos, args.conditioning, (1.0,), args.steps, args.batch_size))
+        vstas.append(train_rate(demos, args.conditioning, SPEEDS, args.steps, args.batch_size, args.preset))
+        plains.append(train_rate(demos, args.conditioning, (1.0,), args.steps, args.batch_size, args.preset))
     vsta, plain = statistics.median(vstas), statistics.median(plains)
 
     torch.set_num_threads(1)
-    model = build(demos, args.conditioning).eval()
+    model = build(demos, args.conditioning, args.preset).eval()
     obs = {"state": demos[0].states[0], "instruction": demos[0].instruction}
     # Warm the prompt cache: a deployed policy sees the same few prompts over and over.
     model.sample_actions(obs, speed=1.0)
@@ -131,6 +136,7 @@ def main() -> None:
     naive = infer_ms(model, obs, naive_sample, args.repeats)
 
     result = {
+        "preset": args.preset,
         "conditioning": args.conditioning,
         "params": sum(p.numel() for p in model.parameters()),
         "batch_size": args.batch_size,
@@ -145,8 +151,9 @@ def main() -> None:
         print(json.dumps(result))
         return
     print(
-        f"conditioning={args.conditioning}  params={result['params']:,}  data={args.data or 'synthetic'}  "
-        f"cpus={os.cpu_count()}  load average {load_before:.1f} -> {os.getloadavg()[0]:.1f}"
+        f"preset={args.preset}  conditioning={args.conditioning}  params={result['params']:,}  "
+        f"data={args.data or 'synthetic'}  cpus={os.cpu_count()}  "
+        f"load average {load_before:.1f} -> {os.getloadavg()[0]:.1f}"
     )
     print(
         f"training, batch {args.batch_size}, {args.train_threads} threads: online VSTA {vsta:7.0f} samples/s   "
