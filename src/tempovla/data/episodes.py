@@ -1,6 +1,6 @@
 """Demonstration episodes in and out: robomimic / LIBERO HDF5, directories of them, and npz.
 
-robomimic / LIBERO HDF5 layout (what LIBERO ships and ``tempovla generate`` writes)::
+robomimic / LIBERO HDF5 layout (what ``tempovla generate`` writes)::
 
     data/                       attrs: env_args (JSON), language_instruction, layout, ...
       demo_0/                   attrs: num_samples
@@ -9,7 +9,9 @@ robomimic / LIBERO HDF5 layout (what LIBERO ships and ``tempovla generate`` writ
         obs/<key> (T, ...)      observations, optional
         rewards, dones (T,)     optional
 
-LeRobot v3 dataset directories are read by :func:`tempovla.data.lerobot.read_lerobot`.
+LIBERO's released files (``data`` with a ``problem_info`` attribute, ``obs/ee_pos`` ...) are recognised and read with
+their attributes by :mod:`tempovla.data.libero_release`. LeRobot v3 dataset directories are read by
+:func:`tempovla.data.lerobot.read_lerobot`.
 
 npz: either one episode (``actions``, optional ``states``, ``obs/<key>``) or several (``<demo>/actions``, ...).
 """
@@ -28,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from tempovla.common import atomic_path
+from tempovla.data.libero_release import is_release_attrs, release_attrs
 
 EPISODE_SUFFIXES = (".hdf5", ".h5", ".npz")
 
@@ -131,6 +134,10 @@ def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
             raise ValueError(f"{path}: missing group 'data' (expected robomimic layout data/demo_N/actions)")
         data = f["data"]
         file_attrs = {k: _attr_value(v) for k, v in data.attrs.items()}
+        extra_keys: tuple[str, ...] = ("rewards", "dones")
+        if is_release_attrs(file_attrs):  # LIBERO's released layout (tempovla.data.libero_release)
+            file_attrs = release_attrs(file_attrs, path)
+            extra_keys += ("robot_states",)
         names = sorted(data.keys(), key=_natural_key)
         if not names:
             raise EmptyEpisodeFile(f"{path}: group 'data' holds no demonstrations")
@@ -145,7 +152,7 @@ def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
                 obs = {}
                 if load_obs and "obs" in grp:
                     obs = {k: np.asarray(v[()]) for k, v in grp["obs"].items()}
-                extras = {k: np.asarray(grp[k][()]) for k in ("rewards", "dones") if k in grp}
+                extras = {k: np.asarray(grp[k][()]) for k in extra_keys if k in grp}
             except (OSError, KeyError) as exc:
                 raise ValueError(f"{path}: data/{name} is truncated or corrupt ({exc})") from None
             attrs = {**file_attrs, **{k: _attr_value(v) for k, v in grp.attrs.items()}}

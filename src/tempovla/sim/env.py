@@ -124,16 +124,23 @@ class EnvConfig:
     Args:
         suite: one of :data:`SUITES`.
         task_index: task within the suite.
-        images: render ``agentview_rgb`` and ``eye_in_hand_rgb`` (slow on CPU: 5 to 10 steps/s).
-        camera_size: square camera resolution.
+        images: render the two cameras (slow on CPU: 5 to 10 steps/s).
+        camera_size: square camera resolution (LIBERO's released files and our generated data: 128).
+        obs_names: the naming of the observation a policy reads (:mod:`tempovla.data.obs_names`): ``"tempovla"``
+            (the flat ``state``, upright cameras), ``"libero"`` (the keys and camera orientation of LIBERO's released
+            HDF5 files) or ``"lerobot"`` (``observation.state``, ``observation.images.image`` / ``image2``).
     """
 
     suite: str
     task_index: int
     images: bool = False
     camera_size: int = 128
+    obs_names: str = "tempovla"
 
     def __post_init__(self) -> None:
+        from tempovla.data.obs_names import check_obs_names
+
+        check_obs_names(self.obs_names)
         check_suite(self.suite)
         if self.task_index < 0:
             raise ValueError(f"task index must be >= 0, got {self.task_index}")
@@ -145,8 +152,10 @@ class LiberoEnv:
     """One LIBERO task with a flat state observation.
 
     ``reset(init_state)`` and ``step(action)`` return an observation dict holding LIBERO's raw keys
-    (``robot0_eef_pos``, ``<object>_pos``, ``<object>_to_eef_pos`` ...), the flat ``state`` vector (layout in
-    :attr:`state_keys`) and, when images are on, ``agentview_rgb`` / ``eye_in_hand_rgb`` uint8 ``(H, W, 3)``.
+    (``robot0_eef_pos``, ``<object>_pos``, ``<object>_to_eef_pos`` ...) and the policy's keys in the config's naming
+    (:mod:`tempovla.data.obs_names`): by default the flat ``state`` vector (layout in :attr:`state_keys`) and, when
+    images are on, ``agentview_rgb`` / ``eye_in_hand_rgb`` uint8 ``(H, W, 3)``; under ``"libero"`` or ``"lerobot"``
+    the released files' or LeRobot's keys instead (no ``state``: a policy of another naming fails on the missing key).
     """
 
     def __init__(self, config: EnvConfig) -> None:
@@ -308,11 +317,19 @@ class LiberoEnv:
             obs[f"{name}_to_eef_pos"] = obs[pos_key] - obs["robot0_eef_pos"]
         for joint in self.articulated_joints():
             obs[f"{joint}_qpos"] = np.array([self.sim.data.get_joint_qpos(joint)], np.float64).reshape(1)
-        obs["state"] = np.concatenate([obs[k] for k, _ in self.state_keys]).astype(np.float32)
-        if self.config.images:
+        from tempovla.data import obs_names
+
+        naming = self.config.obs_names
+        cams = {k: raw[k] for k in obs_names.RAW_CAMERAS} if self.config.images else {}
+        if naming == "libero":
+            obs["robot0_joint_pos"] = np.asarray(raw["robot0_joint_pos"], np.float64)
+            obs.update(obs_names.libero_obs({**obs, **cams}))
+        elif naming == "lerobot":
+            obs.update(obs_names.lerobot_obs({**obs, **cams}))
+        else:
+            obs["state"] = np.concatenate([obs[k] for k, _ in self.state_keys]).astype(np.float32)
             # robosuite renders OpenGL images upside down; flip to the usual orientation.
-            obs["agentview_rgb"] = np.ascontiguousarray(raw["agentview_image"][::-1]).astype(np.uint8)
-            obs["eye_in_hand_rgb"] = np.ascontiguousarray(raw["robot0_eye_in_hand_image"][::-1]).astype(np.uint8)
+            obs.update(obs_names.tempovla_cameras(cams))
         return obs
 
     def _fast_physics(self, on: bool = True) -> None:
@@ -377,14 +394,33 @@ class LiberoEnv:
         sim.forward, sim.step, raw._pre_action = forward, step, _pre_action
 
 
-def make_env(suite: str, task_index: int, *, images: bool = False, camera_size: int = 128) -> LiberoEnv:
+def make_env(
+    suite: str, task_index: int, *, images: bool = False, camera_size: int = 128, obs_names: str = "tempovla"
+) -> LiberoEnv:
     """Build a :class:`LiberoEnv` (imports LIBERO lazily; raises ``ImportError`` with an install hint)."""
+    config = EnvConfig(suite, task_index, images=images, camera_size=camera_size, obs_names=obs_names)
     configure_libero()
     try:
         import libero.libero  # noqa: F401
     except ImportError as exc:  # pragma: no cover - depends on the extra
         raise ImportError(INSTALL_HINT) from exc
-    return LiberoEnv(EnvConfig(suite, task_index, images=images, camera_size=camera_size))
+    return LiberoEnv(config)
+
+
+def find_task(bddl_file_name: str, problem_name: str = "") -> tuple[str, int]:
+    """``(suite, task index)`` of the task a LIBERO file names by its ``bddl_file_name`` (its base name is the task's
+    ``<name>.bddl``; the folder above it, when it is a suite, is searched first), else a one-line ``ValueError``."""
+    name = Path(str(bddl_file_name)).name
+    folder = Path(str(bddl_file_name)).parent.name
+    for suite in sorted(SUITES, key=lambda s: s != folder):
+        bench = _benchmark(suite)
+        for i in range(bench.n_tasks):
+            if bench.get_task(i).bddl_file == name:
+                return suite, i
+    raise ValueError(
+        f"bddl file {bddl_file_name!r}{f' (problem {problem_name})' if problem_name else ''} is no task of the "
+        f"suites {', '.join(SUITES)}"
+    )
 
 
 def state_keys_json(env: LiberoEnv) -> str:

@@ -51,8 +51,9 @@ class ReplayConfig:
     """Arguments of ``tempovla replay``.
 
     Args:
-        dataset: an HDF5 file or a folder of them (written by ``tempovla generate`` or in LIBERO's format with
-            ``suite`` / ``task_index`` attributes).
+        dataset: an HDF5 file or a folder of them (written by ``tempovla generate``, in LIBERO's format with
+            ``suite`` / ``task_index`` attributes, or LIBERO's released files, whose ``bddl_file_name`` names the
+            task).
         speeds: speeds to replay at.
         mode: re-timing mode, ``"exact"`` or ``"paper"``.
         episodes: replay at most this many demonstrations per file (None = all).
@@ -108,8 +109,15 @@ def _file_task(path: Path, attrs: dict[str, Any]) -> tuple[str, int]:
         if isinstance(env_args, str):
             kw = json.loads(env_args).get("env_kwargs", {})
             suite, index = kw.get("suite", suite), kw.get("task_index", index)
+    if (suite is None or index is None) and attrs.get("bddl_file_name"):
+        # LIBERO's released files name their task by its BDDL file only
+        from tempovla.sim.env import find_task
+
+        return find_task(str(attrs["bddl_file_name"]), str(attrs.get("problem_name", "")))
     if suite is None or index is None:
-        raise ValueError(f"{path}: no suite / task_index attributes; cannot tell which LIBERO task to replay in")
+        raise ValueError(
+            f"{path}: no suite / task_index or bddl_file_name attributes; cannot tell which LIBERO task to replay in"
+        )
     return str(suite), int(index)
 
 
