@@ -149,8 +149,12 @@ def test_a_foreign_lerobot_dataset_reads_without_our_sidecar(tmp_path):
     back = read_episodes(out)
     assert [b.name for b in back] == ["episode_0", "episode_1", "episode_2"]
     assert [b.attrs["language_instruction"] for b in back] == ["task 0", "task 1", "task 0"]
-    assert back[0].obs["agentview_rgb"].shape == (7, 6, 8, 3) and "state" in back[0].obs
-    assert read_episodes(out, load_obs=False)[0].obs.keys() == {"state"}  # statistics never decode images
+    # LeRobot's own names stay (the ``lerobot`` observation naming), so eval can emit exactly them
+    assert back[0].obs.keys() == {"observation.state", "observation.images.agentview_rgb"}
+    assert back[0].obs["observation.images.agentview_rgb"].shape == (7, 6, 8, 3)
+    assert {b.attrs["obs_names"] for b in back} == {"lerobot"}
+    # statistics never decode images
+    assert read_episodes(out, load_obs=False)[0].obs.keys() == {"observation.state"}
 
 
 def test_another_codebase_version_is_refused(tmp_path):

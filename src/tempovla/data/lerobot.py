@@ -502,8 +502,10 @@ def read_lerobot(path: str | os.PathLike, *, load_obs: bool = True) -> list[Any]
     ``action`` becomes the actions, ``observation.state`` ``obs["state"]``, ``observation.images.<key>`` (PNG images)
     ``obs[<key>]`` as uint8 ``(T, H, W, 3)``, any other ``observation.<key>`` ``obs[<key>]``, ``sim_state`` the
     simulator states. The task string is the ``language_instruction`` attribute. A dataset written by
-    :func:`export_lerobot` gets its episode names and attributes back from our sidecar. Video features are not decoded
-    here (that needs LeRobot's video stack); they are left out of ``obs``.
+    :func:`export_lerobot` gets its episode names and attributes back from our sidecar; any other (LeRobot's own
+    LIBERO datasets) keeps LeRobot's feature names as obs keys (``observation.state``, ``observation.images.image``)
+    and is marked ``obs_names = "lerobot"``. Video features are not decoded here (that needs LeRobot's video stack):
+    they are left out of ``obs`` and listed in the ``video_features`` attribute.
 
     Raises:
         ValueError: one line naming the file and the problem (another codebase version, a missing ``action``, ...).
@@ -555,13 +557,19 @@ def _read_sidecar(root: Path) -> dict[str, Any]:
 
 
 def _obs_columns(features: dict[str, dict], sidecar: dict[str, Any], load_obs: bool) -> dict[str, str]:
-    """``{observation.<...> column: obs key}`` to read (videos are not decoded; without ``load_obs`` the state only)."""
+    """``{observation.<...> column: obs key}`` to read (videos are not decoded; without ``load_obs`` the state only).
+
+    Our own export gets its keys back from the sidecar; a dataset made by someone else keeps LeRobot's names
+    (``observation.state``, ``observation.images.image``: the ``lerobot`` naming of :mod:`tempovla.data.obs_names`),
+    so a policy trained on it reads what the simulator emits under ``--obs-names lerobot``."""
     image_names = sidecar.get("image_keys") or {}
     obs_keys: dict[str, str] = {}
     for key, ft in features.items():
         if not key.startswith("observation."):
             continue
-        if key == "observation.state":
+        if not sidecar:
+            name = key
+        elif key == "observation.state":
             name = sidecar.get("state_key") or "state"
         elif key.startswith("observation.images."):
             name = image_names.get(key, key[len("observation.images.") :])
@@ -616,6 +624,11 @@ def _split_episodes(
             name, attrs = f"episode_{int(e)}", {}
         attrs.setdefault("language_instruction", task)
         attrs["fps"] = info.get("fps")
+        if not episodes_meta:
+            attrs["obs_names"] = "lerobot"
+        videos = [k for k, ft in info.get("features", {}).items() if ft.get("dtype") == "video"]
+        if videos:  # left out of obs: a policy asking for one is told why (tempovla.policy.dataset)
+            attrs["video_features"] = videos
         actions = np.asarray(cat["action"][rows], dtype=np.float64).reshape(len(rows), -1)
         obs = {name_: np.asarray(cat[key][rows]) for key, name_ in obs_keys.items()}
         states = np.asarray(cat["sim_state"][rows], dtype=np.float64) if "sim_state" in cat else None

@@ -45,6 +45,18 @@ DEFAULT_STATE_KEYS = {
     "lerobot": ("observation.state",),
 }
 LEROBOT_STATE = "observation.state"
+#: Widths of the state keys of the released and LeRobot namings (a served policy announces its state keys with them).
+KEY_WIDTHS = {
+    "ee_pos": 3,
+    "ee_ori": 3,
+    "ee_states": 6,
+    "gripper_states": 2,
+    "joint_states": 7,
+    LEROBOT_STATE: 8,
+    "robot0_eef_pos": 3,
+    "robot0_eef_quat": 4,
+    "robot0_gripper_qpos": 2,
+}
 
 
 def check_obs_names(name: str) -> str:

@@ -75,14 +75,22 @@ class EpisodeWorker:
             )
         return self.policies[key]
 
-    def simulator(self, suite: str, task: int, images: bool, controller: str, camera_size: int | None = None) -> Any:
+    def simulator(
+        self,
+        suite: str,
+        task: int,
+        images: bool,
+        controller: str,
+        camera_size: int | None = None,
+        obs_names: str = "tempovla",
+    ) -> Any:
         from tempovla.sim.controller import make_controlled_env
 
-        key = (suite, task, images, controller, camera_size)
+        key = (suite, task, images, controller, camera_size, obs_names)
         if key != self.env_key:
             self.close_env()
             size = {"camera_size": camera_size} if camera_size else {}
-            self.env = make_controlled_env(suite, task, controller, images=images, **size)
+            self.env = make_controlled_env(suite, task, controller, images=images, obs_names=obs_names, **size)
             self.env_key = key
         return self.env
 
@@ -99,7 +107,14 @@ class EpisodeWorker:
         from tempovla.control.schedulers import make_scheduler
 
         policy = self.policy(job["run"], job["num_inference_steps"], job.get("out_of_range"))
-        env = self.simulator(job["suite"], job["task"], job["images"], job["controller"], job.get("camera_size"))
+        env = self.simulator(
+            job["suite"],
+            job["task"],
+            job["images"],
+            job["controller"],
+            job.get("camera_size"),
+            job.get("obs_names", "tempovla"),
+        )
         states = self.init_states(job["suite"], job["task"])
         scheduler = make_scheduler(job["condition"], object_keys=job["object_keys"], **job["vlm_options"])
         cfg = RolloutConfig(

@@ -57,6 +57,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         settle_steps=args.settle_steps,
         backend=args.backend,
         ray_address=args.ray_address,
+        obs_names=args.obs_names,
     )
     out = Path(args.json)
     log = episodes_log_path(out)
@@ -124,6 +125,7 @@ def record_videos(results: dict, config, folder: Path) -> list[dict]:
             max_steps=config.max_steps,
             controller=config.controller,
             settle_steps=config.settle_steps,
+            obs_names=config.obs_names,
             object_keys=object_keys_of(e["suite"], e["task"]) if condition in config.schedulers else (),
         )
         same = rec["success"] == e["success"] and rec["steps"] == e["steps"]
@@ -234,6 +236,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--resume",
         action="store_true",
         help="skip the episodes already in <json stem>.episodes.jsonl (same configuration only)",
+    )
+    p.add_argument(
+        "--obs-names",
+        metavar="NAMING",
+        help="the observation naming the simulator emits: tempovla, libero (LIBERO's released files: ee_pos, "
+        "agentview_rgb as rendered, ...) or lerobot (observation.state, observation.images.image); default: each "
+        "run's own, recorded by tempovla train from its data",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", default="default", help="execution-side controller preset (default %(default)s)")

@@ -43,6 +43,8 @@ class EvalConfig:
         settle_steps: LIBERO's no-op settle steps before the first policy step (the protocol: 10).
         backend: ``"process"`` (worker processes on this machine) or ``"ray"`` (extra ``[ray]``).
         ray_address: an existing Ray cluster to join (``ray`` backend); None starts a local one.
+        obs_names: the observation naming the simulator emits for every policy (``tempovla``, ``libero``,
+            ``lerobot``: :mod:`tempovla.data.obs_names`); None: each policy's own, recorded by ``train`` from its data.
     """
 
     suite: str = "libero_object"
@@ -62,11 +64,15 @@ class EvalConfig:
     settle_steps: int = 10
     backend: str = "process"
     ray_address: str | None = None
+    obs_names: str | None = None
 
     def __post_init__(self) -> None:
+        from tempovla.data.obs_names import check_obs_names
         from tempovla.sim.controller import controller_preset
 
         controller_preset(self.controller)
+        if self.obs_names is not None:
+            check_obs_names(self.obs_names)
         for s in self.speeds:
             if not (s > 0 and math.isfinite(s)):
                 raise ValueError(f"commanded speeds must be positive and finite, got {s!r}")

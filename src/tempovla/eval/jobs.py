@@ -43,7 +43,8 @@ def object_keys_of(suite: str, task: int) -> list[str]:
 
 def policy_facts(run: str | os.PathLike) -> dict[str, Any]:
     """What the evaluator needs to know of a policy: ``training_speeds``, ``image_keys``, ``image_size``,
-    ``speed_range``, ``out_of_range`` and, for a served policy, ``checkpoint`` (the fingerprint of its weights), from a
+    ``speed_range``, ``out_of_range``, ``obs_names`` (the observation naming it was trained on) and, for a served
+    policy, ``checkpoint`` (the fingerprint of its weights), from a
     run's config or, for a served policy (``ws://HOST:PORT``), from the metadata its server reports."""
     from tempovla.policy.adapter import served_metadata
 
@@ -59,6 +60,7 @@ def policy_facts(run: str | os.PathLike) -> dict[str, Any]:
             "speed_range": tuple(meta["speed_range"]),
             "out_of_range": meta.get("out_of_range", "error"),
             "checkpoint": meta.get("checkpoint") or f"served:{meta.get('run')}",
+            "obs_names": meta.get("obs_names") or "tempovla",
         }
     from tempovla.policy.train import run_config
 
@@ -70,6 +72,7 @@ def policy_facts(run: str | os.PathLike) -> dict[str, Any]:
         "speed_range": mcfg.speed_range,
         "out_of_range": mcfg.out_of_range,
         "checkpoint": None,  # the log header fingerprints a run's weights itself (when it is written)
+        "obs_names": mcfg.obs_names,
     }
 
 
@@ -130,6 +133,7 @@ def build_jobs(
                             "object_keys": object_keys[task],
                             "vlm_options": dict(config.vlm_options),
                             "controller": config.controller,
+                            "obs_names": config.obs_names or facts[name].get("obs_names", "tempovla"),
                         }
                     )
     return jobs

@@ -80,6 +80,7 @@ def record_episode(
     camera_size: int = 256,
     object_keys: Sequence[str] = (),
     settle_steps: int = 10,
+    obs_names: str | None = None,
 ) -> dict:
     """Re-run one evaluation episode with the camera on and write it as an mp4; returns the episode's record."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -96,8 +97,11 @@ def record_episode(
     # a single-speed baseline filmed at another speed (--single-speed-everywhere) runs at its own, as in the eval
     policy = TorchChunkPolicy(model, out_of_range="clamp" if lo == hi else None)
     policy.reseed(episode_seed(seed, task, episode))
-    env = make_controlled_env(suite, task, controller, images=True, camera_size=camera_size)
-    filming = _Filming(env)
+    from tempovla.data import obs_names as names
+
+    naming = obs_names or model.config.obs_names
+    env = make_controlled_env(suite, task, controller, images=True, camera_size=camera_size, obs_names=naming)
+    filming = _Filming(env, names.CAMERAS[naming][0])
     try:
         states = init_states(suite, task)
         rec = rollout(
@@ -109,7 +113,9 @@ def record_episode(
                 execute_steps=execute_steps, max_steps=max_steps or MAX_STEPS[suite], settle_steps=settle_steps
             ),
         )
-        path = write_video(filming.frames, out)
+        # the film upright whatever the policy's naming (libero: robosuite's render; lerobot: rotated 180 degrees)
+        upright = {"tempovla": lambda f: f, "libero": names.flip_vertical, "lerobot": lambda f: f[:, ::-1]}[naming]
+        path = write_video([upright(f) for f in filming.frames], out)
     finally:
         env.close()
     return {"video": str(path), "success": rec["success"], "steps": rec["steps"], "frames": len(filming.frames)}

@@ -49,6 +49,7 @@ class TorchChunkPolicy:
         self.num_steps = num_inference_steps
         self.generator = torch.Generator().manual_seed(seed)
         self.image_keys = tuple(model.config.image_keys)
+        self.state_keys = tuple(getattr(model.config, "state_keys", ()))
 
     def reseed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
@@ -58,7 +59,7 @@ class TorchChunkPolicy:
 
         c = self.model.config
         noise = torch.randn(1, c.horizon, c.action_dim, generator=self.generator)
-        inputs = observation_inputs(self.image_keys, instruction)(obs)
+        inputs = observation_inputs(self.image_keys, instruction, self.state_keys)(obs)
         return self.model.sample_actions(
             inputs, speed=speed, num_steps=self.num_steps, noise=noise, out_of_range=self.out_of_range
         )[0].numpy()

@@ -35,6 +35,14 @@ _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
         str,
         "observation key of the state vector (default state; falls back to the simulator states)",
     ),
+    (
+        "--state-keys",
+        "train",
+        "state_keys",
+        str,
+        "comma-separated observation keys the state is composed of, in order (e.g. ee_pos,ee_ori,gripper_states "
+        "for LIBERO's released files); instead of --state-key",
+    ),
     ("--holdout", "train", "holdout", int, "hold out the last N demonstrations of each task"),
     ("--ema-decay", "train", "ema_decay", float, "save an EMA of the weights as the policy (default 0: none)"),
     ("--log-every", "train", "log_every", int, "steps between log lines"),
@@ -42,7 +50,14 @@ _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
     ("--conditioning", "model", "conditioning", str, "text (default), modulation or soft_prompt"),
     ("--soft-prompt-tokens", "model", "soft_prompt_tokens", int, "P, soft-prompt tokens per speed anchor (default 8)"),
     ("--out-of-range", "model", "out_of_range", str, "a speed outside the training range: error (default) or clamp"),
-    ("--image-keys", "model", "image_keys", str, "comma-separated camera keys (default none: a state-only policy)"),
+    (
+        "--image-keys",
+        "model",
+        "image_keys",
+        str,
+        "comma-separated camera keys (default none: a state-only policy; LIBERO's released files: agentview_rgb,"
+        "eye_in_hand_rgb)",
+    ),
     ("--d-model", "model", "d_model", int, "token width"),
     ("--horizon", "model", "horizon", int, "actions per chunk (default 10)"),
     ("--time-sampling", "model", "time_sampling", str, "flow time distribution: beta (default) or uniform"),
@@ -80,7 +95,7 @@ def build_configs(args: argparse.Namespace):
         value = getattr(args, name)
         if value is None:
             continue
-        if name == "image_keys":
+        if name in ("image_keys", "state_keys"):
             value = tuple(k.strip() for k in value.split(",") if k.strip())
         fields[which][name] = value
     # The action width is the layout's: `--layout joint_velocity` trains an 8-dim policy without another flag.

@@ -68,6 +68,11 @@ class ModelConfig:
         text_dim: width of the frozen text encoder's token features (384 for all-MiniLM-L6-v2).
         max_text_tokens: language tokens kept (the prompt is truncated beyond, padding is masked).
         image_keys: observation keys of uint8 ``(H, W, 3)`` camera images; empty = a state-only policy.
+        state_keys: the observation keys the state input is composed of, concatenated in this order (filled in by
+            ``train`` from the data); empty = the observation's own ``state``.
+        obs_names: the naming of the observation the policy was trained on (:mod:`tempovla.data.obs_names`:
+            ``tempovla``, ``libero`` or ``lerobot``; filled in by ``train`` from the data): ``tempovla eval`` builds
+            its simulator to emit that naming.
         conditioning: one of :data:`CONDITIONINGS`.
         speed_anchors: the training speeds; the soft-prompt bank has one anchor per speed, and their range
             ``[min, max]`` is the range of speeds the policy accepts (:attr:`speed_range`).
@@ -91,6 +96,8 @@ class ModelConfig:
     text_dim: int = 384
     max_text_tokens: int = 32
     image_keys: tuple[str, ...] = ()
+    state_keys: tuple[str, ...] = ()
+    obs_names: str = "tempovla"
     conditioning: str = "text"
     speed_anchors: tuple[float, ...] = (1.0,)
     soft_prompt_tokens: int = 8
@@ -128,6 +135,10 @@ class ModelConfig:
             raise ValueError(f"d_model {self.d_model} is not divisible by num_heads {self.num_heads}")
         object.__setattr__(self, "speed_anchors", tuple(sorted(parse_speeds(self.speed_anchors))))
         object.__setattr__(self, "image_keys", tuple(self.image_keys))
+        object.__setattr__(self, "state_keys", tuple(self.state_keys))
+        from tempovla.data.obs_names import check_obs_names  # numpy: not at import time (a fast --help)
+
+        check_obs_names(self.obs_names)
 
     @property
     def speed_range(self) -> tuple[float, float]:
@@ -161,6 +172,10 @@ class TrainConfig:
         layout: action layout preset of the data.
         retime_mode: ``"exact"`` or ``"paper"`` (Algorithm 1 as written).
         state_key: observation key of the state vector; the simulator ``states`` are used when the key is absent.
+        state_keys: observation keys the state vector is composed of, concatenated in this order (LIBERO's released
+            files: ``("ee_pos", "ee_ori", "gripper_states")``); give this or a non-default ``state_key``, not both.
+            Empty: ``state_key``, or for data in LIBERO's or LeRobot's naming their own state
+            (:data:`tempovla.data.obs_names.DEFAULT_STATE_KEYS`).
         instruction: used when an episode carries no ``language_instruction`` attribute.
         holdout: the last ``holdout`` episodes are left out of training (for the held-out speed evaluation).
         ema_decay: decay of an exponential moving average of the weights, which then is the saved policy
@@ -183,6 +198,7 @@ class TrainConfig:
     layout: str = "libero"
     retime_mode: str = "exact"
     state_key: str = "state"
+    state_keys: tuple[str, ...] = ()
     instruction: str = "perform the task"
     holdout: int = 0
     ema_decay: float = 0.0
@@ -209,6 +225,13 @@ class TrainConfig:
             raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay!r}")
         if self.min_lr > self.lr:
             raise ValueError(f"min_lr {self.min_lr} is above lr {self.lr}")
+        object.__setattr__(self, "state_keys", tuple(self.state_keys))
+        if self.state_keys and self.state_key != "state":
+            raise ValueError(
+                f"state_key {self.state_key!r} and state_keys {','.join(self.state_keys)} are both given; give one"
+            )
+        if any(not k for k in self.state_keys) or len(set(self.state_keys)) != len(self.state_keys):
+            raise ValueError(f"state_keys {','.join(self.state_keys)!r} has an empty or repeated key")
         if self.retime_mode not in ("exact", "paper"):
             raise unknown_choice(self.retime_mode, ("exact", "paper"), "re-timing mode")
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from tempovla.policy.flow import T_EPS
-from tempovla.policy.transforms import STATE, observation_inputs
+from tempovla.policy.transforms import STATE, compose_state, observation_inputs
 from tempovla.retime import ActionLayout, retime, segment
 from tempovla.retime.core import validate_actions
 
@@ -34,6 +34,8 @@ class Demo:
     instruction: str
     bounds: np.ndarray  # (K + 1,) int64
     images: dict[str, np.ndarray]  # key -> (T, H, W, 3) uint8
+    state_keys: tuple[str, ...] = ()  # the obs keys the state was composed of; () = obs/state or the sim states
+    obs_names: str = "tempovla"  # the naming of the episode's observations (tempovla.data.obs_names)
 
     def inputs(self, frame: int) -> dict[str, Any]:
         """The policy input of one frame: its state, cameras and instruction (:mod:`tempovla.policy.transforms`)."""
@@ -46,26 +48,42 @@ def prepare_demos(
     layout: ActionLayout,
     *,
     state_key: str = "state",
+    state_keys: Sequence[str] = (),
     image_keys: Sequence[str] = (),
     default_instruction: str = "perform the task",
 ) -> list[Demo]:
     """Validate and segment episodes (``tempovla.data.Episode`` or anything with the same attributes).
 
-    The state is ``obs[state_key]`` when present, else the simulator ``states``; a missing state or image, a width
-    that does not match the layout, or a state width that differs between episodes raises a one-line ``ValueError``.
+    The state is composed of ``obs[k]`` for ``k`` in ``state_keys`` when given; else it is ``obs[state_key]`` when
+    present; else, for an episode in LIBERO's or LeRobot's naming (its ``obs_names`` attribute), that naming's own
+    state (:data:`~tempovla.data.obs_names.DEFAULT_STATE_KEYS`); else the simulator ``states``. A missing state key or
+    camera (naming the key and the keys there are), a width that does not match the layout, a state width or a
+    naming that differs between episodes raises a one-line ``ValueError``.
     """
+    from tempovla.data.obs_names import DEFAULT_STATE_KEYS
+
     if not episodes:
         raise ValueError("no episodes to train on")
-    demos = []
+    demos: list[Demo] = []
     for ep in episodes:
         actions = validate_actions(ep.actions, layout, f"episode {ep.name!r} actions")
         obs = getattr(ep, "obs", {}) or {}
-        if state_key in obs:
+        attrs = getattr(ep, "attrs", {}) or {}
+        naming = str(attrs.get("obs_names") or "tempovla")
+        keys = tuple(state_keys)
+        if not keys and state_key not in obs and naming != "tempovla":
+            keys = DEFAULT_STATE_KEYS[naming]
+        if keys:
+            states = compose_state(obs, keys, f"episode {ep.name!r}")
+        elif state_key in obs:
             states = np.asarray(obs[state_key], dtype=np.float32)
+            keys = () if state_key == STATE else (state_key,)
         elif getattr(ep, "states", None) is not None:
             states = np.asarray(ep.states, dtype=np.float32)
         else:
-            raise ValueError(f"episode {ep.name!r} has neither obs/{state_key} nor states")
+            raise ValueError(
+                f"episode {ep.name!r} has neither obs/{state_key} nor states; available keys: {', '.join(sorted(obs))}"
+            )
         states = states.reshape(len(states), -1)
         if len(states) != len(actions):
             raise ValueError(f"episode {ep.name!r} has {len(actions)} actions but {len(states)} states")
@@ -74,14 +92,24 @@ def prepare_demos(
                 f"episode {ep.name!r} has state width {states.shape[1]}, "
                 f"episode {demos[0].name!r} has {demos[0].states.shape[1]}"
             )
+        if demos and naming != demos[0].obs_names:
+            raise ValueError(
+                f"episode {ep.name!r} is in the {naming!r} observation naming, episode {demos[0].name!r} in "
+                f"{demos[0].obs_names!r}; train on one"
+            )
         images = {}
         for key in image_keys:
             if key not in obs:
-                raise ValueError(f"episode {ep.name!r} has no obs/{key}")
+                if key in (attrs.get("video_features") or ()):
+                    raise ValueError(
+                        f"episode {ep.name!r}: camera {key!r} is stored as video (mp4), which tempovla cannot decode; "
+                        "convert its videos to image features, or train without this camera"
+                    )
+                raise ValueError(f"episode {ep.name!r} has no obs/{key}; available keys: {', '.join(sorted(obs))}")
             images[key] = np.asarray(obs[key], dtype=np.uint8)
-        attrs = getattr(ep, "attrs", {}) or {}
         instruction = str(attrs.get("language_instruction") or default_instruction)
-        demos.append(Demo(ep.name, actions, states, instruction, segment(actions, layout), images))
+        demo = Demo(ep.name, actions, states, instruction, segment(actions, layout), images, keys, naming)
+        demos.append(demo)
     return demos
 
 

@@ -275,6 +275,7 @@ def prepare_data(train_cfg: TrainConfig, model_cfg: ModelConfig, episodes: list 
         episodes,
         layout,
         state_key=train_cfg.state_key,
+        state_keys=train_cfg.state_keys,
         image_keys=model_cfg.image_keys,
         default_instruction=train_cfg.instruction,
     )
@@ -381,11 +382,15 @@ def _resume_point(run: Path, train_cfg: TrainConfig) -> tuple[int, Path, ModelCo
 
 
 def _with_data_dims(model_cfg: ModelConfig, train_cfg: TrainConfig, demos: Sequence[Any]) -> ModelConfig:
-    """The model config with what the data decides: the state width, and the training speeds as its anchors."""
+    """The model config with what the data decides: the state width and the keys it is composed of, the data's
+    observation naming (which eval builds its simulator in), and the training speeds as its anchors."""
     state_dim = demos[0].states.shape[1]
     if model_cfg.state_dim not in (0, state_dim):
         raise ValueError(f"model state_dim is {model_cfg.state_dim}, data {train_cfg.data!r} has {state_dim}")
-    return ModelConfig.from_dict({**model_cfg.to_dict(), "state_dim": state_dim, "speed_anchors": train_cfg.speeds})
+    data = {"state_keys": demos[0].state_keys, "obs_names": demos[0].obs_names}
+    return ModelConfig.from_dict(
+        {**model_cfg.to_dict(), "state_dim": state_dim, "speed_anchors": train_cfg.speeds, **data}
+    )
 
 
 def _create_run(

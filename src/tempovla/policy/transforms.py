@@ -62,6 +62,33 @@ class Compose:
         return out
 
 
+def compose_state(data: Mapping[str, Any], keys: Sequence[str], where: str = "the observation") -> np.ndarray:
+    """The state vector composed of ``data[k]`` for ``k`` in ``keys``, each flattened on its last axes and
+    concatenated in order, float32: ``(S,)`` of one observation or ``(T, S)`` of a demo's ``(T, ...)`` arrays
+    (``where`` says which, e.g. ``"episode 'demo_0'"``). A missing key is a one-line ``ValueError`` naming it and
+    the keys there are."""
+    missing = [k for k in keys if k not in data]
+    if missing:
+        raise ValueError(f"{where} has no state key {missing[0]!r}; available keys: {', '.join(sorted(data))}")
+    parts = [np.asarray(data[k], dtype=np.float32) for k in keys]
+    if parts and parts[0].ndim >= 2:  # (T, ...) arrays of a demo
+        return np.concatenate([p.reshape(len(p), -1) for p in parts], axis=1)
+    return np.concatenate([p.reshape(-1) for p in parts])
+
+
+@dataclass(frozen=True)
+class ComposeState:
+    """Sets ``state`` from observation keys (a policy trained on LIBERO's ``ee_pos``, ``ee_ori``, ``gripper_states``
+    or LeRobot's ``observation.state``), concatenated in order; no keys leaves the observation's own ``state``."""
+
+    keys: tuple[str, ...] = ()
+
+    def __call__(self, data: Mapping[str, Any]) -> dict[str, Any]:
+        if not self.keys or self.keys == (STATE,):
+            return dict(data)
+        return {**data, STATE: compose_state(data, self.keys)}
+
+
 @dataclass(frozen=True)
 class CameraImages:
     """Renames each camera ``<camera>`` to ``images/<camera>``; a missing camera is a one-line ``ValueError`` naming
@@ -97,9 +124,12 @@ class PolicyInputs:
         return {k: v for k, v in data.items() if k in (STATE, INSTRUCTION, SPEED) or k.startswith(IMAGE_PREFIX)}
 
 
-def observation_inputs(cameras: Sequence[str], instruction: str) -> Compose:
-    """A robot's or simulator's observation (cameras under their own keys) -> the policy input of one step."""
-    return Compose((CameraImages(tuple(cameras)), WithInstruction(instruction), PolicyInputs()))
+def observation_inputs(cameras: Sequence[str], instruction: str, state_keys: Sequence[str] = ()) -> Compose:
+    """A robot's or simulator's observation (cameras under their own keys, the state under ``state`` or composed of
+    ``state_keys``) -> the policy input of one step."""
+    return Compose(
+        (ComposeState(tuple(state_keys)), CameraImages(tuple(cameras)), WithInstruction(instruction), PolicyInputs())
+    )
 
 
 def stack_inputs(items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:

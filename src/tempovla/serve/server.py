@@ -71,7 +71,9 @@ def model_metadata(
         "action_dim": int(model_cfg.action_dim),
         "state_dim": int(model_cfg.state_dim),
         # None: the simulator's flat ``state``; a model reading other keys lists [[key, width], ...] (protocol 3)
-        "state_keys": None,
+        "state_keys": _state_keys(model_cfg),
+        # the observation naming the model was trained on: tempovla eval builds its simulator to emit it
+        "obs_names": getattr(model_cfg, "obs_names", "tempovla"),
         "image_keys": list(model_cfg.image_keys),
         # None: the model takes any (H, W, 3) size (newer policies resize inside; older ones declared one side).
         "image_size": getattr(model_cfg, "image_size", None),
@@ -81,6 +83,25 @@ def model_metadata(
         "out_of_range": model_cfg.out_of_range,
         "num_inference_steps": int(model_cfg.num_inference_steps),
     }
+
+
+def _state_keys(model_cfg: Any) -> list[list[Any]] | None:
+    """``[[key, width], ...]`` of a model whose state is composed of observation keys (widths: the one key's the
+    state's own; several keys' from :data:`tempovla.data.obs_names.KEY_WIDTHS`), None for the flat ``state``."""
+    from tempovla.data.obs_names import KEY_WIDTHS
+
+    keys = tuple(getattr(model_cfg, "state_keys", ()) or ())
+    if not keys:
+        return None
+    if len(keys) == 1:
+        return [[keys[0], int(model_cfg.state_dim)]]
+    unknown = [k for k in keys if k not in KEY_WIDTHS]
+    if unknown or sum(KEY_WIDTHS[k] for k in keys) != int(model_cfg.state_dim):
+        raise ValueError(
+            f"cannot serve a state composed of {', '.join(keys)}: the width of {unknown[0] if unknown else 'them'} "
+            f"is not known here (known: {', '.join(KEY_WIDTHS)})"
+        )
+    return [[k, KEY_WIDTHS[k]] for k in keys]
 
 
 @dataclass
