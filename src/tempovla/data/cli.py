@@ -5,23 +5,26 @@ from __future__ import annotations
 import argparse
 import time
 
-FORMATS = ("lerobot",)
+FORMATS = ("lerobot", "libero")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``export`` subparser."""
     e = subparsers.add_parser(
         "export",
-        help="write demonstrations as a LeRobot v3 dataset (to train pi0.5 / SmolVLA in LeRobot)",
+        help="write demonstrations as a LeRobot v3 dataset (to train pi0.5 / SmolVLA in LeRobot) or in LIBERO's "
+        "released HDF5 layout",
         description="Read DATASET (HDF5 / npz file or folder, or a LeRobot dataset) and write it as a LeRobot v3 "
-        "dataset directory: observation.state, action, the task string, camera images when present, and the "
-        "simulator states (sim_state) for replay. Written to a hidden temporary folder, then renamed: a failed "
-        "export leaves nothing behind. Needs pyarrow (pip install 'tempovla[lerobot]'), not LeRobot.",
+        "dataset directory (--format lerobot): observation.state, action, the task string, camera images when "
+        "present, and the simulator states (sim_state) for replay; written to a hidden temporary folder, then "
+        "renamed: a failed export leaves nothing behind; needs pyarrow (pip install 'tempovla[lerobot]'), not "
+        "LeRobot. --format libero writes LIBERO's released layout instead, one <TASK_NAME>_demo.hdf5 per task in "
+        "OUT (ee_pos, ee_ori, gripper_states, robot_states, cameras as robosuite renders them; each file atomic).",
     )
     e.add_argument("dataset", help="HDF5 / npz file or folder of demonstrations")
     e.add_argument("--format", choices=FORMATS, default="lerobot", help="output format (default %(default)s)")
     e.add_argument("--out", required=True, help="dataset root to create (must not exist)")
-    e.add_argument("--repo-id", required=True, help="the dataset's name in LeRobot, e.g. tempovla/libero_object")
+    e.add_argument("--repo-id", help="the dataset's name in LeRobot, e.g. tempovla/libero_object (--format lerobot)")
     e.add_argument("--fps", type=int, default=None, help="frame rate (default: the control frequency in env_args)")
     e.add_argument("--state-key", default="state", help="observation holding the state (default %(default)s)")
     e.add_argument(
@@ -37,6 +40,10 @@ def run_export(args: argparse.Namespace) -> int:
     from tempovla.data import read_episodes
     from tempovla.data.lerobot import export_lerobot
 
+    if args.format == "libero":
+        return _export_libero(args)
+    if not args.repo_id:
+        raise ValueError("--format lerobot needs --repo-id NAME (e.g. tempovla/libero_object)")
     start = time.perf_counter()
     episodes = read_episodes(args.dataset, load_obs=True)
     keys = None if args.image_keys is None else [k.strip() for k in args.image_keys.split(",") if k.strip()]
@@ -57,3 +64,45 @@ def run_export(args: argparse.Namespace) -> int:
         f"(LeRobot v3, repo id {args.repo_id}) in {time.perf_counter() - start:.1f} s"
     )
     return 0
+
+
+def _export_libero(args: argparse.Namespace) -> int:
+    """``--format libero``: one released-layout file per task in ``--out`` (a folder that must not hold them)."""
+    from pathlib import Path
+
+    from tempovla.data import read_episodes
+    from tempovla.data.libero_release import release_file_name, write_libero_release
+
+    start = time.perf_counter()
+    episodes = read_episodes(args.dataset, load_obs=True)
+    by_file: dict[str, list] = {}
+    for ep in episodes:
+        by_file.setdefault(release_file_name(ep), []).append(ep)
+    out = Path(args.out)
+    clash = [name for name in by_file if (out / name).exists()]
+    if clash:
+        raise ValueError(f"{out / clash[0]} already exists; remove it or choose another --out (never overwritten)")
+    for name, group in by_file.items():
+        write_libero_release(out / name, group, problem_info=_problem_info(group[0]))
+    frames = sum(len(ep) for ep in episodes)
+    print(
+        f"wrote {len(episodes)} episodes, {frames} frames, {len(by_file)} tasks to {out} "
+        f"(LIBERO's released layout) in {time.perf_counter() - start:.1f} s"
+    )
+    return 0
+
+
+def _problem_info(ep) -> dict | None:
+    """The task's BDDL ``problem_name`` / ``domain_name`` by LIBERO's own parser, when the simulator is installed and
+    the episode names its task (else the writer's defaults)."""
+    suite, index = ep.attrs.get("suite"), ep.attrs.get("task_index")
+    if suite is None or index is None:
+        return None
+    try:
+        from libero.libero.envs.bddl_utils import get_problem_info
+
+        from tempovla.sim.env import task_info
+    except ImportError:
+        return None
+    info = get_problem_info(task_info(str(suite), int(index)).bddl_file)
+    return {"problem_name": info["problem_name"], "domain_name": info["domain_name"]}

@@ -142,6 +142,7 @@ class EpisodeWorker:
                         "seed": job["seed"],
                         "noise_seed": noise_seed,
                         "controller": job["controller"],
+                        "obs_names": job.get("obs_names", "tempovla"),
                     }
                 )
                 out.append(rec)
