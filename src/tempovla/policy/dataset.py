@@ -87,15 +87,15 @@ def prepare_demos(
         states = states.reshape(len(states), -1)
         if len(states) != len(actions):
             raise ValueError(f"episode {ep.name!r} has {len(actions)} actions but {len(states)} states")
-        if demos and states.shape[1] != demos[0].states.shape[1]:
-            raise ValueError(
-                f"episode {ep.name!r} has state width {states.shape[1]}, "
-                f"episode {demos[0].name!r} has {demos[0].states.shape[1]}"
-            )
         if demos and naming != demos[0].obs_names:
             raise ValueError(
                 f"episode {ep.name!r} is in the {naming!r} observation naming, episode {demos[0].name!r} in "
                 f"{demos[0].obs_names!r}; train on one"
+            )
+        if demos and states.shape[1] != demos[0].states.shape[1]:
+            raise ValueError(
+                f"episode {ep.name!r} has state width {states.shape[1]}, "
+                f"episode {demos[0].name!r} has {demos[0].states.shape[1]}"
             )
         images = {}
         for key in image_keys:
