@@ -48,8 +48,11 @@ def main(argv: list[str] | None = None) -> int:
     client = PolicyClient(args.server, token=token, timeout=30, retry_for=30)
     meta = client.connect()
     scheduler = make_scheduler(args.scheduler)
-    env = make_env(args.suite, args.task, images=bool(meta["image_keys"]), camera_size=meta["image_size"] or 128)
-    if env.state_dim != meta["state_dim"]:
+    # the observation naming the served model was trained on (older servers: tempovla's own)
+    naming = meta.get("obs_names") or "tempovla"
+    size = meta["image_size"] or 128
+    env = make_env(args.suite, args.task, images=bool(meta["image_keys"]), camera_size=size, obs_names=naming)
+    if not meta.get("state_keys") and env.state_dim != meta["state_dim"]:
         raise SystemExit(
             f"the served model reads a {meta['state_dim']}-dim state, {args.suite} task {args.task} gives "
             f"{env.state_dim}: serve a run trained on this task's observations"
