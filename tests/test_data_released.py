@@ -252,3 +252,19 @@ def test_a_video_feature_or_another_version_is_one_line(tmp_path):
     info_path.write_text(json.dumps({**info, "codebase_version": "v2.1"}))
     with pytest.raises(ValueError, match=r"codebase_version 'v2.1'; tempovla reads v3.x"):
         read_episodes(root)
+
+
+def test_a_served_run_announces_its_state_keys_with_widths_and_its_naming():
+    pytest.importorskip("websockets")
+    from tempovla.policy.config import ModelConfig, TrainConfig
+    from tempovla.serve.server import model_metadata
+
+    cfg = ModelConfig(state_dim=8, state_keys=("ee_pos", "ee_ori", "gripper_states"), obs_names="libero")
+    meta = model_metadata(cfg, TrainConfig())
+    assert meta["state_keys"] == [["ee_pos", 3], ["ee_ori", 3], ["gripper_states", 2]]
+    assert meta["obs_names"] == "libero"
+    lerobot = ModelConfig(state_dim=8, state_keys=("observation.state",), obs_names="lerobot")
+    assert model_metadata(lerobot, TrainConfig())["state_keys"] == [["observation.state", 8]]
+    assert model_metadata(ModelConfig(state_dim=9), TrainConfig())["state_keys"] is None  # the flat state
+    with pytest.raises(ValueError, match=r"^cannot serve a state composed of ee_pos, my_key: the width of my_key"):
+        model_metadata(ModelConfig(state_dim=9, state_keys=("ee_pos", "my_key")), TrainConfig())
