@@ -227,3 +227,26 @@ def test_time_at_speed_keys_are_the_canonical_spelling_and_alike_spellings_add_u
 
     episodes = [{"step_speeds": [1.0, 1.0, 1.00001, 1 / 3]}, {"step_speeds": [0.33333333]}]
     assert time_at_speed(episodes) == pytest.approx({"0.3333": 0.4, "1": 0.6}, abs=1e-12)
+
+
+def test_a_longer_budget_also_reports_the_successes_within_the_reference_budget():
+    eps = [
+        ep("a", "fixed:1", True, 200, episode=0, budget=420),
+        ep("a", "fixed:1", True, 280, episode=1, budget=420),  # exactly at the reference budget: counted
+        ep("a", "fixed:1", True, 281, episode=2, budget=420),
+        ep("a", "fixed:1", False, 420, episode=3, budget=420),
+        ep("a", "fixed:0.5", True, 500, episode=0, budget=840),
+        ep("a", "fixed:0.5", True, 561, episode=1, budget=840),
+    ]
+    rows = aggregate(eps, ["a"], [1.0, 0.5], [], reference_budgets={"fixed:1": 280, "fixed:0.5": 560})
+    one, half = (next(r for r in rows if r["condition"] == c) for c in ("fixed:1", "fixed:0.5"))
+    assert one["success_rate"] == 0.75 and one["within_reference_budget"]["successes"] == 2
+    assert one["within_reference_budget"]["success_rate"] == 0.5 and one["within_reference_budget"]["budget"] == 280
+    assert one["within_reference_budget"]["success_ci"] == list(wilson_interval(2, 4))
+    assert half["within_reference_budget"]["successes"] == 1
+    table = markdown_table({"results": rows})
+    assert "Within LIBERO's own budget" in table and "| a | 1x | 280 | 50.0 [15, 85] (2/4) |" in table
+    # under the reference budget itself (LIBERO's default), nothing extra
+    same = aggregate([ep("a", "fixed:1", True, 200, budget=280)], ["a"], [1.0], [], reference_budgets={"fixed:1": 280})
+    assert same[0]["within_reference_budget"] is None
+    assert "Within LIBERO's own budget" not in markdown_table({"results": same})

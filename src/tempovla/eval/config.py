@@ -100,12 +100,21 @@ class EvalConfig:
 
         return self.max_steps or MAX_STEPS[self.suite]
 
-    def budget(self, condition: str) -> int:
-        """The step budget of a condition's episodes (the one rule, :func:`~tempovla.control.rollout.step_budget`)."""
+    def budget(self, condition: str, base: int | None = None) -> int:
+        """The step budget of a condition's episodes (the one rule, :func:`~tempovla.control.rollout.step_budget`)
+        from the 1x budget ``base`` (default :meth:`base_budget`)."""
         from tempovla.control.rollout import step_budget
 
         kind, _, value = condition.partition(":")
-        return step_budget(self.base_budget(), float(value) if kind == "fixed" and value else None)
+        return step_budget(base or self.base_budget(), float(value) if kind == "fixed" and value else None)
+
+
+def reference_budgets(config: EvalConfig) -> dict[str, int]:
+    """``{condition: budget}`` under LIBERO's own 1x budget for the suite: what a ``--max-steps`` run is compared
+    against (a longer run's successes within these budgets are what LIBERO's budget would have given)."""
+    from tempovla.sim.env import MAX_STEPS
+
+    return {cond: config.budget(cond, MAX_STEPS[config.suite]) for cond in config.conditions}
 
 
 def protocol(config: EvalConfig) -> dict[str, Any]:

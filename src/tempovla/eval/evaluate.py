@@ -36,7 +36,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from tempovla.eval.config import RESULTS_FORMAT, RESULTS_VERSION, EvalConfig, protocol
+from tempovla.eval.config import RESULTS_FORMAT, RESULTS_VERSION, EvalConfig, protocol, reference_budgets
 from tempovla.eval.episodes_log import EpisodesLog, log_header, read_log
 from tempovla.eval.held_out import check_held_out, training_facts
 from tempovla.eval.jobs import build_jobs, policy_facts
@@ -86,7 +86,9 @@ def evaluate(
         "version": RESULTS_VERSION,
         "config": header["config"],
         "protocol": protocol(config),
-        "results": aggregate(per_episode, list(policies), config.speeds, config.schedulers, ratios),
+        "results": aggregate(
+            per_episode, list(policies), config.speeds, config.schedulers, ratios, reference_budgets(config)
+        ),
         "per_episode": per_episode,
     }
 

@@ -11,6 +11,9 @@ A row per (policy, condition), from the episodes of that cell:
   difference out of the ratio;
 * ``data_ratio``: the realised VSTA ratio of the policy's training data at s (given, not computed here);
 * ``budget``: the step budget of the row's episodes (the rule: :func:`tempovla.control.rollout.step_budget`);
+* ``within_reference_budget``: only where the row ran under a longer budget than the reference one (LIBERO's own,
+  when ``--max-steps`` raised it): the successes that finished within the reference budget, with their rate and
+  interval. Episodes are deterministic, so this is the row that a run under the reference budget would have given;
 * ``train_eval_overlap``: episodes whose initial state a training demonstration started from (None: not known);
 * for dynamic rows ``realised_speedup``, the paired ratio against the same policy's 1x row (and its ``n_pairs``),
   ``mean_commanded_speed``, ``time_at_speed`` and the scheduler's faults.
@@ -88,17 +91,33 @@ def _budget(eps: Sequence[Mapping]) -> int | None:
     return budgets.pop() if len(budgets) == 1 else None
 
 
+def _within_budget(eps: Sequence[Mapping], reference: int | None) -> dict | None:
+    """Success within the ``reference`` budget of episodes that ran under a longer one; None if none did."""
+    budget = _budget(eps)
+    if reference is None or budget is None or budget <= reference:
+        return None
+    n_ok = sum(bool(e["success"]) and e["steps"] <= reference for e in eps)
+    return {
+        "budget": int(reference),
+        "successes": n_ok,
+        "success_rate": n_ok / len(eps),
+        "success_ci": list(wilson_interval(n_ok, len(eps))),
+    }
+
+
 def aggregate(
     per_episode: list[dict],
     policies: Sequence[str],
     speeds: Sequence[float],
     schedulers: Sequence[str],
     data_ratios: Mapping[str, Mapping[float, float | None]] | None = None,
+    reference_budgets: Mapping[str, int] | None = None,
 ) -> list[dict]:
     """Rows of the results table from per-episode records (see the module docstring), in table order: per policy,
     the fixed speeds, then the schedulers; cells without episodes are left out.
 
     ``data_ratios[policy][speed]`` is the realised VSTA ratio of that policy's training data (None: not known).
+    ``reference_budgets[condition]`` is the budget of that condition under the reference (LIBERO's) 1x budget.
     """
     rows = []
     for name in policies:
@@ -150,6 +169,7 @@ def aggregate(
                 "mean_commanded_speed": _mean(e["mean_speed"] for e in eps),
                 "errors": sum(e["error"] is not None for e in eps),
                 "per_suite": per_suite,
+                "within_reference_budget": _within_budget(eps, (reference_budgets or {}).get(cond)),
             }
             if speed == "dynamic":
                 faults = [e["scheduler"].get("fault_count", 0) for e in eps]

@@ -47,6 +47,18 @@ def markdown_table(results: dict) -> str:
             f"| {_fmt(r['steps'], '.0f')} | {_fmt(r.get('budget'), 'd')} | {mr_text} | {paired_text} | {_fmt(dr)} "
             f"| {_fmt(r['controller_gap_pos'], '.4f')} | {_fmt(r['controller_gap_rot'], '.4f')} |"
         )
+    longer = [r for r in results["results"] if r.get("within_reference_budget")]
+    if longer:
+        lines += ["", "Within LIBERO's own budget (the same episodes; those that finished within it):", ""]
+        lines += ["| policy | speed | budget | success (%) [95% CI] |", "|---|---|---|---|"]
+        for r in longer:
+            w = r["within_reference_budget"]
+            speed = r["condition"] if r["speed"] == "dynamic" else f"{format_speed(r['speed'])}x"
+            lo, hi = w["success_ci"]
+            lines.append(
+                f"| {r['policy']} | {speed} | {w['budget']} | {100 * w['success_rate']:.1f} "
+                f"[{100 * lo:.0f}, {100 * hi:.0f}] ({w['successes']}/{r['episodes']}) |"
+            )
     for r in (r for r in results["results"] if r["speed"] == "dynamic"):
         lines.append("")
         lines.append(
