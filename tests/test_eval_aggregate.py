@@ -250,3 +250,12 @@ def test_a_longer_budget_also_reports_the_successes_within_the_reference_budget(
     same = aggregate([ep("a", "fixed:1", True, 200, budget=280)], ["a"], [1.0], [], reference_budgets={"fixed:1": 280})
     assert same[0]["within_reference_budget"] is None
     assert "Within LIBERO's own budget" not in markdown_table({"results": same})
+
+
+def test_a_served_policy_has_no_data_ratio_even_at_1x():
+    eps = [ep("run", "fixed:1", True, 200), ep("run", "fixed:1.5", True, 140)]
+    eps += [ep("served", "fixed:1", True, 200), ep("served", "fixed:1.5", True, 140)]
+    ratios = {"run": {1.0: 1.0, 1.5: 1.46}, "served": {1.0: None, 1.5: None}}
+    table = aggregate(eps, ["run", "served"], [1.0, 1.5], [], ratios)
+    rows = {(r["policy"], r["speed"]): r["data_ratio"] for r in table}
+    assert rows == {("run", 1.0): 1.0, ("run", 1.5): 1.46, ("served", 1.0): None, ("served", 1.5): None}

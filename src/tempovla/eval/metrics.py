@@ -91,6 +91,16 @@ def _budget(eps: Sequence[Mapping]) -> int | None:
     return budgets.pop() if len(budgets) == 1 else None
 
 
+def _data_ratio(ratios: Mapping[float, float | None], speed: float | str, *, known: bool) -> float | None:
+    """The row's Data Ratio: the policy's own (None for a speed it was not trained at, and for a served policy,
+    whose training data the evaluator does not see); 1 at 1x when no ratios were given at all."""
+    if speed == "dynamic":
+        return None
+    if not known:
+        return 1.0 if speed == 1.0 else None
+    return ratios.get(speed)
+
+
 def _within_budget(eps: Sequence[Mapping], reference: int | None) -> dict | None:
     """Success within the ``reference`` budget of episodes that ran under a longer one; None if none did."""
     budget = _budget(eps)
@@ -160,7 +170,7 @@ def aggregate(
                 "model_ratio": one_x_steps / steps if one_x_steps and steps else None,
                 "model_ratio_paired": paired,
                 "n_pairs": n_pairs,
-                "data_ratio": 1.0 if speed == 1.0 else ratios.get(speed) if speed != "dynamic" else None,
+                "data_ratio": _data_ratio(ratios, speed, known=data_ratios is not None),
                 "budget": _budget(eps),
                 "train_eval_overlap": None if any(s is None for s in seen) else int(sum(seen)),
                 "controller_gap_pos": _mean(e["controller_gap_pos"] for e in eps),
