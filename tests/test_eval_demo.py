@@ -6,6 +6,7 @@ from test_eval_aggregate import ep
 def results(fast_steps, phase_steps=160, phase_ok=True, seen=False):
     eps = [ep("tempo", "fixed:1", True, 200, episode=i, budget=280, seen=seen) for i in range(2)]
     eps += [ep("tempo", "fixed:1", False, 280, episode=2, budget=280)]
+    eps += [ep("tempo", "fixed:1", True, 200, episode=3, budget=280)]
     eps += [ep("tempo", "fixed:0.5", True, 400, episode=i, budget=560) for i in range(2)]
     eps += [ep("tempo", "fixed:1.5", True, fast_steps, episode=i, budget=280) for i in range(2)]
     eps += [ep("tempo", "phase", phase_ok, phase_steps, speed=1.2, episode=i, budget=280) for i in range(3)]
@@ -30,7 +31,7 @@ def test_the_demo_targets_are_checked_against_the_issue_thresholds():
 def test_a_dynamic_row_that_loses_success_or_a_leaky_evaluation_fails_its_check():
     cfg = DemoConfig(speeds=(0.5, 1.0, 1.5))
     failed = [line for line, met in target_checks(results(140, phase_ok=False), cfg, 900, 1200) if not met]
-    assert any(line.startswith("dynamic (phase): success 0% vs 1x 67%") for line in failed)
+    assert any(line.startswith("dynamic (phase): success 0% vs 1x 75%") for line in failed)
     failed = [line for line, met in target_checks(results(140, seen=True), cfg, 900, 1200) if not met]
     assert failed == ["evaluated on held-out initial states: 2 episodes overlap the training data"]
 
@@ -38,6 +39,35 @@ def test_a_dynamic_row_that_loses_success_or_a_leaky_evaluation_fails_its_check(
 def test_summary_marks_met_and_unmet_targets():
     cfg = DemoConfig(speeds=(0.5, 1.0, 1.5))
     text = summary_markdown(results(190), cfg, {"total_s": 600, "generate_s": 1, "train_s": 2, "eval_s": 3})
-    assert "- [x] success at 1x 67% [21, 94] (target >= 60%)" in text
+    assert "- [x] success at 1x 75% [30, 95] (target >= 75%)" in text
     assert "- [ ] 1.5x: paired Model Ratio 1.05" in text
     assert "baseline (trained on 1x only) succeeds in 100% at 1x" in text
+
+
+def test_the_1x_target_is_75_percent_and_the_demo_budget_rule_is_checked():
+    import pytest
+
+    cfg = DemoConfig(speeds=(0.5, 1.0, 1.5))
+    three = results(140)
+    three["results"] = [r for r in three["results"]]
+    one = next(r for r in three["results"] if r["policy"] == "tempo" and r["speed"] == 1.0)
+    one.update(success_rate=0.74, success_ci=[0.6, 0.85])
+    failed = [line for line, met in target_checks(three, cfg, 900, 1200) if not met]
+    assert failed[0] == "success at 1x 74% [60, 85] (target >= 75%)"
+    with pytest.raises(ValueError, match="unknown demo budget 'libro'"):
+        DemoConfig(budget="libro")
+
+
+def test_the_pace_matched_budget_is_libero_s_rule_on_other_data():
+    import pytest
+
+    from tempovla.eval.config import pace_matched_budget
+
+    # LIBERO's own longest demos give LIBERO's own budgets back
+    assert [pace_matched_budget(s, n) for s, n in [("libero_object", 254), ("libero_spatial", 193)]] == [280, 220]
+    assert pace_matched_budget("libero_object", 412) == 455  # ceil(280 * 412 / 254) = ceil(454.17)
+    assert pace_matched_budget("libero_10", 1010) == 1040
+    with pytest.raises(ValueError, match="no LIBERO budget for suite 'libero_100'"):
+        pace_matched_budget("libero_100", 10)
+    with pytest.raises(ValueError, match="longest_demo must be >= 1 step, got 0"):
+        pace_matched_budget("libero_object", 0)

@@ -162,7 +162,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from tempovla.eval.demo import DemoConfig, run_demo
 
     out = args.out or ("runs/demo_quick" if args.quick else "runs/demo")
-    cfg = DemoConfig(out=out, workers=args.workers, seed=args.seed)
+    cfg = DemoConfig(out=out, workers=args.workers, seed=args.seed, budget=args.budget)
     run_demo(cfg.quick() if args.quick else cfg)
     return 0
 
@@ -179,6 +179,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--quick", action="store_true", help="a smaller budget (a few minutes)")
     d.add_argument("--workers", type=int, default=2, help="processes for generation and evaluation (default 2)")
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument(
+        "--budget",
+        default="data",
+        help="step budget at 1x: data (default; LIBERO's rule, budget = its longest demo + 10%%, applied to the "
+        "generated demos, which are paced slower than LIBERO's) or libero (LIBERO's own); the results give both",
+    )
     d.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser(

@@ -109,6 +109,23 @@ class EvalConfig:
         return step_budget(base or self.base_budget(), float(value) if kind == "fixed" and value else None)
 
 
+def pace_matched_budget(suite: str, longest_demo: int) -> int:
+    """LIBERO's 1x budget rule applied to another dataset: the suite's budget scaled by the longest training demo
+    against the longest of LIBERO's own (``MAX_STEPS / LIBERO_LONGEST_DEMO``, 1.03-1.14), so data paced slower than
+    LIBERO's human teleoperation gets the same room to finish as LIBERO's demos get.
+
+    Raises:
+        ValueError: ``longest_demo`` is not a positive number of steps.
+    """
+    from tempovla.sim.env import LIBERO_LONGEST_DEMO, MAX_STEPS
+
+    if suite not in MAX_STEPS:
+        raise ValueError(f"no LIBERO budget for suite {suite!r}")
+    if int(longest_demo) < 1:
+        raise ValueError(f"longest_demo must be >= 1 step, got {longest_demo!r}")
+    return math.ceil(MAX_STEPS[suite] * int(longest_demo) / LIBERO_LONGEST_DEMO[suite])
+
+
 def reference_budgets(config: EvalConfig) -> dict[str, int]:
     """``{condition: budget}`` under LIBERO's own 1x budget for the suite: what a ``--max-steps`` run is compared
     against (a longer run's successes within these budgets are what LIBERO's budget would have given)."""

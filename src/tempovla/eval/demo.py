@@ -19,7 +19,10 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from tempovla.common import format_speed
+from tempovla.common import format_speed, unknown_choice
+
+#: The demo's step-budget rules (:attr:`DemoConfig.budget`).
+BUDGETS = ("data", "libero")
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,14 @@ class DemoConfig:
     eval_episodes_per_task: int = 4
     workers: int = 2
     seed: int = 0
+    #: ``"data"``: LIBERO's budget rule applied to the generated demos, which are paced slower than LIBERO's human
+    #: ones (:func:`~tempovla.eval.config.pace_matched_budget`); ``"libero"``: LIBERO's own budget. Either way the
+    #: results also give the success within LIBERO's own budget, from the same episodes.
+    budget: str = "data"
+
+    def __post_init__(self) -> None:
+        if self.budget not in BUDGETS:
+            raise unknown_choice(self.budget, BUDGETS, "demo budget")
 
     def quick(self) -> DemoConfig:
         return replace(
@@ -107,6 +118,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     timings["train_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
+    max_steps = demo_budget(cfg, data)
     at = ", ".join(f"{format_speed(s)}x" for s in cfg.speeds)
     print(f"[3/3] evaluating 'tempo' at {at} and with the phase scheduler, the single-speed 'baseline' at 1x")
     ecfg = EvalConfig(
@@ -117,6 +129,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         tasks=cfg.tasks,
         workers=cfg.workers,
         seed=cfg.seed,
+        max_steps=max_steps,
     )
     policies = {k: str(v) for k, v in runs.items()}
     log = out / "eval.episodes.jsonl"
@@ -154,6 +167,23 @@ def run_demo(cfg: DemoConfig) -> dict:
     return results
 
 
+def demo_budget(cfg: DemoConfig, data: Path) -> int | None:
+    """The 1x step budget of the demo's evaluation: None (LIBERO's) or, under ``budget="data"``, LIBERO's rule applied
+    to the longest generated demo."""
+    if cfg.budget == "libero":
+        return None
+    from tempovla.data.episodes import read_episodes
+    from tempovla.eval.config import pace_matched_budget
+    from tempovla.sim.env import MAX_STEPS
+
+    longest = max(len(ep.actions) for ep in read_episodes(data, load_obs=False))
+    budget = pace_matched_budget(cfg.suite, longest)
+    print(
+        f"      budget at 1x: {budget} steps (LIBERO's {MAX_STEPS[cfg.suite]}, scaled by the longest demo: {longest})"
+    )
+    return budget
+
+
 def target_checks(results: dict, cfg: DemoConfig, total_s: float, budget_s: float) -> list[tuple[str, bool]]:
     """The demo's targets (issue text): (line, met) pairs for the speed-conditioned policy, read from held-out
     episodes (an overlap with the training data fails the check) and paired Model Ratios."""
@@ -172,7 +202,7 @@ def target_checks(results: dict, cfg: DemoConfig, total_s: float, budget_s: floa
     rate = one["success_rate"] if one else 0.0
     ci = one["success_ci"] if one else (0.0, 0.0)
     checks.append(
-        (f"success at 1x {100 * rate:.0f}% [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}] (target >= 60%)", rate >= 0.6)
+        (f"success at 1x {100 * rate:.0f}% [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}] (target >= 75%)", rate >= 0.75)
     )
     for s in cfg.speeds:
         r = rows.get(("tempo", s))
@@ -216,6 +246,21 @@ def target_checks(results: dict, cfg: DemoConfig, total_s: float, budget_s: floa
     return checks
 
 
+def _budget_text(results: dict, cfg: DemoConfig) -> str:
+    from tempovla.sim.env import LIBERO_LONGEST_DEMO, MAX_STEPS
+
+    one = next((r for r in results["results"] if r["speed"] == 1.0), None)
+    budget = one.get("budget") if one else None
+    if cfg.budget == "libero" or budget == MAX_STEPS[cfg.suite]:
+        return f"Step budget at 1x: {budget}, LIBERO's own for {cfg.suite}."
+    return (
+        f"Step budget at 1x: {budget} steps, LIBERO's rule applied to the generated demos (LIBERO's budget "
+        f"{MAX_STEPS[cfg.suite]} is its longest human demo, {LIBERO_LONGEST_DEMO[cfg.suite]} steps, plus 10%; the "
+        "same ratio times the longest generated demo), because the scripted demos are paced slower than LIBERO's. "
+        "The success within LIBERO's own budget, from the same episodes, is in the second table."
+    )
+
+
 def summary_markdown(results: dict, cfg: DemoConfig, timings: dict) -> str:
     from tempovla.eval.report import markdown_table
 
@@ -234,6 +279,8 @@ def summary_markdown(results: dict, cfg: DemoConfig, timings: dict) -> str:
         f"Wall time {timings['total_s']:.0f} s (generate {timings['generate_s']:.0f} s, "
         f"train {timings['train_s']:.0f} s, eval {timings['eval_s']:.0f} s). "
         f"Command: `tempovla demo{' --quick' if quick else ''}`.",
+        "",
+        _budget_text(results, cfg),
         "",
         markdown_table(results),
         "",

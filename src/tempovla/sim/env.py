@@ -33,6 +33,10 @@ from tempovla.quiet import silence_if_requested, third_party_stdout
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 #: Step budgets per suite at 1x, as in LIBERO's own evaluation scripts (openvla / openpi use these).
 MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
+#: The longest training demonstration of each suite that LIBERO's budgets were sized from (OpenVLA's and openpi's
+#: LIBERO evaluation scripts note them beside MAX_STEPS, in steps of the released demos with no-op actions removed):
+#: each budget is that length plus 3-14%. :func:`tempovla.eval.config.pace_matched_budget` applies it to other data.
+LIBERO_LONGEST_DEMO = {"libero_spatial": 193, "libero_object": 254, "libero_goal": 270, "libero_10": 505}
 #: OSC_POSE delta scaling of robosuite's default controller: action 1.0 = 5 cm / 0.5 rad requested in one step.
 ACTION_POS_SCALE = 0.05
 ACTION_ROT_SCALE = 0.5
