@@ -14,10 +14,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
-from tempovla.eval.metrics import wilson_interval
+from tempovla.eval.metrics import mcnemar_p, wilson_interval
 
 
 def episodes(spec: str) -> dict[tuple, dict]:
@@ -32,15 +31,6 @@ def episodes(spec: str) -> dict[tuple, dict]:
     if not mine:
         raise SystemExit(f"{path}: no episodes of policy {policy!r}")
     return {(r["suite"], r["task"], r["episode"], r["condition"]): r for r in mine}
-
-
-def mcnemar_p(only_a: int, only_b: int) -> float:
-    """Exact two-sided McNemar p-value: twice the smaller binomial(n, 1/2) tail of the discordant pairs."""
-    n = only_a + only_b
-    if n == 0:
-        return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(only_a, only_b) + 1)) / 2**n
-    return min(1.0, 2 * tail)
 
 
 def main() -> None:

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from tempovla.eval.metrics import aggregate, paired_ratio, wilson_interval
+from tempovla.eval.metrics import aggregate, mcnemar_p, paired_ratio, wilson_interval
 from tempovla.eval.report import markdown_table
 
 
@@ -259,3 +259,12 @@ def test_a_served_policy_has_no_data_ratio_even_at_1x():
     table = aggregate(eps, ["run", "served"], [1.0, 1.5], [], ratios)
     rows = {(r["policy"], r["speed"]): r["data_ratio"] for r in table}
     assert rows == {("run", 1.0): 1.0, ("run", 1.5): 1.46, ("served", 1.0): None, ("served", 1.5): None}
+
+
+def test_exact_mcnemar_p_values():
+    # 11 vs 9 discordant pairs: 2 * P(X <= 9), X ~ Binomial(20, 1/2) = 2 * 0.41190 = 0.82380
+    assert mcnemar_p(11, 9) == pytest.approx(0.823803, abs=1e-6)
+    assert mcnemar_p(7, 4) == pytest.approx(2 * (1 + 11 + 55 + 165 + 330) / 2**11)
+    assert mcnemar_p(0, 6) == pytest.approx(2 / 64) and mcnemar_p(6, 7) == 1.0 and mcnemar_p(0, 0) == 1.0
+    with pytest.raises(ValueError, match="got -1, 2"):
+        mcnemar_p(-1, 2)

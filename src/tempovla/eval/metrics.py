@@ -49,6 +49,18 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def mcnemar_p(only_a: int, only_b: int) -> float:
+    """Exact two-sided McNemar p-value of paired successes: twice the smaller binomial(n, 1/2) tail of the
+    discordant pairs (``only_a``: pairs only A solved, ``only_b``: only B), capped at 1."""
+    if only_a < 0 or only_b < 0:
+        raise ValueError(f"discordant pair counts must be >= 0, got {only_a}, {only_b}")
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(only_a, only_b) + 1)) / 2**n
+    return min(1.0, 2 * tail)
+
+
 def pair_key(episode: Mapping) -> tuple:
     """What makes two episodes of different conditions a pair: the same suite, task and episode index, that is the
     same initial state and the same policy-noise seed (past a task's 50 states, episodes 50 apart share a state but
