@@ -12,6 +12,13 @@ Usage (the figures in docs/RESULTS.md come from this command line, written besid
 
     python benchmarks/study.py --blocks table2 --suite libero_object --tasks 0,1,2,3,4 --demos 10 \\
         --steps 4000 --episodes 4 --out runs/study
+
+Several suites (``--suite libero_spatial,libero_object,libero_goal,libero_10``, or ``all``): each suite is a study of
+its own under ``OUT/<suite>/`` (its data, one policy per suite and block entry, its evals), run one suite after the
+other, and ``OUT/STUDY.md`` lays each block out as the paper does: a success column per suite with its interval, the
+average over suites, Steps, the paired Model Ratio and the Data Ratio, then the wall time and core-hours per suite.
+``--budget data`` evaluates under LIBERO's budget rule applied to the generated demos
+(``tempovla.eval.config.pace_matched_budget``; the results then also give the success within LIBERO's own budget).
 """
 
 from __future__ import annotations
@@ -24,6 +31,9 @@ import time
 from pathlib import Path
 
 from tempovla.eval.demo import run_cli, wait_all
+from tempovla.eval.metrics import wilson_interval
+
+SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 
 #: policy name -> (training speeds, conditioning); every block evaluates each policy at its own training speeds.
 BLOCKS: dict[str, dict[str, tuple[str, str]]] = {
@@ -54,7 +64,8 @@ def trained(run: Path, steps: int) -> bool:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--blocks", default="table2", help=f"comma-separated, of {', '.join(BLOCKS)}")
-    ap.add_argument("--suite", default="libero_object")
+    ap.add_argument("--suite", default="libero_object", help=f"a suite, several comma-separated, or all ({SUITES})")
+    ap.add_argument("--budget", default="libero", choices=("libero", "data"), help="1x step budget rule of the evals")
     ap.add_argument("--tasks", default="0,1,2,3,4")
     ap.add_argument("--demos", type=int, default=10, help="generated demonstrations per task")
     ap.add_argument("--preset", default="tiny")
@@ -82,10 +93,25 @@ def main() -> None:
     for b in blocks:
         if b not in BLOCKS:
             raise SystemExit(f"unknown block {b!r}; expected one of {', '.join(BLOCKS)}")
-    out = Path(args.out)
+    suites = list(SUITES) if args.suite == "all" else [x.strip() for x in args.suite.split(",") if x.strip()]
+    for suite in suites:
+        if suite not in SUITES:
+            raise SystemExit(f"unknown suite {suite!r}; expected one of {', '.join(SUITES)} or all")
+    if len(suites) == 1:
+        run_suite(args, suites[0], blocks, Path(args.out))
+        return
+    timings = {}
+    for suite in suites:
+        print(f"== {suite}", flush=True)
+        timings[suite] = run_suite(args, suite, blocks, Path(args.out) / suite)
+    write_suites_tables(Path(args.out), suites, blocks, timings, " ".join(sys.argv))
+
+
+def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path) -> dict[str, float]:
+    """One suite's study in ``out`` (generate, train, evaluate, its STUDY.md); its stages' wall seconds."""
     t0 = time.perf_counter()
-    data = out / f"data_{args.suite}"
-    gen = ["generate", "--suite", args.suite, "--episodes-per-task", str(args.demos), "--tasks", args.tasks]
+    data = out / f"data_{suite}"
+    gen = ["generate", "--suite", suite, "--episodes-per-task", str(args.demos), "--tasks", args.tasks]
     gen += ["--out", str(data), "--workers", str(args.parallel), "--seed", str(args.seed)]
     chosen = [name for b in blocks for name in BLOCKS[b]]
     wanted = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else chosen
@@ -101,6 +127,15 @@ def main() -> None:
     print(f"generating {args.demos} demos per task into {data}", flush=True)
     log = out / "logs" / "generate.log"
     wait_all({"generate": (run_cli(gen, log), log)})
+    timings = {"generate_s": time.perf_counter() - t0}
+    max_steps = None
+    if args.budget == "data":
+        from tempovla.data.episodes import read_episodes
+        from tempovla.eval.config import pace_matched_budget
+
+        max_steps = pace_matched_budget(suite, max(len(e.actions) for e in read_episodes(data, load_obs=False)))
+        print(f"1x step budget {max_steps} (LIBERO's rule on the generated demos)", flush=True)
+    t1 = time.perf_counter()
 
     suffix = "" if args.controller == "default" else f"_{args.controller}"
     for i in range(0, len(jobs), args.parallel):
@@ -120,7 +155,9 @@ def main() -> None:
             print(f"training {block}/{name} on speeds {speeds} ({cond})", flush=True)
             procs[f"train {block}/{name}"] = (run_cli(cmd, log), log)
         wait_all(procs)
+    timings["train_s"] = time.perf_counter() - t1
 
+    t2 = time.perf_counter()
     for i in range(0, len(jobs), args.parallel):
         procs = {}
         batch = jobs[i : i + args.parallel]
@@ -128,7 +165,7 @@ def main() -> None:
             result = out / block / f"{name}{suffix}.json"
             if result.is_file():
                 continue
-            cmd = ["eval", "--run", f"{name}={out / block / name}", "--suite", args.suite, "--speeds", speeds]
+            cmd = ["eval", "--run", f"{name}={out / block / name}", "--suite", suite, "--speeds", speeds]
             cmd += ["--tasks", args.tasks, "--episodes-per-task", str(args.episodes), "--seed", str(args.seed)]
             cmd += ["--controller", args.controller, "--json", str(result)]
             # an eval killed mid-sweep continues from its episodes log (<json stem>.episodes.jsonl)
@@ -136,12 +173,14 @@ def main() -> None:
             cmd += ["--ray-address", args.ray_address] if args.ray_address else []
             cmd += ["--workers", str(max(1, args.parallel // len(batch)))]  # a lone eval gets every core
             cmd += ["--scheduler", "phase"] if args.phase else []
+            cmd += ["--max-steps", str(max_steps)] if max_steps else []
             log = out / "logs" / f"eval_{block}_{name}{suffix}.log"
             print(f"evaluating {block}/{name} at {speeds}", flush=True)
             procs[f"eval {block}/{name}"] = (run_cli(cmd, log), log)
         wait_all(procs)
+    timings["eval_s"] = time.perf_counter() - t2
 
-    lines = [f"# tempovla study ({args.suite}, tasks {args.tasks})", "", f"Command: `{' '.join(sys.argv)}`", ""]
+    lines = [f"# tempovla study ({suite}, tasks {args.tasks})", "", f"Command: `{' '.join(sys.argv)}`", ""]
     for block in blocks:
         lines += [f"## {block}", ""]
         for name in selected[block]:
@@ -157,6 +196,67 @@ def main() -> None:
     }
     (out / f"study{suffix}.json").write_text(json.dumps(summary, indent=1))
     print(f"wrote {out / f'STUDY{suffix}.md'} and {out / f'study{suffix}.json'}")
+    return timings
+
+
+def suites_table(out: Path, suites: list[str], block: str, suffix: str = "") -> str:
+    """One block laid out as the paper's tables: per (policy, condition) a success column per suite with its
+    Wilson 95% interval, the average over the suites, Steps (mean over suites), the paired Model Ratio (mean over
+    suites, with the pairs summed) and the Data Ratio (mean over suites)."""
+    heads = " | ".join(suites)
+    lines = [
+        f"| policy | speed | {heads} | Avg. | Steps | paired Model Ratio (pairs) | Data Ratio |",
+        "|---|---|" + "---|" * len(suites) + "---|---|---|---|",
+    ]
+    names = list(BLOCKS[block])
+    for name in names:
+        per_suite = {}
+        for suite in suites:
+            path = out / suite / block / f"{name}{suffix}.json"
+            if path.is_file():
+                per_suite[suite] = {r["condition"]: r for r in json.loads(path.read_text())["results"]}
+        conditions = list(dict.fromkeys(c for rows in per_suite.values() for c in rows))
+        for i, cond in enumerate(conditions):
+            cells, rates, steps, ratios, pairs, data = [], [], [], [], 0, []
+            for suite in suites:
+                r = per_suite.get(suite, {}).get(cond)
+                if r is None:
+                    cells.append("-")
+                    continue
+                lo, hi = wilson_interval(r["successes"], r["episodes"])
+                cells.append(f"{100 * r['success_rate']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]")
+                rates.append(r["success_rate"])
+                steps += [r["steps"]] if r["steps"] is not None else []
+                if r["model_ratio_paired"] is not None:
+                    ratios.append(r["model_ratio_paired"])
+                    pairs += r["n_pairs"]
+                data += [r["data_ratio"]] if r["data_ratio"] is not None else []
+            speed = cond.split(":", 1)[1] + "x" if cond.startswith("fixed:") else f"dynamic ({cond})"
+            avg = f"{100 * sum(rates) / len(rates):.1f}" if rates else "-"
+            mean_steps = f"{sum(steps) / len(steps):.0f}" if steps else "-"
+            ratio = f"{sum(ratios) / len(ratios):.2f} ({pairs})" if ratios else "-"
+            data_ratio = f"{sum(data) / len(data):.2f}" if data else "-"
+            lines.append(
+                f"| {name if i == 0 else ''} | {speed} | {' | '.join(cells)} | {avg} | {mean_steps} | {ratio} "
+                f"| {data_ratio} |"
+            )
+    return "\n".join(lines)
+
+
+def write_suites_tables(out: Path, suites: list[str], blocks: list[str], timings: dict, command: str) -> None:
+    """``OUT/STUDY.md``: every block across the suites, then the wall time and core-hours of each suite's stages."""
+    lines = [f"# tempovla study across {', '.join(suites)}", "", f"Command: `{command}`", ""]
+    for block in blocks:
+        lines += [f"## {block}", "", suites_table(out, suites, block), ""]
+    lines += ["| suite | generate (s) | train (s) | eval (s) | wall (h) |", "|---|---:|---:|---:|---:|"]
+    for suite in suites:
+        t = timings[suite]
+        wall = sum(t.values()) / 3600
+        lines.append(f"| {suite} | {t['generate_s']:.0f} | {t['train_s']:.0f} | {t['eval_s']:.0f} | {wall:.2f} |")
+    lines += ["", "Core-hours: each stage runs `--parallel` one-thread processes, so at most wall x parallel.", ""]
+    (out / "STUDY.md").write_text("\n".join(lines))
+    (out / "study_timings.json").write_text(json.dumps(timings, indent=1))
+    print(f"wrote {out / 'STUDY.md'}")
 
 
 if __name__ == "__main__":

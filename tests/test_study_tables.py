@@ -1,0 +1,49 @@
+"""benchmarks/study.py across suites: the paper-layout table from per-suite results JSONs (no simulator)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from tempovla.eval.metrics import aggregate
+from test_eval_aggregate import ep
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def study():
+    spec = importlib.util.spec_from_file_location("study", ROOT / "benchmarks" / "study.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def write(out: Path, suite: str, name: str, wins_1x: int, steps_1x: int, steps_fast: int, ratio: float) -> None:
+    eps = [ep(name, "fixed:1", i < wins_1x, steps_1x, episode=i, budget=280) for i in range(4)]
+    eps += [ep(name, "fixed:1.5", True, steps_fast, episode=i, budget=280) for i in range(4)]
+    for e in eps:
+        e["suite"] = suite
+    rows = aggregate(eps, [name], [1.0, 1.5], [], {name: {1.0: 1.0, 1.5: ratio}})
+    path = out / suite / "table2" / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"results": rows}))
+
+
+def test_a_block_across_suites_has_a_column_per_suite_and_the_averages(study, tmp_path):
+    write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
+    write(tmp_path, "libero_object", "text", wins_1x=2, steps_1x=250, steps_fast=200, ratio=1.50)
+    table = study.suites_table(tmp_path, ["libero_spatial", "libero_object"], "table2").splitlines()
+    assert table[0] == (
+        "| policy | speed | libero_spatial | libero_object | Avg. | Steps | paired Model Ratio (pairs) | Data Ratio |"
+    )
+    # 1x: 4/4 and 2/4 (Wilson [51, 100] and [15, 85]), average 75.0, steps (150 + 250) / 2
+    assert table[2] == "| text | 1x | 100 [51, 100] | 50 [15, 85] | 75.0 | 200 | 1.00 (6) | 1.00 |"
+    # 1.5x: paired ratios 1.5 (4 pairs) and 1.25 (2 pairs), data ratios 1.46 and 1.50
+    assert table[3] == "|  | 1.5x | 100 [51, 100] | 100 [51, 100] | 100.0 | 150 | 1.38 (6) | 1.48 |"
+    # policies of the block without results are left out; a suite without a policy's results shows "-"
+    assert len(table) == 4
+    write(tmp_path, "libero_spatial", "modulation", wins_1x=1, steps_1x=150, steps_fast=100, ratio=1.4)
+    rows = study.suites_table(tmp_path, ["libero_spatial", "libero_object"], "table2").splitlines()
+    assert rows[4] == "| modulation | 1x | 25 [5, 70] | - | 25.0 | 150 | 1.00 (1) | 1.00 |"
