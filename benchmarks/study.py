@@ -248,11 +248,11 @@ def write_suites_tables(out: Path, suites: list[str], blocks: list[str], timings
     lines = [f"# tempovla study across {', '.join(suites)}", "", f"Command: `{command}`", ""]
     for block in blocks:
         lines += [f"## {block}", "", suites_table(out, suites, block), ""]
-    lines += ["| suite | generate (s) | train (s) | eval (s) | wall (h) |", "|---|---:|---:|---:|---:|"]
+    lines += ["| suite | generate (s) | train (s) | eval (s) | wall (min) |", "|---|---:|---:|---:|---:|"]
     for suite in suites:
         t = timings[suite]
-        wall = sum(t.values()) / 3600
-        lines.append(f"| {suite} | {t['generate_s']:.0f} | {t['train_s']:.0f} | {t['eval_s']:.0f} | {wall:.2f} |")
+        wall = sum(t.values()) / 60
+        lines.append(f"| {suite} | {t['generate_s']:.0f} | {t['train_s']:.0f} | {t['eval_s']:.0f} | {wall:.1f} |")
     lines += ["", "Core-hours: each stage runs `--parallel` one-thread processes, so at most wall x parallel.", ""]
     (out / "STUDY.md").write_text("\n".join(lines))
     (out / "study_timings.json").write_text(json.dumps(timings, indent=1))
