@@ -16,6 +16,7 @@ import pytest
 pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
 
 from tempovla.data import read_episodes
+from tempovla.data.obs_names import SCENE_VIEW
 from tempovla.sim.env import init_states, make_env
 
 pytestmark = pytest.mark.sim
@@ -56,6 +57,9 @@ def test_the_cameras_of_every_naming_are_exact_flips_of_one_render():
     for a, b in (("agentview_rgb", "observation.images.image"), ("eye_in_hand_rgb", "observation.images.image2")):
         np.testing.assert_array_equal(libero[a], ours[a][::-1])  # released: robosuite's render, upside down
         np.testing.assert_array_equal(lerobot[b], ours[a][:, ::-1])  # LeRobot: the render rotated 180 degrees
+    # what schedulers and videos watch is the same upright picture under every naming
+    for obs in (ours, libero, lerobot):
+        np.testing.assert_array_equal(obs[SCENE_VIEW], ours["agentview_rgb"])
 
 
 @pytest.fixture(scope="module")

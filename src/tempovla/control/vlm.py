@@ -148,7 +148,8 @@ class VLMScheduler:
         fallback: speed used before the first answer and after every fault.
         asynchronous: never block the rollout; apply answers at the next chunk boundary after they arrive.
         prompt_file: an edited copy of :func:`default_prompt`.
-        image_keys: observation keys of the camera images to send (skipped when absent).
+        image_keys: observation keys of the camera images to send (skipped when absent); the default is the
+            upright scene view every observation naming carries (``tempovla.data.obs_names.SCENE_VIEW``).
         constrain: ``"none"``, or ``"grammar"`` to send a llama.cpp grammar restricting the answer to ``allowed``.
         history_length: how many recent chunk speeds the prompt shows.
     """
@@ -162,7 +163,7 @@ class VLMScheduler:
     fallback: float = 1.0
     asynchronous: bool = False
     prompt_file: str | os.PathLike | None = None
-    image_keys: tuple[str, ...] = ("agentview_rgb",)
+    image_keys: tuple[str, ...] = ("view/agentview",)
     constrain: str = "none"
     history_length: int = 6
     max_tokens: int = 8

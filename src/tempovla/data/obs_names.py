@@ -36,6 +36,10 @@ CAMERAS = {
     "libero": ("agentview_rgb", "eye_in_hand_rgb"),
     "lerobot": ("observation.images.image", "observation.images.image2"),
 }
+#: The upright agent-view camera that every naming also carries when cameras are rendered: what watches the scene
+#: beside the policy (the VLM scheduler, episode videos) sees the same picture whatever naming the policy reads
+#: (``agentview_rgb`` is upright under ``tempovla`` and upside down under ``libero``).
+SCENE_VIEW = "view/agentview"
 #: The released files' camera resolution (LIBERO's create_dataset.py renders 128x128).
 LIBERO_CAMERA_SIZE = 128
 #: The state a policy trained on each naming composes by default, in order.

@@ -48,7 +48,7 @@ def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: i
 class _Filming:
     """Wraps an env and keeps the agent-view frame of every observation."""
 
-    def __init__(self, env: Any, key: str = "agentview_rgb") -> None:
+    def __init__(self, env: Any, key: str = "view/agentview") -> None:
         self.env, self.key, self.frames = env, key, []
 
     def __getattr__(self, name: str) -> Any:
@@ -101,7 +101,7 @@ def record_episode(
 
     naming = obs_names or model.config.obs_names
     env = make_controlled_env(suite, task, controller, images=True, camera_size=camera_size, obs_names=naming)
-    filming = _Filming(env, names.CAMERAS[naming][0])
+    filming = _Filming(env, names.SCENE_VIEW)  # upright whatever the policy's naming
     try:
         states = init_states(suite, task)
         rec = rollout(

@@ -334,6 +334,9 @@ class LiberoEnv:
             obs["state"] = np.concatenate([obs[k] for k, _ in self.state_keys]).astype(np.float32)
             # robosuite renders OpenGL images upside down; flip to the usual orientation.
             obs.update(obs_names.tempovla_cameras(cams))
+        if obs_names.RAW_CAMERAS[0] in cams:  # the scene as a person sees it, for schedulers and videos
+            view = obs["agentview_rgb"] if naming == "tempovla" else None  # already upright: no copy
+            obs[obs_names.SCENE_VIEW] = view if view is not None else obs_names.flip_vertical(cams["agentview_image"])
         return obs
 
     def _fast_physics(self, on: bool = True) -> None:
