@@ -6,8 +6,8 @@ the discordant pairs and the exact two-sided McNemar p-value (a binomial test on
 budget the episodes ran under and, optionally, within shorter budgets (``--within 280``): episodes are deterministic
 up to any step, so success within b steps is what a run under budget b would have given.
 
-Usage:  python benchmarks/paired_compare.py A.json:policy_a B.episodes.jsonl:policy_b [--condition fixed:1]
-            [--within 280,350]
+Usage:  python benchmarks/paired_compare.py A.json[,A2.json]:policy_a B.episodes.jsonl:policy_b
+            [--condition fixed:1] [--within 280,350]
 """
 
 from __future__ import annotations
@@ -20,23 +20,26 @@ from tempovla.eval.metrics import mcnemar_p, wilson_interval
 
 
 def episodes(spec: str) -> dict[tuple, dict]:
-    """``{(suite, task, episode, condition): record}`` of one policy, from ``FILE:POLICY``."""
-    path, _, policy = spec.rpartition(":")
-    text = Path(path).read_text()
-    if path.endswith(".jsonl"):
-        records = [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
-    else:
-        records = json.loads(text)["per_episode"]
-    mine = [r for r in records if r["policy"] == policy]
-    if not mine:
-        raise SystemExit(f"{path}: no episodes of policy {policy!r}")
-    return {(r["suite"], r["task"], r["episode"], r["condition"]): r for r in mine}
+    """``{(suite, task, episode, condition): record}`` of one policy, from ``FILE[,FILE...]:POLICY``."""
+    paths, _, policy = spec.rpartition(":")
+    out: dict[tuple, dict] = {}
+    for path in paths.split(","):
+        text = Path(path).read_text()
+        if path.endswith(".jsonl"):
+            records = [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
+        else:
+            records = json.loads(text)["per_episode"]
+        mine = [r for r in records if r["policy"] == policy]
+        if not mine:
+            raise SystemExit(f"{path}: no episodes of policy {policy!r}")
+        out.update({(r["suite"], r["task"], r["episode"], r["condition"]): r for r in mine})
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("a", help="FILE:POLICY")
-    ap.add_argument("b", help="FILE:POLICY")
+    ap.add_argument("a", help="FILE[,FILE...]:POLICY (several files: their episodes together)")
+    ap.add_argument("b", help="FILE[,FILE...]:POLICY")
     ap.add_argument("--condition", default="fixed:1")
     ap.add_argument("--within", default="", help="also compare within these budgets (comma-separated steps)")
     args = ap.parse_args()
