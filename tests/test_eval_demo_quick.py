@@ -14,9 +14,6 @@ import pytest
 pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
 pytest.importorskip("torch", reason="needs the policy extra: pip install -e '.[policy]'")
 
-from tempovla.data.episodes import read_episodes
-from tempovla.eval.config import pace_matched_budget
-
 pytestmark = [pytest.mark.slow, pytest.mark.sim, pytest.mark.policy]
 
 TIMING = ("wall_s", "policy_s", "scheduler_s")
@@ -42,14 +39,10 @@ def test_demo_quick_end_to_end_and_resumed(tmp_path: Path) -> None:
     }
     # 2 tasks x 2 episodes per row, on fixed initial states 0-1 that no demonstration started from
     assert all(r["episodes"] == 4 and r["train_eval_overlap"] == 0 for r in rows.values())
-    # the budget: LIBERO's rule on the generated demos (280 x longest / 254), the same for the phase row, 2x at 0.5x
-    longest = max(len(e.actions) for e in read_episodes(out / "data", load_obs=False))
-    budget = pace_matched_budget("libero_object", longest)
-    assert rows[("tempo", "phase")]["budget"] == rows[("tempo", "fixed:1")]["budget"] == budget
-    assert rows[("tempo", "fixed:0.5")]["budget"] == 2 * budget
-    if budget > 280:  # and the success within LIBERO's own budget beside it
-        assert rows[("tempo", "fixed:1")]["within_reference_budget"]["budget"] == 280
-        assert rows[("tempo", "fixed:0.5")]["within_reference_budget"]["budget"] == 560
+    # --quick evaluates under LIBERO's own budget (the full demo under the pace-matched one: test_eval_demo.py)
+    assert rows[("tempo", "phase")]["budget"] == rows[("tempo", "fixed:1")]["budget"] == 280
+    assert rows[("tempo", "fixed:0.5")]["budget"] == 560
+    assert all(r["within_reference_budget"] is None for r in rows.values())
     assert res["protocol"]["settle_steps"] == 10 and res["demo"]["timings"]["total_s"] > 0
     summary = (out / "SUMMARY.md").read_text()
     assert "evaluated on held-out initial states: 0 episodes overlap the training data" in summary
