@@ -159,11 +159,14 @@ def _vlm_options(args: argparse.Namespace) -> dict:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from tempovla.eval.demo import DemoConfig, run_demo
 
     out = args.out or ("runs/demo_quick" if args.quick else "runs/demo")
-    cfg = DemoConfig(out=out, workers=args.workers, seed=args.seed, budget=args.budget)
-    run_demo(cfg.quick() if args.quick else cfg)
+    cfg = DemoConfig(out=out, workers=args.workers, seed=args.seed)
+    cfg = cfg.quick() if args.quick else cfg
+    run_demo(replace(cfg, budget=args.budget) if args.budget else cfg)
     return 0
 
 
@@ -181,9 +184,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument(
         "--budget",
-        default="data",
-        help="step budget at 1x: data (default; LIBERO's rule, budget = its longest demo + 10%%, applied to the "
-        "generated demos, which are paced slower than LIBERO's) or libero (LIBERO's own); the results give both",
+        default=None,
+        help="step budget at 1x: data (LIBERO's rule, budget = its longest demo + 10%%, applied to the generated "
+        "demos, which are paced slower than LIBERO's; the default) or libero (LIBERO's own; the default of --quick)",
     )
     d.set_defaults(func=_cmd_demo)
 
