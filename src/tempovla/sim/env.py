@@ -7,7 +7,9 @@ The wrapper does three things on top of LIBERO's own ``ControlEnv``:
 * it builds a flat float32 state vector (end-effector pose, gripper, every object's pose, articulated joints) so a
   state-observation policy can evaluate hundreds of episodes in minutes; cameras are rendered only on request;
 * it resets deterministically: a soft reset (``sim.reset()``, which also clears MuJoCo's warm start) followed by the
-  stored initial state, so an episode does not depend on what the process simulated before;
+  stored initial state, so an episode does not depend on what the process simulated before; the fixtures (cabinet,
+  stove, microwave: bodies without a free joint, placed in the *model*, which a stored state does not hold) stand at
+  the centre of their BDDL placement region at every reset instead of a fresh random spot (:meth:`_pin_fixtures`);
 * it follows LIBERO's evaluation protocol (openpi, LeRobot): ``reset(state, settle_steps=SETTLE_STEPS)`` runs 10 no-op
   steps ``[0]*6 + [-1]`` so the objects settle before the first policy step (they are not counted as episode steps);
 * it draws fresh initial states from LIBERO's own placement samplers (:meth:`LiberoEnv.sample_init_state`) from a seed,
@@ -172,6 +174,7 @@ class LiberoEnv:
         self.raw = self._env.env
         self.sim = self.raw.sim
         self.state_keys = self._state_layout()
+        self._pin_fixtures()
         self._fast_physics()  # robosuite's repeated sub-step physics taken away; results bit for bit the same
 
     # --------------------------------------------------------------------------------------------------- properties
@@ -314,6 +317,32 @@ class LiberoEnv:
             obs["agentview_rgb"] = np.ascontiguousarray(raw["agentview_image"][::-1]).astype(np.uint8)
             obs["eye_in_hand_rgb"] = np.ascontiguousarray(raw["robot0_eye_in_hand_image"][::-1]).astype(np.uint8)
         return obs
+
+    def _pin_fixtures(self) -> None:
+        """Collapse every fixture's placement region to its centre, so that a fixture stands at the same spot after
+        every reset, in every process.
+
+        LIBERO's reset draws a fixture's pose (up to +-1 cm in x and y in its BDDL region) from numpy's global RNG and
+        writes it into the model (``model.body_pos`` / ``body_quat``), which the flattened MuJoCo state does not hold:
+        an episode recorded after other resets and replayed from its stored state in a fresh process met a cabinet
+        or a stove shifted by up to 2 cm (a bowl inside a drawer was kicked at the first step). The same number of
+        random draws is made as before (a region of zero width still draws), so the placements of everything else
+        drawn from a seed are unchanged; objects placed on a fixture follow it.
+        """
+        fixtures = set(self.raw.fixtures_dict)
+        for sampler in getattr(self.raw.placement_initializer, "samplers", {}).values():
+            if not {obj.name for obj in getattr(sampler, "mujoco_objects", [])} & fixtures:
+                continue
+            for attr in ("x_ranges", "y_ranges"):
+                ranges = getattr(sampler, attr, None)
+                if ranges:
+                    mid = float(np.mean(ranges[0]))
+                    setattr(sampler, attr, [(mid, mid)] * len(ranges))
+            if isinstance(sampler.rotation, (tuple, list)):
+                mid = float(np.mean(sampler.rotation))
+                sampler.rotation = (mid, mid)
+            elif sampler.rotation is None:
+                sampler.rotation = (0.0, 0.0)
 
     def _fast_physics(self, on: bool = True) -> None:
         """Take away the physics robosuite repeats in every 2 ms sub-step; every result stays the same, bit for bit.
