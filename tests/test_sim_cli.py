@@ -98,3 +98,16 @@ def test_cli_module_imports_only_stdlib() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     # numpy may come in through tempovla/__init__; the simulator and torch never do
     assert "libero" not in out and "mujoco" not in out and "torch" not in out
+
+
+def test_expert_step_cap_follows_the_suite() -> None:
+    """libero_10's tasks are two of the other suites' tasks in a row: its expert episodes get twice the cap."""
+    from tempovla.sim.generate import EXPERT_MAX_STEPS, GenerateConfig
+
+    caps = {s: GenerateConfig(s, 1, "D").step_cap for s in SUITES}
+    assert caps == EXPERT_MAX_STEPS and caps["libero_10"] == 2 * caps["libero_goal"]
+    explicit = GenerateConfig("libero_10", 1, "D", max_steps=300)
+    assert explicit.step_cap == 300 and explicit.resolved()["max_steps"] == 300
+    assert GenerateConfig("libero_10", 1, "D").resolved()["max_steps"] == EXPERT_MAX_STEPS["libero_10"]
+    with pytest.raises(ValueError, match="max_steps must be >= 1, got 0"):
+        GenerateConfig("libero_goal", 1, "D", max_steps=0)

@@ -46,6 +46,11 @@ from tempovla.common import atomic_path, write_json_atomic
 FORMAT_VERSION = 1
 #: Where an episode's initial state comes from: fresh placements (default) or LIBERO's fixed evaluation states.
 INIT_STATE_SOURCES = ("sampled", "fixed")
+#: Step cap of one expert episode per suite (retries included). LIBERO's own libero_10 demos are about twice as long
+#: as the other suites' (openpi's budgets, set just above each suite's longest training demo: 220 / 280 / 300 steps,
+#: 520 for libero_10, whose longest demo has 505 steps), and a libero_10 task is two of the other suites' tasks in a
+#: row: it gets twice the cap. At 600 most libero_10 failures were two objects, each with a retry, out of steps.
+EXPERT_MAX_STEPS = {"libero_spatial": 600, "libero_object": 600, "libero_goal": 600, "libero_10": 1200}
 
 
 @dataclass(frozen=True)
@@ -61,7 +66,7 @@ class GenerateConfig:
         workers: worker processes (tasks are spread over them).
         seed: base seed.
         max_attempts: attempts per task before giving up (None = ``3 * episodes_per_task + 10``).
-        max_steps: step cap of one expert episode.
+        max_steps: step cap of one expert episode (None = the suite's :data:`EXPERT_MAX_STEPS`).
         init_states: ``"sampled"`` (fresh placements from LIBERO's samplers, the default: the fixed states stay
             unseen for evaluation) or ``"fixed"`` (the task's fixed initial states, attempt ``a`` from ``a mod 50``).
         settle_steps: LIBERO's no-op settle steps before recording starts.
@@ -75,7 +80,7 @@ class GenerateConfig:
     workers: int = 1
     seed: int = 0
     max_attempts: int | None = None
-    max_steps: int = 600
+    max_steps: int | None = None
     init_states: str = "sampled"
     settle_steps: int = 10
 
@@ -93,6 +98,17 @@ class GenerateConfig:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
         if self.max_attempts is not None and self.max_attempts < self.episodes_per_task:
             raise ValueError(f"max_attempts ({self.max_attempts}) must be >= episodes_per_task")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
+    @property
+    def step_cap(self) -> int:
+        """The step cap one expert episode runs under: ``max_steps``, or the suite's :data:`EXPERT_MAX_STEPS`."""
+        return self.max_steps if self.max_steps is not None else EXPERT_MAX_STEPS[self.suite]
+
+    def resolved(self) -> dict[str, Any]:
+        """The settings as :func:`dataclasses.asdict`, with the step cap resolved (what a task file records)."""
+        return {**asdict(self), "max_steps": self.step_cap}
 
     @property
     def attempts(self) -> int:
@@ -187,7 +203,7 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
                         env,
                         start,
                         episode_rng(cfg.seed, task, attempt),
-                        max_steps=cfg.max_steps,
+                        max_steps=cfg.step_cap,
                         settle_steps=cfg.settle_steps,
                     )
                 except Exception as exc:  # noqa: BLE001 - a simulator fault costs one attempt, not the run
@@ -291,7 +307,7 @@ def _assemble(
         data.attrs["init_states"] = cfg.init_states
         data.attrs["settle_steps"] = cfg.settle_steps
         data.attrs["generator"] = json.dumps(
-            {k: v for k, v in asdict(cfg).items() if k not in ("out", "workers")}, sort_keys=True
+            {k: v for k, v in cfg.resolved().items() if k not in ("out", "workers")}, sort_keys=True
         )
 
 
@@ -319,7 +335,7 @@ def _check_resumable(cfg: GenerateConfig, task: int, name: str) -> None:
 
     with h5py.File(final, "r") as f:
         saved = {**RESUME_DEFAULTS, **json.loads(f["data"].attrs.get("generator", "{}"))}
-    asked = asdict(cfg)
+    asked = cfg.resolved()
     diff = [f"{k}={saved[k]!r} (asked {asked[k]!r})" for k in RESUME_KEYS if k in saved and saved[k] != asked[k]]
     if diff:
         raise ValueError(
