@@ -32,6 +32,11 @@ from tempovla.sim.pace import HUMAN_PACE, EpisodePace, PaceConfig
 #: z-axis pointing down. LIBERO's robot starts in (almost) this orientation.
 R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
+#: Finger opening (m) under which a grasp is weak: the Panda's fingers are position servos (kp 1000, at most 20 N)
+#: whose squeeze is proportional to how far they stand from closed, so a thin wall (a bowl's or a mug's rim, 4 to
+#: 16 mm) is held with 2 to 8 N and creeps out of the fingers, about 1 mm per step while it hangs (libero_goal task 3,
+#: traced); a can (6 cm) is squeezed at the 20 N limit.
+WEAK_GRIP = 0.02
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -168,6 +173,9 @@ class Expert:
         self.gripper = GRIP_OPEN
         self.obs: dict[str, np.ndarray] | None = None
         self.yaw = 0.0
+        #: the held object is pinched thin (:data:`WEAK_GRIP`): it is carried without pauses, like a person hurries
+        #: with something slipping out of the hand
+        self.weak_grip = False
 
     # ------------------------------------------------------------------------------------------------ low level
     def _act(self, action: np.ndarray) -> None:
@@ -363,6 +371,7 @@ class Expert:
         self.gripper = GRIP_CLOSE
         self.watch_fingers()
         self.hold(self.pace.dwell("grasp"))
+        self.weak_grip = self.scene.gripper_width() < WEAK_GRIP
         self.move(pt + np.array([0.0, 0.0, 0.15]), tol=0.015, scale=0.8, max_steps=60)
         lifted = self.scene.box(obj)[0][2] > z0 + 0.04 and self.scene.gripper_width() > 0.004
         return bool(lifted)
@@ -382,7 +391,8 @@ class Expert:
             scale=gentle,
             max_steps=200,
         )
-        self.pause()
+        if not self.weak_grip:
+            self.pause()
 
         def lower() -> np.ndarray:
             # lower until the object's own bottom is just above the surface: pressing a held object into a thin
@@ -396,6 +406,7 @@ class Expert:
         # do not pull away before the fingers have let go (a tall bottle held by its neck gets dragged out otherwise),
         # and then only after a reaction time: the same headroom for re-timing as at the grasp
         self.gripper = GRIP_OPEN
+        self.weak_grip = False
         self.watch_fingers()
         self.hold(self.pace.dwell("release"))
         pos, _ = self.env.eef_pose()

@@ -753,8 +753,10 @@ class SkillExpert(Expert):
         carry = self.place_point(target, obj)[3]
         pos, _ = self.env.eef_pose()
         if carry > pos[2] + 0.02:
-            # gently: a bowl held by its rim slips out of the fingers when the hand accelerates upward
-            self.move(np.array([pos[0], pos[1], carry]), tol=0.015, scale=0.4, max_steps=100)
+            # a weak grip (a bowl by its rim) creeps out of the fingers with every step it hangs: lift at the
+            # pick's own pace; anything held firmly goes up gently
+            scale = 0.8 if self.weak_grip else 0.4
+            self.move(np.array([pos[0], pos[1], carry]), tol=0.015, scale=scale, max_steps=100)
         self.place(obj, target)
 
     def grasp_plan(self, obj: str) -> tuple[np.ndarray, float, float]:
