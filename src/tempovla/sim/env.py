@@ -330,6 +330,7 @@ class LiberoEnv:
         drawn from a seed are unchanged; objects placed on a fixture follow it.
         """
         fixtures = set(self.raw.fixtures_dict)
+        self._home_fixtures()
         for sampler in getattr(self.raw.placement_initializer, "samplers", {}).values():
             if not {obj.name for obj in getattr(sampler, "mujoco_objects", [])} & fixtures:
                 continue
@@ -343,6 +344,36 @@ class LiberoEnv:
                 sampler.rotation = (mid, mid)
             elif sampler.rotation is None:
                 sampler.rotation = (0.0, 0.0)
+
+    def _home_fixtures(self) -> None:
+        """Put the fixtures back where the model file has them (the origin) before each reset samples placements.
+
+        LIBERO samples an object that starts on or in a fixture's site (a bowl on the stove, on the cabinet's top, in
+        a drawer) at the fixture's sampled pose plus the site's position read from the simulator, which is the site's
+        offset in the fixture's frame only while the fixture stands where the freshly loaded model has it: true after
+        LIBERO's default hard reset, which reloads the model every time, not after the soft reset this wrapper uses,
+        where the fixture still stands at its last placement and the offset counts it twice (libero_spatial task 7's
+        bowl "on the stove" was sampled 1 m above the floor beside the table and fell onto the floor)."""
+        import xml.etree.ElementTree as ET
+
+        root = ET.fromstring(self.raw.model.get_xml())
+        model = self.sim.model
+        home = []
+        for fixture in self.raw.fixtures_dict.values():
+            body = root.find(f".//body[@name='{fixture.root_body}']")
+            attrs = body.attrib if body is not None else {}
+            pos = np.array([float(x) for x in attrs.get("pos", "0 0 0").split()])
+            quat = np.array([float(x) for x in attrs.get("quat", "1 0 0 0").split()])
+            home.append((model.body_name2id(fixture.root_body), pos, quat))
+        reset_internal = self.raw._reset_internal  # the class's own, bound
+
+        def _reset_internal() -> None:
+            for bid, pos, quat in home:
+                model.body_pos[bid] = pos
+                model.body_quat[bid] = quat
+            reset_internal()
+
+        self.raw._reset_internal = _reset_internal
 
     def _fast_physics(self, on: bool = True) -> None:
         """Take away the physics robosuite repeats in every 2 ms sub-step; every result stays the same, bit for bit.
