@@ -91,3 +91,22 @@ def test_a_second_attempt_replays_alone_in_a_fresh_env() -> None:
             fresh.step(a)
     finally:
         fresh.close()
+
+
+def test_an_object_sampled_on_a_fixture_lands_on_it() -> None:
+    """libero_spatial task 7 starts its bowl on the stove: a fresh placement must put it there, at every reset
+    (LIBERO's site offset counted the fixture's previous placement twice after a soft reset)."""
+    from tempovla.sim.experts import Scene
+
+    e = make_env("libero_spatial", 7)
+    try:
+        scene = Scene(e)
+        for seed in (0, 1):
+            e.reset(e.sample_init_state(seed), settle_steps=10)
+            blo, bhi = scene.box("akita_black_bowl_1")
+            slo, shi = scene.box("flat_stove_1")
+            centre = (blo + bhi) / 2.0
+            assert slo[0] < centre[0] < shi[0] and slo[1] < centre[1] < shi[1], (centre, slo, shi)
+            assert abs(blo[2] - shi[2]) < 0.05, (blo, shi)
+    finally:
+        e.close()
