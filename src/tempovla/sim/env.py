@@ -7,7 +7,9 @@ The wrapper does three things on top of LIBERO's own ``ControlEnv``:
 * it builds a flat float32 state vector (end-effector pose, gripper, every object's pose, articulated joints) so a
   state-observation policy can evaluate hundreds of episodes in minutes; cameras are rendered only on request;
 * it resets deterministically: a soft reset (``sim.reset()``, which also clears MuJoCo's warm start) followed by the
-  stored initial state, so an episode does not depend on what the process simulated before;
+  stored initial state, so an episode does not depend on what the process simulated before; the fixtures (cabinet,
+  stove, microwave: bodies without a free joint, placed in the *model*, which a stored state does not hold) stand at
+  the centre of their BDDL placement region at every reset instead of a fresh random spot (:meth:`_pin_fixtures`);
 * it follows LIBERO's evaluation protocol (openpi, LeRobot): ``reset(state, settle_steps=SETTLE_STEPS)`` runs 10 no-op
   steps ``[0]*6 + [-1]`` so the objects settle before the first policy step (they are not counted as episode steps);
 * it draws fresh initial states from LIBERO's own placement samplers (:meth:`LiberoEnv.sample_init_state`) from a seed,
@@ -185,6 +187,7 @@ class LiberoEnv:
         self.raw = self._env.env
         self.sim = self.raw.sim
         self.state_keys = self._state_layout()
+        self._pin_fixtures()
         self._fast_physics()  # robosuite's repeated sub-step physics taken away; results bit for bit the same
 
     # --------------------------------------------------------------------------------------------------- properties
@@ -338,6 +341,63 @@ class LiberoEnv:
             view = obs["agentview_rgb"] if naming == "tempovla" else None  # already upright: no copy
             obs[obs_names.SCENE_VIEW] = view if view is not None else obs_names.flip_vertical(cams["agentview_image"])
         return obs
+
+    def _pin_fixtures(self) -> None:
+        """Collapse every fixture's placement region to its centre, so that a fixture stands at the same spot after
+        every reset, in every process.
+
+        LIBERO's reset draws a fixture's pose (up to +-1 cm in x and y in its BDDL region) from numpy's global RNG and
+        writes it into the model (``model.body_pos`` / ``body_quat``), which the flattened MuJoCo state does not hold:
+        an episode recorded after other resets and replayed from its stored state in a fresh process met a cabinet
+        or a stove shifted by up to 2 cm (a bowl inside a drawer was kicked at the first step). The same number of
+        random draws is made as before (a region of zero width still draws), so the placements of everything else
+        drawn from a seed are unchanged; objects placed on a fixture follow it.
+        """
+        fixtures = set(self.raw.fixtures_dict)
+        self._home_fixtures()
+        for sampler in getattr(self.raw.placement_initializer, "samplers", {}).values():
+            if not {obj.name for obj in getattr(sampler, "mujoco_objects", [])} & fixtures:
+                continue
+            for attr in ("x_ranges", "y_ranges"):
+                ranges = getattr(sampler, attr, None)
+                if ranges:
+                    mid = float(np.mean(ranges[0]))
+                    setattr(sampler, attr, [(mid, mid)] * len(ranges))
+            if isinstance(sampler.rotation, (tuple, list)):
+                mid = float(np.mean(sampler.rotation))
+                sampler.rotation = (mid, mid)
+            elif sampler.rotation is None:
+                sampler.rotation = (0.0, 0.0)
+
+    def _home_fixtures(self) -> None:
+        """Put the fixtures back where the model file has them (the origin) before each reset samples placements.
+
+        LIBERO samples an object that starts on or in a fixture's site (a bowl on the stove, on the cabinet's top, in
+        a drawer) at the fixture's sampled pose plus the site's position read from the simulator, which is the site's
+        offset in the fixture's frame only while the fixture stands where the freshly loaded model has it: true after
+        LIBERO's default hard reset, which reloads the model every time, not after the soft reset this wrapper uses,
+        where the fixture still stands at its last placement and the offset counts it twice (libero_spatial task 7's
+        bowl "on the stove" was sampled 1 m above the floor beside the table and fell onto the floor)."""
+        import xml.etree.ElementTree as ET
+
+        root = ET.fromstring(self.raw.model.get_xml())
+        model = self.sim.model
+        home = []
+        for fixture in self.raw.fixtures_dict.values():
+            body = root.find(f".//body[@name='{fixture.root_body}']")
+            attrs = body.attrib if body is not None else {}
+            pos = np.array([float(x) for x in attrs.get("pos", "0 0 0").split()])
+            quat = np.array([float(x) for x in attrs.get("quat", "1 0 0 0").split()])
+            home.append((model.body_name2id(fixture.root_body), pos, quat))
+        reset_internal = self.raw._reset_internal  # the class's own, bound
+
+        def _reset_internal() -> None:
+            for bid, pos, quat in home:
+                model.body_pos[bid] = pos
+                model.body_quat[bid] = quat
+            reset_internal()
+
+        self.raw._reset_internal = _reset_internal
 
     def _fast_physics(self, on: bool = True) -> None:
         """Take away the physics robosuite repeats in every 2 ms sub-step; every result stays the same, bit for bit.
