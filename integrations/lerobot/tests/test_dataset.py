@@ -64,9 +64,12 @@ def test_a_dataset_lerobot_wrote_reads_back_identically(tmp_path):
     assert [b.name for b in back] == ["episode_0", "episode_1"]
     for b, fs in zip(back, frames, strict=True):
         np.testing.assert_array_equal(b.actions, np.stack([f["action"] for f in fs]))
-        np.testing.assert_array_equal(b.obs["state"], np.stack([f["observation.state"] for f in fs]))
-        np.testing.assert_array_equal(b.obs["cam"], np.stack([f["observation.images.cam"] for f in fs]))
+        # a dataset LeRobot wrote keeps LeRobot's own feature names (the "lerobot" observation naming)
+        np.testing.assert_array_equal(b.obs["observation.state"], np.stack([f["observation.state"] for f in fs]))
+        cams = np.stack([f["observation.images.cam"] for f in fs])
+        np.testing.assert_array_equal(b.obs["observation.images.cam"], cams)
     assert [b.attrs["language_instruction"] for b in back] == ["task 0", "task 1"]
+    assert {b.attrs["obs_names"] for b in back} == {"lerobot"}
 
 
 def base_dataset(root, horizon=10):
