@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.data.obs_names import SCENE_VIEW
+
 
 def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: int = 20) -> Path:
     """Write uint8 ``(H, W, 3)`` frames to an mp4, atomically (a temporary name, then a rename)."""
@@ -48,7 +50,7 @@ def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: i
 class _Filming:
     """Wraps an env and keeps the agent-view frame of every observation."""
 
-    def __init__(self, env: Any, key: str = "view/agentview") -> None:
+    def __init__(self, env: Any, key: str = SCENE_VIEW) -> None:
         self.env, self.key, self.frames = env, key, []
 
     def __getattr__(self, name: str) -> Any:
@@ -97,11 +99,9 @@ def record_episode(
     # a single-speed baseline filmed at another speed (--single-speed-everywhere) runs at its own, as in the eval
     policy = TorchChunkPolicy(model, out_of_range="clamp" if lo == hi else None)
     policy.reseed(episode_seed(seed, task, episode))
-    from tempovla.data import obs_names as names
-
     naming = obs_names or model.config.obs_names
     env = make_controlled_env(suite, task, controller, images=True, camera_size=camera_size, obs_names=naming)
-    filming = _Filming(env, names.SCENE_VIEW)  # upright whatever the policy's naming
+    filming = _Filming(env)  # the scene view: upright whatever the policy's naming
     try:
         states = init_states(suite, task)
         rec = rollout(
@@ -113,9 +113,7 @@ def record_episode(
                 execute_steps=execute_steps, max_steps=max_steps or MAX_STEPS[suite], settle_steps=settle_steps
             ),
         )
-        # the film upright whatever the policy's naming (libero: robosuite's render; lerobot: rotated 180 degrees)
-        upright = {"tempovla": lambda f: f, "libero": names.flip_vertical, "lerobot": lambda f: f[:, ::-1]}[naming]
-        path = write_video([upright(f) for f in filming.frames], out)
+        path = write_video(filming.frames, out)
     finally:
         env.close()
     return {"video": str(path), "success": rec["success"], "steps": rec["steps"], "frames": len(filming.frames)}
