@@ -130,10 +130,9 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
     timings = {"generate_s": time.perf_counter() - t0}
     max_steps = None
     if args.budget == "data":
-        from tempovla.data.episodes import read_episodes
-        from tempovla.eval.config import pace_matched_budget
+        from tempovla.eval.config import data_budget
 
-        max_steps = pace_matched_budget(suite, max(len(e.actions) for e in read_episodes(data, load_obs=False)))
+        max_steps, _ = data_budget(suite, data)
         print(f"1x step budget {max_steps} (LIBERO's rule on the generated demos)", flush=True)
     t1 = time.perf_counter()
 

@@ -71,3 +71,14 @@ def test_the_pace_matched_budget_is_libero_s_rule_on_other_data():
         pace_matched_budget("libero_100", 10)
     with pytest.raises(ValueError, match="longest_demo must be >= 1 step, got 0"):
         pace_matched_budget("libero_object", 0)
+
+
+def test_the_budget_of_a_dataset_comes_from_its_longest_demo(tmp_path):
+    import numpy as np
+
+    from tempovla.data.episodes import Episode, write_episodes
+    from tempovla.eval.config import data_budget
+
+    eps = [Episode(f"demo_{i}", np.zeros((n, 7), np.float32)) for i, n in enumerate((100, 412, 250))]
+    write_episodes(tmp_path / "d.hdf5", eps, compression=None)
+    assert data_budget("libero_object", tmp_path / "d.hdf5") == (455, 412)

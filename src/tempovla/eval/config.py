@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -124,6 +125,15 @@ def pace_matched_budget(suite: str, longest_demo: int) -> int:
     if int(longest_demo) < 1:
         raise ValueError(f"longest_demo must be >= 1 step, got {longest_demo!r}")
     return math.ceil(MAX_STEPS[suite] * int(longest_demo) / LIBERO_LONGEST_DEMO[suite])
+
+
+def data_budget(suite: str, data: str | os.PathLike) -> tuple[int, int]:
+    """``(budget, longest)``: :func:`pace_matched_budget` of a dataset (a file or folder of demonstrations), and the
+    length of its longest demonstration."""
+    from tempovla.data.episodes import read_episodes
+
+    longest = max(len(ep.actions) for ep in read_episodes(data, load_obs=False))
+    return pace_matched_budget(suite, longest), longest
 
 
 def reference_budgets(config: EvalConfig) -> dict[str, int]:

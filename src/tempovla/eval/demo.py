@@ -172,12 +172,10 @@ def demo_budget(cfg: DemoConfig, data: Path) -> int | None:
     to the longest generated demo."""
     if cfg.budget == "libero":
         return None
-    from tempovla.data.episodes import read_episodes
-    from tempovla.eval.config import pace_matched_budget
+    from tempovla.eval.config import data_budget
     from tempovla.sim.env import MAX_STEPS
 
-    longest = max(len(ep.actions) for ep in read_episodes(data, load_obs=False))
-    budget = pace_matched_budget(cfg.suite, longest)
+    budget, longest = data_budget(cfg.suite, data)
     print(
         f"      budget at 1x: {budget} steps (LIBERO's {MAX_STEPS[cfg.suite]}, scaled by the longest demo: {longest})"
     )
