@@ -1,29 +1,44 @@
-"""Compare two policies' held-out episodes pair by pair: the same (suite, task, init state, noise seed) in both.
+"""Compare two arms' held-out episodes pair by pair: the same (suite, task, init state, noise seed) in both.
 
-Reads the per-episode records of ``tempovla eval`` results (``--json`` files or ``.episodes.jsonl`` logs), keeps the
-(task, episode) keys both have for the chosen condition, and prints each policy's success with its Wilson interval,
-the discordant pairs and the exact two-sided McNemar p-value (a binomial test on the discordant pairs), at the
-budget the episodes ran under and, optionally, within shorter budgets (``--within 280``): episodes are deterministic
-up to any step, so success within b steps is what a run under budget b would have given.
+An arm is a policy at a condition: ``FILE[,FILE...]:POLICY[@CONDITION]`` (the condition as ``tempovla eval`` writes
+it, ``fixed:1``, ``fixed:1.5``, ``phase``; default ``--condition``), so the same script compares two policies at one
+speed or one policy at two conditions (a scheduler against 1x). Reads the per-episode records of ``tempovla eval``
+results (``--json`` files or ``.episodes.jsonl`` logs), keeps the (suite, task, episode) keys both arms have, and
+prints each arm's success with its Wilson interval, the paired difference with its 95% interval (Wald, on the
+discordant pairs), the discordant pairs and the exact two-sided McNemar p-value, and the paired speed ratio (A's
+mean steps over B's, on the pairs both succeed: B's realised speed relative to A), at the budget the episodes ran
+under and, optionally, within shorter budgets (``--within 280``): episodes are deterministic up to any step, so
+success within b steps is what a run under budget b would have given.
 
 Usage:  python benchmarks/paired_compare.py A.json[,A2.json]:policy_a B.episodes.jsonl:policy_b
             [--condition fixed:1] [--within 280,350]
+        python benchmarks/paired_compare.py R.json:tempo@fixed:1 R.json:tempo@phase
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
-from tempovla.eval.metrics import mcnemar_p, wilson_interval
+from tempovla.eval.metrics import Z95, mcnemar_p, pair_key, wilson_interval
 
 
-def episodes(spec: str) -> dict[tuple, dict]:
-    """``{(suite, task, episode, condition): record}`` of one policy, from ``FILE[,FILE...]:POLICY``."""
-    paths, _, policy = spec.rpartition(":")
+def split_arm(spec: str, default_condition: str) -> tuple[list[str], str, str]:
+    """``FILE[,FILE...]:POLICY[@CONDITION]`` -> (files, policy, condition)."""
+    head, sep, condition = spec.partition("@")
+    paths, colon, policy = head.rpartition(":")
+    if not colon or not paths or not policy:
+        raise SystemExit(f"bad arm {spec!r}: expected FILE[,FILE...]:POLICY[@CONDITION]")
+    return paths.split(","), policy, (condition if sep else default_condition)
+
+
+def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]:
+    """``{(suite, task, episode): record}`` of one arm (a policy at one condition), from its spec."""
+    paths, policy, condition = split_arm(spec, default_condition)
     out: dict[tuple, dict] = {}
-    for path in paths.split(","):
+    for path in paths:
         text = Path(path).read_text()
         if path.endswith(".jsonl"):
             records = [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
@@ -32,8 +47,46 @@ def episodes(spec: str) -> dict[tuple, dict]:
         mine = [r for r in records if r["policy"] == policy]
         if not mine:
             raise SystemExit(f"{path}: no episodes of policy {policy!r}")
-        out.update({(r["suite"], r["task"], r["episode"], r["condition"]): r for r in mine})
+        out.update({pair_key(r): r for r in mine if r["condition"] == condition})
+    if not out:
+        raise SystemExit(f"{spec}: no episodes of policy {policy!r} at condition {condition!r}")
     return out
+
+
+def paired_difference(only_a: int, only_b: int, n: int) -> tuple[float, float, float]:
+    """A's success minus B's over n pairs, with its Wald 95% interval from the discordant pairs (fractions)."""
+    d = (only_a - only_b) / n
+    var = (only_a + only_b - (only_a - only_b) ** 2 / n) / n**2
+    half = Z95 * math.sqrt(max(var, 0.0))
+    return d, d - half, d + half
+
+
+def compare(a: dict[tuple, dict], b: dict[tuple, dict], limit: int | None = None) -> dict:
+    """Paired figures of two arms over their common keys, success counted within ``limit`` steps (None: as run)."""
+    keys = sorted(a.keys() & b.keys())
+
+    def ok(r: dict) -> bool:
+        return bool(r["success"]) and (limit is None or r["steps"] <= limit)
+
+    n = len(keys)
+    only_a = sum(ok(a[k]) and not ok(b[k]) for k in keys)
+    only_b = sum(ok(b[k]) and not ok(a[k]) for k in keys)
+    both = [k for k in keys if ok(a[k]) and ok(b[k])]
+    ratio = None
+    if both:
+        ratio = sum(a[k]["steps"] for k in both) / sum(b[k]["steps"] for k in both)
+    d, lo, hi = paired_difference(only_a, only_b, n) if n else (0.0, 0.0, 0.0)
+    return {
+        "pairs": n,
+        "success_a": sum(ok(a[k]) for k in keys),
+        "success_b": sum(ok(b[k]) for k in keys),
+        "only_a": only_a,
+        "only_b": only_b,
+        "p": mcnemar_p(only_a, only_b),
+        "difference": (d, lo, hi),
+        "speed_ratio_b": ratio,
+        "both_succeed": len(both),
+    }
 
 
 def main() -> None:
@@ -43,28 +96,24 @@ def main() -> None:
     ap.add_argument("--condition", default="fixed:1")
     ap.add_argument("--within", default="", help="also compare within these budgets (comma-separated steps)")
     args = ap.parse_args()
-    a, b = episodes(args.a), episodes(args.b)
-    keys = sorted(k for k in a.keys() & b.keys() if k[3] == args.condition)
-    if not keys:
-        raise SystemExit(f"no common episodes at condition {args.condition!r}")
+    a, b = episodes(args.a, args.condition), episodes(args.b, args.condition)
+    n = len(a.keys() & b.keys())
+    if not n:
+        raise SystemExit(f"no common episodes of {args.a} and {args.b}")
     budgets = [None] + [int(x) for x in args.within.split(",") if x.strip()]
-    print(f"{len(keys)} paired episodes at {args.condition} ({args.a} vs {args.b})")
+    print(f"{n} paired episodes (A {args.a} vs B {args.b}; default condition {args.condition})")
     for limit in budgets:
-
-        def ok(r: dict, limit: int | None = limit) -> bool:
-            return bool(r["success"]) and (limit is None or r["steps"] <= limit)
-
-        sa, sb = sum(ok(a[k]) for k in keys), sum(ok(b[k]) for k in keys)
-        only_a = sum(ok(a[k]) and not ok(b[k]) for k in keys)
-        only_b = sum(ok(b[k]) and not ok(a[k]) for k in keys)
+        r = compare(a, b, limit)
         label = "as run" if limit is None else f"within {limit} steps"
         cells = []
-        for s in (sa, sb):
-            lo, hi = wilson_interval(s, len(keys))
-            cells.append(f"{100 * s / len(keys):.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]")
+        for s in (r["success_a"], r["success_b"]):
+            lo, hi = wilson_interval(s, n)
+            cells.append(f"{100 * s / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]")
+        d, lo, hi = r["difference"]
+        speed = "-" if r["speed_ratio_b"] is None else f"{r['speed_ratio_b']:.2f} ({r['both_succeed']} pairs)"
         print(
-            f"  {label:>18}: A {cells[0]}  B {cells[1]}  only A {only_a}, only B {only_b}, "
-            f"exact McNemar p = {mcnemar_p(only_a, only_b):.3f}"
+            f"  {label:>18}: A {cells[0]}  B {cells[1]}  A - B {100 * d:+.0f} [{100 * lo:+.0f}, {100 * hi:+.0f}]  "
+            f"only A {r['only_a']}, only B {r['only_b']}, exact McNemar p = {r['p']:.3f}  B's speed vs A {speed}"
         )
 
 

@@ -1,0 +1,73 @@
+"""benchmarks/paired_compare.py: arms (policy at a condition), the paired difference and the paired speed ratio."""
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from test_eval_aggregate import ep
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "paired_compare.py"
+
+
+@pytest.fixture(scope="module")
+def pc():
+    spec = importlib.util.spec_from_file_location("paired_compare", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def results(tmp_path: Path) -> Path:
+    """tempo at 1x: episodes 0-3 succeed in 200 steps, 4 fails; phase: 0-2 in 150 steps, 3 fails, 4 in 300."""
+    eps = [ep("tempo", "fixed:1", i < 4, 200 if i < 4 else 455, episode=i) for i in range(5)]
+    eps += [ep("tempo", "phase", i != 3, 150 if i < 3 else 300, episode=i) for i in range(5)]
+    eps += [ep("base", "fixed:1", i < 2, 250, episode=i) for i in range(5)]
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"per_episode": eps}))
+    return path
+
+
+def test_an_arm_is_a_policy_at_a_condition(pc, tmp_path):
+    path = results(tmp_path)
+    assert pc.split_arm(f"{path}:tempo@phase", "fixed:1") == ([str(path)], "tempo", "phase")
+    assert pc.split_arm("a.json,b.json:tempo", "fixed:1.5") == (["a.json", "b.json"], "tempo", "fixed:1.5")
+    with pytest.raises(SystemExit, match="bad arm 'tempo'"):
+        pc.split_arm("tempo", "fixed:1")
+    with pytest.raises(SystemExit, match="no episodes of policy 'tempo' at condition 'fixed:2'"):
+        pc.episodes(f"{path}:tempo@fixed:2")
+
+
+def test_scheduler_against_1x_of_the_same_policy(pc, tmp_path):
+    path = results(tmp_path)
+    r = pc.compare(pc.episodes(f"{path}:tempo@fixed:1"), pc.episodes(f"{path}:tempo@phase"))
+    # pairs both succeed: 0, 1, 2 -> 600 steps at 1x over 450 under phase
+    assert (r["pairs"], r["success_a"], r["success_b"], r["only_a"], r["only_b"]) == (5, 4, 4, 1, 1)
+    assert r["speed_ratio_b"] == pytest.approx(600 / 450) and r["both_succeed"] == 3
+    d, lo, hi = r["difference"]
+    half = 1.959963984540054 * math.sqrt(2) / 5  # (1 + 1 - 0) / 25 under the root
+    assert d == 0 and lo == pytest.approx(-half) and hi == pytest.approx(half)
+    assert r["p"] == 1.0
+    within = pc.compare(pc.episodes(f"{path}:tempo@fixed:1"), pc.episodes(f"{path}:tempo@phase"), limit=250)
+    assert (within["success_b"], within["only_a"], within["only_b"]) == (3, 1, 0)  # episode 4's 300 steps drop out
+
+
+def test_two_policies_and_the_printed_line(pc, tmp_path):
+    path = results(tmp_path)
+    r = pc.compare(pc.episodes(f"{path}:tempo"), pc.episodes(f"{path}:base"))
+    assert (r["only_a"], r["only_b"]) == (2, 0)
+    d, lo, _ = r["difference"]
+    assert d == pytest.approx(0.4) and lo == pytest.approx(0.4 - 1.959963984540054 * math.sqrt(2 - 4 / 5) / 5)
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), f"{path}:tempo@fixed:1", f"{path}:tempo@phase", "--within", "250"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "5 paired episodes" in out and "B's speed vs A 1.33 (3 pairs)" in out
+    assert "within 250 steps: A 80%" in out and "B 60%" in out
