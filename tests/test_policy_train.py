@@ -254,3 +254,31 @@ def test_the_layout_sets_the_action_width():
     assert model_cfg.action_dim == 8 and train_cfg.layout == "joint_velocity"
     model_cfg, _ = build_configs(parser.parse_args(["--preset", "tiny"]))
     assert model_cfg.action_dim == 7
+
+
+def test_a_run_records_its_camera_size_and_eval_renders_at_it(tmp_path):
+    from tempovla.eval.jobs import policy_facts
+
+    cams = tmp_path / "cams.hdf5"
+    write_episodes(cams, reach_episodes(4, seed=3, image_size=24), compression=None)
+    model_cfg, train_cfg = configs(cams, "text", steps=1)
+    model_cfg = ModelConfig.from_dict({**model_cfg.to_dict(), "image_keys": ("agentview_rgb",)})
+    train(train_cfg, model_cfg, tmp_path / "r", progress=False)
+    assert run_config(tmp_path / "r")[0].image_size == 24
+    assert policy_facts(tmp_path / "r")["image_size"] == 24
+    plain = tmp_path / "plain.hdf5"
+    write_episodes(plain, reach_episodes(2, seed=3), compression=None)
+    model_cfg, train_cfg = configs(plain, "text", steps=1)
+    train(train_cfg, model_cfg, tmp_path / "s", progress=False)  # state only: no size, eval renders LIBERO's 128
+    assert run_config(tmp_path / "s")[0].image_size == 0 and policy_facts(tmp_path / "s")["image_size"] is None
+
+
+def test_camera_images_of_two_sizes_are_a_one_line_error(tmp_path):
+    mixed = tmp_path / "mixed.hdf5"
+    eps = reach_episodes(1, seed=3, image_size=24) + reach_episodes(1, seed=4, image_size=16)
+    eps[1] = Episode("demo_1", eps[1].actions, eps[1].obs, None, eps[1].attrs)  # two names in one file
+    write_episodes(mixed, eps, compression=None)
+    model_cfg, train_cfg = configs(mixed, "text", steps=1)
+    model_cfg = ModelConfig.from_dict({**model_cfg.to_dict(), "image_keys": ("agentview_rgb",)})
+    with pytest.raises(ValueError, match=r"square and of one size .* agentview_rgb 16x16, agentview_rgb 24x24"):
+        train(train_cfg, model_cfg, tmp_path / "r", progress=False)

@@ -68,7 +68,7 @@ def policy_facts(run: str | os.PathLike) -> dict[str, Any]:
     return {
         "training_speeds": tuple(tcfg.speeds),
         "image_keys": tuple(mcfg.image_keys),
-        "image_size": None,
+        "image_size": mcfg.image_size or None,  # None: LIBERO's 128
         "speed_range": mcfg.speed_range,
         "out_of_range": mcfg.out_of_range,
         "checkpoint": None,  # the log header fingerprints a run's weights itself (when it is written)

@@ -68,6 +68,9 @@ class ModelConfig:
         text_dim: width of the frozen text encoder's token features (384 for all-MiniLM-L6-v2).
         max_text_tokens: language tokens kept (the prompt is truncated beyond, padding is masked).
         image_keys: observation keys of uint8 ``(H, W, 3)`` camera images; empty = a state-only policy.
+        image_size: the side of the square camera images it was trained on (filled in by ``train`` from the data):
+            ``tempovla eval`` renders the simulator's cameras at that size; 0 = no images, or a run from before it
+            was recorded (eval then renders LIBERO's 128).
         state_keys: the observation keys the state input is composed of, concatenated in this order (filled in by
             ``train`` from the data); empty = the observation's own ``state``.
         obs_names: the naming of the observation the policy was trained on (:mod:`tempovla.data.obs_names`:
@@ -96,6 +99,7 @@ class ModelConfig:
     text_dim: int = 384
     max_text_tokens: int = 32
     image_keys: tuple[str, ...] = ()
+    image_size: int = 0
     state_keys: tuple[str, ...] = ()
     obs_names: str = "tempovla"
     conditioning: str = "text"
@@ -128,7 +132,7 @@ class ModelConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("state_dim", "prefix_layers", "expert_layers"):
+        for name in ("state_dim", "image_size", "prefix_layers", "expert_layers"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.d_model % self.num_heads:

@@ -381,13 +381,26 @@ def _resume_point(run: Path, train_cfg: TrainConfig) -> tuple[int, Path, ModelCo
     return int(meta["step"]), ckpts[-1], saved_model, saved_train
 
 
+def _image_side(demos: Sequence[Any]) -> int:
+    """The one square size of every demo's camera images (0 without images); other shapes are a one-line error."""
+    shapes = {(key, img.shape[1:3]) for d in demos for key, img in d.images.items()}
+    sizes = {hw for _, hw in shapes}
+    if not sizes:
+        return 0
+    if len(sizes) > 1 or next(iter(sizes))[0] != next(iter(sizes))[1]:
+        seen = ", ".join(f"{key} {h}x{w}" for key, (h, w) in sorted(shapes))
+        raise ValueError(f"camera images must all be square and of one size (the simulator renders one), got {seen}")
+    return int(next(iter(sizes))[0])
+
+
 def _with_data_dims(model_cfg: ModelConfig, train_cfg: TrainConfig, demos: Sequence[Any]) -> ModelConfig:
     """The model config with what the data decides: the state width and the keys it is composed of, the data's
-    observation naming (which eval builds its simulator in), and the training speeds as its anchors."""
+    observation naming (which eval builds its simulator in), the side of its camera images (which eval renders at)
+    and the training speeds as its anchors."""
     state_dim = demos[0].states.shape[1]
     if model_cfg.state_dim not in (0, state_dim):
         raise ValueError(f"model state_dim is {model_cfg.state_dim}, data {train_cfg.data!r} has {state_dim}")
-    data = {"state_keys": demos[0].state_keys, "obs_names": demos[0].obs_names}
+    data = {"state_keys": demos[0].state_keys, "obs_names": demos[0].obs_names, "image_size": _image_side(demos)}
     return ModelConfig.from_dict(
         {**model_cfg.to_dict(), "state_dim": state_dim, "speed_anchors": train_cfg.speeds, **data}
     )

@@ -75,8 +75,9 @@ def model_metadata(
         # the observation naming the model was trained on: tempovla eval builds its simulator to emit it
         "obs_names": getattr(model_cfg, "obs_names", "tempovla"),
         "image_keys": list(model_cfg.image_keys),
-        # None: the model takes any (H, W, 3) size (newer policies resize inside; older ones declared one side).
-        "image_size": getattr(model_cfg, "image_size", None),
+        # The side of the square images it was trained on (requests must match); None: any (H, W, 3) size (a
+        # state-only policy, a run from before the size was recorded, or a LeRobot policy that resizes inside).
+        "image_size": getattr(model_cfg, "image_size", 0) or None,
         "conditioning": model_cfg.conditioning,
         # The one range rule (tempovla.policy.config.resolve_speed), applied here before the model sees a request.
         "speed_range": [float(x) for x in model_cfg.speed_range],
