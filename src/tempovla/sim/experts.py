@@ -37,6 +37,16 @@ GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 #: 16 mm) is held with 2 to 8 N and creeps out of the fingers, about 1 mm per step while it hangs (libero_goal task 3,
 #: traced); a can (6 cm) is squeezed at the 20 N limit.
 WEAK_GRIP = 0.02
+#: Recording ends once the goal has held this many steps after its first successful step, the skill that reached it
+#: having run to its end (release, retreat): robosuite's and LIBERO's demonstration collection scripts stop a human
+#: demo only after 10 more steps of success (``collect_human_demonstrations.py``, ``task_completion_hold_count``).
+#: Stopping at the first successful step instead ended a demo at the instant the goal became true, often with the
+#: object still held and only just touching its container (LIBERO's ``in`` is contact plus containment): a re-timed
+#: copy that lowered it a few millimetres less, or drifted, never made the contact (libero_10, traced).
+SUCCESS_HOLD = 10
+#: While lowering a held object, it counts as set down once its bottom has gone down less than this (m) over the last
+#: three steps: the expert stops pushing there instead of pressing on against the contact.
+TOUCH_DESCENT = 0.0015
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -74,7 +84,8 @@ class OutOfSteps(Exception):
 
 
 class TaskDone(Exception):
-    """The goal holds: like LIBERO's own demonstrations, recording stops at the first successful step."""
+    """The goal has held :data:`SUCCESS_HOLD` steps past its first success once the skills are done: recording
+    stops, as LIBERO's human demonstrations were stopped."""
 
 
 class Scene:
@@ -176,6 +187,10 @@ class Expert:
         #: the held object is pinched thin (:data:`WEAK_GRIP`): it is carried without pauses, like a person hurries
         #: with something slipping out of the hand
         self.weak_grip = False
+        #: consecutive steps (the last one included) at which the goal has held
+        self.success_run = 0
+        #: set once the skills are done: the episode then ends as soon as the goal has held long enough
+        self.finishing = False
 
     # ------------------------------------------------------------------------------------------------ low level
     def _act(self, action: np.ndarray) -> None:
@@ -187,7 +202,9 @@ class Expert:
         self.obs, reward, _, _ = self.env.step(action)
         self.rec.actions.append(action)
         self.rec.rewards.append(reward)
-        if self.env.check_success():
+        self.success_run = self.success_run + 1 if self.env.check_success() else 0
+        # a skill that reached the goal runs to its end (release, retreat) first: see SUCCESS_HOLD
+        if self.finishing and self.success_run > SUCCESS_HOLD:
             raise TaskDone
 
     def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
@@ -203,8 +220,10 @@ class Expert:
         max_steps: int = 120,
         overshoot: bool = False,
         precise: bool = False,
+        stop: Callable[[], bool] | None = None,
     ) -> None:
-        """Move the gripper to ``target`` (a point or a callable returning one), keeping the current yaw target."""
+        """Move the gripper to ``target`` (a point or a callable returning one), keeping the current yaw target;
+        ``stop`` (called before each step) ends the move early when it returns True."""
         get = target if callable(target) else (lambda: np.asarray(target, dtype=np.float64))
         extra = self.pace.overshoot() if overshoot else 0.0
         hesitant = self.pace.hesitant()
@@ -233,6 +252,8 @@ class Expert:
                 aim_over = None  # overshoot reached: now correct back to the real target
                 continue
             if aim_over is None and dist < tol:
+                break
+            if stop is not None and stop():
                 break
             mag = self.pace.speed(k, dist, scale=scale * (0.6 if precise else 1.0), hesitant=hesitant and k < 15)
             direction = err / max(dist, 1e-9)
@@ -401,7 +422,16 @@ class Expert:
             bottom = self.scene.box(obj)[0][2]
             return np.array([release[0], release[1], max(p[2] + surface + 0.012 - bottom, clearance)])
 
-        self.move(lower, tol=0.008, precise=True, max_steps=60)
+        bottoms: list[float] = []
+
+        def touched() -> bool:
+            # the held object has stopped going down: it rests on the floor or a rim, a person feels it and stops
+            # pushing. Pressing on makes the fingers slide along the object, and a re-timed copy of those blocked
+            # steps slides differently: the hand came out of a basket up to 5 cm lower than at 1x (libero_10, traced)
+            bottoms.append(float(self.scene.box(obj)[0][2]))
+            return len(bottoms) > 4 and bottoms[-4] - bottoms[-1] < TOUCH_DESCENT
+
+        self.move(lower, tol=0.008, precise=True, max_steps=60, stop=touched)
         self.watch_hand()
         # do not pull away before the fingers have let go (a tall bottle held by its neck gets dragged out otherwise),
         # and then only after a reaction time: the same headroom for re-timing as at the grasp
