@@ -44,9 +44,6 @@ WEAK_GRIP = 0.02
 #: object still held and only just touching its container (LIBERO's ``in`` is contact plus containment): a re-timed
 #: copy that lowered it a few millimetres less, or drifted, never made the contact (libero_10, traced).
 SUCCESS_HOLD = 10
-#: While lowering a held object, it counts as set down once its bottom has gone down less than this (m) over the last
-#: three steps: the expert stops pushing there instead of pressing on against the contact.
-TOUCH_DESCENT = 0.0015
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -220,10 +217,8 @@ class Expert:
         max_steps: int = 120,
         overshoot: bool = False,
         precise: bool = False,
-        stop: Callable[[], bool] | None = None,
     ) -> None:
-        """Move the gripper to ``target`` (a point or a callable returning one), keeping the current yaw target;
-        ``stop`` (called before each step) ends the move early when it returns True."""
+        """Move the gripper to ``target`` (a point or a callable returning one), keeping the current yaw target."""
         get = target if callable(target) else (lambda: np.asarray(target, dtype=np.float64))
         extra = self.pace.overshoot() if overshoot else 0.0
         hesitant = self.pace.hesitant()
@@ -252,8 +247,6 @@ class Expert:
                 aim_over = None  # overshoot reached: now correct back to the real target
                 continue
             if aim_over is None and dist < tol:
-                break
-            if stop is not None and stop():
                 break
             mag = self.pace.speed(k, dist, scale=scale * (0.6 if precise else 1.0), hesitant=hesitant and k < 15)
             direction = err / max(dist, 1e-9)
@@ -422,16 +415,7 @@ class Expert:
             bottom = self.scene.box(obj)[0][2]
             return np.array([release[0], release[1], max(p[2] + surface + 0.012 - bottom, clearance)])
 
-        bottoms: list[float] = []
-
-        def touched() -> bool:
-            # the held object has stopped going down: it rests on the floor or a rim, a person feels it and stops
-            # pushing. Pressing on makes the fingers slide along the object, and a re-timed copy of those blocked
-            # steps slides differently: the hand came out of a basket up to 5 cm lower than at 1x (libero_10, traced)
-            bottoms.append(float(self.scene.box(obj)[0][2]))
-            return len(bottoms) > 4 and bottoms[-4] - bottoms[-1] < TOUCH_DESCENT
-
-        self.move(lower, tol=0.008, precise=True, max_steps=60, stop=touched)
+        self.move(lower, tol=0.008, precise=True, max_steps=60)
         self.watch_hand()
         # do not pull away before the fingers have let go (a tall bottle held by its neck gets dragged out otherwise),
         # and then only after a reaction time: the same headroom for re-timing as at the grasp
