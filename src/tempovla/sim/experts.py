@@ -37,12 +37,12 @@ GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 #: 16 mm) is held with 2 to 8 N and creeps out of the fingers, about 1 mm per step while it hangs (libero_goal task 3,
 #: traced); a can (6 cm) is squeezed at the 20 N limit.
 WEAK_GRIP = 0.02
-#: Recording ends once the goal has held this many steps after its first successful step, the skill that reached it
-#: having run to its end (release, retreat): robosuite's and LIBERO's demonstration collection scripts stop a human
-#: demo only after 10 more steps of success (``collect_human_demonstrations.py``, ``task_completion_hold_count``).
-#: Stopping at the first successful step instead ended a demo at the instant the goal became true, often with the
-#: object still held and only just touching its container (LIBERO's ``in`` is contact plus containment): a re-timed
-#: copy that lowered it a few millimetres less, or drifted, never made the contact (libero_10, traced).
+#: Recording ends once the goal has held this many steps past its first successful step, the expert carrying on with
+#: its skill meanwhile: the rule of robosuite's and LIBERO's demonstration collection scripts, which stop a human demo
+#: only after 10 more steps of success (``collect_human_demonstrations.py``, ``task_completion_hold_count``). Stopping
+#: at the first successful step instead ended a demo at the instant the goal became true, often with the object
+#: still held and only just touching its container (LIBERO's ``in`` is contact plus containment): a re-timed copy
+#: that lowered it a few millimetres less never made the contact (libero_10, traced).
 SUCCESS_HOLD = 10
 
 
@@ -81,8 +81,8 @@ class OutOfSteps(Exception):
 
 
 class TaskDone(Exception):
-    """The goal has held :data:`SUCCESS_HOLD` steps past its first success once the skills are done: recording
-    stops, as LIBERO's human demonstrations were stopped."""
+    """The goal has held :data:`SUCCESS_HOLD` steps past its first success: recording stops, as LIBERO's human
+    demonstrations were stopped."""
 
 
 class Scene:
@@ -186,8 +186,6 @@ class Expert:
         self.weak_grip = False
         #: consecutive steps (the last one included) at which the goal has held
         self.success_run = 0
-        #: set once the skills are done: the episode then ends as soon as the goal has held long enough
-        self.finishing = False
 
     # ------------------------------------------------------------------------------------------------ low level
     def _act(self, action: np.ndarray) -> None:
@@ -200,8 +198,7 @@ class Expert:
         self.rec.actions.append(action)
         self.rec.rewards.append(reward)
         self.success_run = self.success_run + 1 if self.env.check_success() else 0
-        # a skill that reached the goal runs to its end (release, retreat) first: see SUCCESS_HOLD
-        if self.finishing and self.success_run > SUCCESS_HOLD:
+        if self.success_run > SUCCESS_HOLD:
             raise TaskDone
 
     def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:

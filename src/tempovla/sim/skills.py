@@ -338,9 +338,8 @@ class SkillExpert(Expert):
                 if self.env.check_success() or self.holds(step.predicate):
                     break
                 self.do(step)
-        # a released object may still be settling: wait a moment; recording stops once the goal has held
-        # SUCCESS_HOLD steps past its first success (at once when the skill's own release and retreat did)
-        self.finishing = True
+        # a released object may still be settling: wait a moment (recording stops once the goal has held
+        # SUCCESS_HOLD steps past its first success)
         for _ in range(60):
             self.hold(1)
 
