@@ -78,3 +78,29 @@ def test_a_libero_10_demo_ends_released_with_the_goal_held() -> None:
     assert res.success
     assert (res.rewards[-(SUCCESS_HOLD + 1) :] > 0).all()
     assert not (res.rewards[: -(SUCCESS_HOLD + 1)] > 0).any()
+
+
+def test_generate_records_the_rule_and_refuses_to_mix_endings(tmp_path: object) -> None:
+    """A finished attempt recorded under another ending (an older tempovla stopped at the first success) is not
+    reused; a failed one is (it failed under either rule)."""
+    from pathlib import Path
+
+    from tempovla.sim.generate import RESUME_DEFAULTS, RESUME_KEYS, GenerateConfig, _check_shard
+
+    cfg = GenerateConfig("libero_10", 1, str(tmp_path))
+    assert cfg.success_hold == SUCCESS_HOLD and "success_hold" in RESUME_KEYS and RESUME_DEFAULTS["success_hold"] == 0
+    shard = Path(str(tmp_path)) / "attempt_00000.npz"
+    cases = ((True, None, True), (True, 0, True), (True, SUCCESS_HOLD, False), (False, None, False))
+    for success, hold, refused in cases:
+        arrays = {"success": np.array(success), "init_index": np.array(-1), "init_state": np.zeros(3)}
+        if hold is not None:
+            arrays["success_hold"] = np.array(hold)
+        np.savez(shard, **arrays)
+        with np.load(shard) as z:
+            if refused:
+                with pytest.raises(ValueError, match="past its first success"):
+                    _check_shard(cfg, shard, z)
+            else:
+                _check_shard(cfg, shard, z)
+    with pytest.raises(ValueError, match="success_hold"):
+        GenerateConfig("libero_10", 1, str(tmp_path), success_hold=-1)

@@ -169,12 +169,18 @@ class Expert:
         rng: the episode's random generator (pace, noise and discrete decisions).
         pace: pacing distribution.
         max_steps: hard cap on the episode length.
+        success_hold: recording ends once the goal has held this many steps past its first success.
     """
 
     def __init__(
-        self, env: LiberoEnv, rng: np.random.Generator, pace: PaceConfig = HUMAN_PACE, max_steps: int = 600
+        self,
+        env: LiberoEnv,
+        rng: np.random.Generator,
+        pace: PaceConfig = HUMAN_PACE,
+        max_steps: int = 600,
+        success_hold: int = SUCCESS_HOLD,
     ) -> None:
-        self.env, self.rng, self.max_steps = env, rng, max_steps
+        self.env, self.rng, self.max_steps, self.success_hold = env, rng, max_steps, success_hold
         self.pace: EpisodePace = pace.sample(rng)
         self.scene = Scene(env)
         self.rec = Recorder()
@@ -198,7 +204,7 @@ class Expert:
         self.rec.actions.append(action)
         self.rec.rewards.append(reward)
         self.success_run = self.success_run + 1 if self.env.check_success() else 0
-        if self.success_run > SUCCESS_HOLD:
+        if self.success_run > self.success_hold:
             raise TaskDone
 
     def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
@@ -461,6 +467,7 @@ def run_expert(
     pace: PaceConfig = HUMAN_PACE,
     max_steps: int = 600,
     settle_steps: int = SETTLE_STEPS,
+    success_hold: int = SUCCESS_HOLD,
 ) -> ExpertResult:
     """Reset ``env`` to ``init_state``, let it settle, and record one human-paced expert demonstration.
 
@@ -472,6 +479,8 @@ def run_expert(
         max_steps: hard cap on the episode length.
         settle_steps: LIBERO's no-op settle steps before recording starts (as its evaluation runs them before the
             policy's first step); ``states[0]`` is the state after them.
+        success_hold: recording ends once the goal has held this many steps past its first success
+            (:data:`SUCCESS_HOLD`; 0: at the first successful step).
 
     Returns:
         The recorded episode; ``success`` tells whether the task's goal held at the end.
@@ -480,7 +489,7 @@ def run_expert(
     from tempovla.sim.skills import SkillExpert
 
     obs = env.reset(init_state, settle_steps=settle_steps)
-    expert = SkillExpert(env, rng, pace=pace, max_steps=max_steps)
+    expert = SkillExpert(env, rng, pace=pace, max_steps=max_steps, success_hold=success_hold)
     expert.obs = obs
     reason = ""
     try:

@@ -70,6 +70,8 @@ class GenerateConfig:
         init_states: ``"sampled"`` (fresh placements from LIBERO's samplers, the default: the fixed states stay
             unseen for evaluation) or ``"fixed"`` (the task's fixed initial states, attempt ``a`` from ``a mod 50``).
         settle_steps: LIBERO's no-op settle steps before recording starts.
+        success_hold: a demo ends once the goal has held this many steps past its first success
+            (:data:`tempovla.sim.experts.SUCCESS_HOLD`, LIBERO's collection rule; 0 stops at the first success).
     """
 
     suite: str
@@ -83,6 +85,7 @@ class GenerateConfig:
     max_steps: int | None = None
     init_states: str = "sampled"
     settle_steps: int = 10
+    success_hold: int = 10
 
     def __post_init__(self) -> None:
         from tempovla.sim.env import check_suite
@@ -92,6 +95,8 @@ class GenerateConfig:
             raise ValueError(f"--init-states must be one of {', '.join(INIT_STATE_SOURCES)}, got {self.init_states!r}")
         if self.settle_steps < 0:
             raise ValueError(f"settle_steps must be >= 0, got {self.settle_steps}")
+        if self.success_hold < 0:
+            raise ValueError(f"success_hold must be >= 0, got {self.success_hold}")
         if self.episodes_per_task < 1:
             raise ValueError(f"--episodes-per-task must be >= 1, got {self.episodes_per_task}")
         if self.workers < 1:
@@ -138,10 +143,11 @@ def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 def _shard_arrays(
-    result: Any, attempt: int, init_index: int, init_state: np.ndarray, seed: int
+    result: Any, attempt: int, init_index: int, init_state: np.ndarray, seed: int, success_hold: int
 ) -> dict[str, np.ndarray]:
     arrays: dict[str, np.ndarray] = {
         "success": np.array(result.success),
+        "success_hold": np.array(success_hold),
         "reason": np.array(result.reason),
         "attempt": np.array(attempt),
         "init_index": np.array(init_index),
@@ -205,6 +211,7 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
                         episode_rng(cfg.seed, task, attempt),
                         max_steps=cfg.step_cap,
                         settle_steps=cfg.settle_steps,
+                        success_hold=cfg.success_hold,
                     )
                 except Exception as exc:  # noqa: BLE001 - a simulator fault costs one attempt, not the run
                     env.close()
@@ -221,7 +228,7 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
                     )
                 else:
                     ok, reason = result.success, result.reason or "goal not reached"
-                    _atomic_savez(shard, _shard_arrays(result, attempt, init_index, start, pseed))
+                    _atomic_savez(shard, _shard_arrays(result, attempt, init_index, start, pseed, cfg.success_hold))
             attempts += 1
             if ok:
                 kept.append(attempt)
@@ -321,9 +328,11 @@ RESUME_KEYS = (
     "max_steps",
     "init_states",
     "settle_steps",
+    "success_hold",
 )
-#: What a file written before a key existed was generated with (files of format 1 before the held-out protocol).
-RESUME_DEFAULTS = {"init_states": "fixed", "settle_steps": 0}
+#: What a file written before a key existed was generated with (files of format 1 before the held-out protocol;
+#: before ``success_hold``, demos stopped at their first successful step).
+RESUME_DEFAULTS = {"init_states": "fixed", "settle_steps": 0, "success_hold": 0}
 
 
 def _check_resumable(cfg: GenerateConfig, task: int, name: str) -> None:
@@ -349,6 +358,12 @@ def _check_shard(cfg: GenerateConfig, shard: Path, z: Any) -> None:
         raise ValueError(
             f"{shard} was written by an older tempovla (before fresh placements and settle steps); "
             f"delete {shard.parent} to regenerate that task"
+        )
+    hold = int(z["success_hold"]) if "success_hold" in z.files else 0
+    if bool(z["success"]) and hold != cfg.success_hold:
+        raise ValueError(
+            f"{shard} was recorded to {hold} steps past its first success (asked {cfg.success_hold}): choose "
+            f"another --out, or delete {shard.parent} to regenerate that task"
         )
     fixed = int(z["init_index"]) >= 0 if "init_index" in z.files else None
     if fixed is not None and "init_state" in z.files and fixed != (cfg.init_states == "fixed"):
