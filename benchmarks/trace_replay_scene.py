@@ -13,7 +13,8 @@ puts the re-timed steps on the source clock (``Retimed.time``). Per replay it pr
   there (``g<k>``: after the k-th gripper switch of the source; ``c``/``o`` closed or open);
 * ``obj@``: the first source step where any object is more than 1 cm from where it is in the 1x replay (the object
   named), and the same for a joint more than 0.02 (rad or m);
-* the goal predicates that hold at the end (LIBERO's own predicate functions), so a lost second step shows as such.
+* the goal predicates that hold at the end (LIBERO's own predicate functions), so a lost second step shows as such;
+* the hand's distance from the 1x replay's hand at each of the source's close commands (each grasp).
 
 The speeds given must include 1 if the 1x replay's own outcome is wanted in the rows (the reference is always run).
 """
@@ -162,6 +163,11 @@ def trace(
         else:
             row["joint_depart"] = row["joint_depart_name"] = row["joint_depart_at"] = None
         row["max_obj_dev"] = {objs[o]: round(float(odev[:, o].max()), 4) for o in range(len(objs))} if n else {}
+        # the hand's distance from the 1x replay's hand where the source closes the gripper (each grasp)
+        closes = [int(e) for e in events if src[e, 6] > 0]
+        row["close_offset_cm"] = [
+            round(float(dev[min(int(np.searchsorted(t_end, c)), n - 1)]) * 100, 2) for c in closes if n
+        ]
         if detail:
             # the hand's offset from the 1x replay, per axis, every `detail` source steps (on the source clock)
             marks = []
@@ -213,7 +219,8 @@ def main() -> None:
                             f"eef@{row['eef_depart']} {row['eef_depart_at']} "
                             f"obj@{row['obj_depart']} {row['obj_depart_at']} {row['obj_depart_name']} "
                             f"(hand off {row['obj_depart_eef_dev']}) "
-                            f"joint@{row['joint_depart']} {row['joint_depart_name']} | events {row['events']}",
+                            f"joint@{row['joint_depart']} {row['joint_depart_name']} | events {row['events']} "
+                            f"hand off at closes (cm) {row['close_offset_cm']}",
                             flush=True,
                         )
                         for m in row.get("eef_offset_cm", []):

@@ -137,7 +137,9 @@ def test_a_finished_attempt_of_another_kind_is_not_reused(tmp_path: Path) -> Non
     with np.load(old) as z, pytest.raises(ValueError, match="written by an older tempovla"):
         _check_shard(cfg, old, z)
     sampled = tmp_path / "attempt_00001.npz"
-    np.savez(sampled, success=np.array(True), init_index=np.array(-1), init_state=np.zeros(3))
+    np.savez(
+        sampled, success=np.array(True), init_index=np.array(-1), init_state=np.zeros(3), success_hold=np.array(10)
+    )
     with np.load(sampled) as z:
         _check_shard(cfg, sampled, z)  # made as this run makes them
         with pytest.raises(ValueError, match=r"init_states='sampled' \(asked 'fixed'\)"):

@@ -359,18 +359,18 @@ def _check_shard(cfg: GenerateConfig, shard: Path, z: Any) -> None:
             f"{shard} was written by an older tempovla (before fresh placements and settle steps); "
             f"delete {shard.parent} to regenerate that task"
         )
-    hold = int(z["success_hold"]) if "success_hold" in z.files else 0
-    if bool(z["success"]) and hold != cfg.success_hold:
-        raise ValueError(
-            f"{shard} was recorded to {hold} steps past its first success (asked {cfg.success_hold}): choose "
-            f"another --out, or delete {shard.parent} to regenerate that task"
-        )
     fixed = int(z["init_index"]) >= 0 if "init_index" in z.files else None
     if fixed is not None and "init_state" in z.files and fixed != (cfg.init_states == "fixed"):
         made = "fixed" if fixed else "sampled"
         raise ValueError(
             f"{shard} was made with init_states={made!r} (asked {cfg.init_states!r}): choose another --out, or "
             f"delete {shard.parent} to regenerate that task"
+        )
+    hold = int(z["success_hold"]) if "success_hold" in z.files else 0
+    if bool(z["success"]) and hold != cfg.success_hold:
+        raise ValueError(
+            f"{shard} was recorded to {hold} steps past its first success (asked {cfg.success_hold}): choose "
+            f"another --out, or delete {shard.parent} to regenerate that task"
         )
 
 
