@@ -37,6 +37,13 @@ GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 #: 16 mm) is held with 2 to 8 N and creeps out of the fingers, about 1 mm per step while it hangs (libero_goal task 3,
 #: traced); a can (6 cm) is squeezed at the 20 N limit.
 WEAK_GRIP = 0.02
+#: Recording ends once the goal has held this many steps past its first successful step, the expert carrying on with
+#: its skill meanwhile: the rule of robosuite's and LIBERO's demonstration collection scripts, which stop a human demo
+#: only after 10 more steps of success (``collect_human_demonstrations.py``, ``task_completion_hold_count``). Stopping
+#: at the first successful step instead ended a demo at the instant the goal became true, often with the object
+#: still held and only just touching its container (LIBERO's ``in`` is contact plus containment): a re-timed copy
+#: that lowered it a few millimetres less never made the contact (libero_10, traced).
+SUCCESS_HOLD = 10
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -74,7 +81,8 @@ class OutOfSteps(Exception):
 
 
 class TaskDone(Exception):
-    """The goal holds: like LIBERO's own demonstrations, recording stops at the first successful step."""
+    """The goal has held :data:`SUCCESS_HOLD` steps past its first success: recording stops, as LIBERO's human
+    demonstrations were stopped."""
 
 
 class Scene:
@@ -161,12 +169,18 @@ class Expert:
         rng: the episode's random generator (pace, noise and discrete decisions).
         pace: pacing distribution.
         max_steps: hard cap on the episode length.
+        success_hold: recording ends once the goal has held this many steps past its first success.
     """
 
     def __init__(
-        self, env: LiberoEnv, rng: np.random.Generator, pace: PaceConfig = HUMAN_PACE, max_steps: int = 600
+        self,
+        env: LiberoEnv,
+        rng: np.random.Generator,
+        pace: PaceConfig = HUMAN_PACE,
+        max_steps: int = 600,
+        success_hold: int = SUCCESS_HOLD,
     ) -> None:
-        self.env, self.rng, self.max_steps = env, rng, max_steps
+        self.env, self.rng, self.max_steps, self.success_hold = env, rng, max_steps, success_hold
         self.pace: EpisodePace = pace.sample(rng)
         self.scene = Scene(env)
         self.rec = Recorder()
@@ -176,6 +190,8 @@ class Expert:
         #: the held object is pinched thin (:data:`WEAK_GRIP`): it is carried without pauses, like a person hurries
         #: with something slipping out of the hand
         self.weak_grip = False
+        #: consecutive steps (the last one included) at which the goal has held
+        self.success_run = 0
 
     # ------------------------------------------------------------------------------------------------ low level
     def _act(self, action: np.ndarray) -> None:
@@ -187,7 +203,8 @@ class Expert:
         self.obs, reward, _, _ = self.env.step(action)
         self.rec.actions.append(action)
         self.rec.rewards.append(reward)
-        if self.env.check_success():
+        self.success_run = self.success_run + 1 if self.env.check_success() else 0
+        if self.success_run > self.success_hold:
             raise TaskDone
 
     def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
@@ -450,6 +467,7 @@ def run_expert(
     pace: PaceConfig = HUMAN_PACE,
     max_steps: int = 600,
     settle_steps: int = SETTLE_STEPS,
+    success_hold: int = SUCCESS_HOLD,
 ) -> ExpertResult:
     """Reset ``env`` to ``init_state``, let it settle, and record one human-paced expert demonstration.
 
@@ -461,6 +479,8 @@ def run_expert(
         max_steps: hard cap on the episode length.
         settle_steps: LIBERO's no-op settle steps before recording starts (as its evaluation runs them before the
             policy's first step); ``states[0]`` is the state after them.
+        success_hold: recording ends once the goal has held this many steps past its first success
+            (:data:`SUCCESS_HOLD`; 0: at the first successful step).
 
     Returns:
         The recorded episode; ``success`` tells whether the task's goal held at the end.
@@ -469,7 +489,7 @@ def run_expert(
     from tempovla.sim.skills import SkillExpert
 
     obs = env.reset(init_state, settle_steps=settle_steps)
-    expert = SkillExpert(env, rng, pace=pace, max_steps=max_steps)
+    expert = SkillExpert(env, rng, pace=pace, max_steps=max_steps, success_hold=success_hold)
     expert.obs = obs
     reason = ""
     try:
