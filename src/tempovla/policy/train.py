@@ -384,13 +384,13 @@ def _resume_point(run: Path, train_cfg: TrainConfig) -> tuple[int, Path, ModelCo
 def _image_side(demos: Sequence[Any]) -> int:
     """The one square size of every demo's camera images (0 without images); other shapes are a one-line error."""
     shapes = {(key, img.shape[1:3]) for d in demos for key, img in d.images.items()}
-    sizes = {hw for _, hw in shapes}
-    if not sizes:
+    if not shapes:
         return 0
-    if len(sizes) > 1 or next(iter(sizes))[0] != next(iter(sizes))[1]:
+    (height, width), *others = {hw for _, hw in shapes}
+    if others or height != width:
         seen = ", ".join(f"{key} {h}x{w}" for key, (h, w) in sorted(shapes))
         raise ValueError(f"camera images must all be square and of one size (the simulator renders one), got {seen}")
-    return int(next(iter(sizes))[0])
+    return int(height)
 
 
 def _with_data_dims(model_cfg: ModelConfig, train_cfg: TrainConfig, demos: Sequence[Any]) -> ModelConfig:
