@@ -203,6 +203,37 @@ def test_a_drawer_task_keeps_a_demo(suite: str, task: int, tmp_path: object) -> 
 
 @needs_libero
 @pytest.mark.sim
+@pytest.mark.slow
+def test_a_plate_push_blocked_and_lost_on_the_way_still_arrives(monkeypatch: pytest.MonkeyPatch) -> None:
+    """libero_goal 5 (push the plate to the front of the stove), seed 12 attempt 2: the hand cannot get down on the
+    straight line behind the plate (the cabinet), pushes at an angle, loses the plate over its rim once and goes
+    down behind it again. The single straight push of before ran out of its 600 steps on this placement."""
+    from tempovla.sim import skills
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import run_expert
+    from tempovla.sim.generate import episode_rng, placement_seed
+
+    legs: list[bool] = []
+    push_leg = skills.SkillExpert._push_leg
+
+    def counted(self: skills.SkillExpert, *args: object) -> bool:
+        kept = push_leg(self, *args)  # type: ignore[arg-type]
+        legs.append(kept)
+        return kept
+
+    monkeypatch.setattr(skills.SkillExpert, "_push_leg", counted)
+    env = make_env("libero_goal", 5, images=False)
+    try:
+        start = env.sample_init_state(placement_seed(12, 5, 2))
+        result = run_expert(env, start, episode_rng(12, 5, 2), max_steps=600)
+    finally:
+        env.close()
+    assert result.success and len(result.actions) < 600
+    assert len(legs) >= 2 and not all(legs)  # more than one leg, and at least one of them lost the plate
+
+
+@needs_libero
+@pytest.mark.sim
 def test_generate_suites_writes_one_summary_per_suite(
     tmp_path: object, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -39,6 +39,19 @@ SKILL_HEADS = {"in": 2, "on": 2, "open": 1, "close": 1, "turnon": 1, "turnoff": 
 KINDS = ("object", "fixture", "region", "drawer", "door", "knob")
 #: Objects lower than this (m) are pushed onto a table region rather than grasped (a plate is 1.9 cm tall).
 FLAT_HEIGHT = 0.03
+#: A push: the fingertips' height over the object's bottom (m: on a plate's rim), how far behind its edge the hand
+#: goes down (m), at most how many legs, the angles (rad) tried off the line to the region when the hand cannot get
+#: down on it, and how near the region's centre (m) counts as there.
+PUSH_TIP_CLEARANCE = 0.003
+PUSH_BACKOFF = 0.02
+PUSH_LEGS = 4
+PUSH_ANGLES = (0.0, 0.45, -0.45, 0.87, -0.87)
+PUSH_ARRIVED = 0.012
+#: How far inside the object's edge (m) the hand may get before the push counts as having ridden over it.
+PUSH_OVER_RIM = 0.025
+#: The first touch of a push: its speed scale, and how far (m) the object has to go before the push goes on at speed.
+PUSH_TOUCH_SCALE = 0.2
+PUSH_TOUCHED = 0.004
 
 
 class UnsupportedGoal(ValueError):
@@ -617,36 +630,97 @@ class SkillExpert(Expert):
         return max(0.0, pos[2] - min(lows)) if lows else 0.0
 
     def push(self, obj: str, target: str) -> None:
-        """Push a flat object across the table onto a region with the closed fingers, from behind it."""
+        """Push a flat object across the table onto a region with the closed fingers, from behind it, in legs.
+
+        A leg goes down just behind the object's edge and drives it toward the region. It ends when the object
+        arrives, stops giving, or is lost: the fingertips ride up a plate's sloped rim and over it (the hand is then
+        over the object). A person then lifts the hand and goes down behind the object again. Where the hand cannot
+        get down behind the object (it stops on something: the cabinet beside the plate, the rim itself), the leg
+        pushes at an angle up to 50 degrees off the line to the region, a short way, which frees the line."""
         goal = self.scene.site_pos(target)[:2]
         lo, hi = self.scene.box(obj)
-        c = (lo[:2] + hi[:2]) / 2.0
-        u2 = _unit(goal - c)
-        u = np.array([u2[0], u2[1], 0.0])
-        # round flat things (a plate) reach their smaller half extent from the centre in any direction; the
-        # fingers go down just behind the edge: a fixture is often close behind (the plate beside the cabinet)
+        # round flat things (a plate) reach their smaller half extent from the centre in any direction
         reach = 0.5 * float(np.min(hi[:2] - lo[:2]))
-        self.yaw = _yaw_for_axis(np.array([-u2[1], u2[0]]))
         self.hold(4, gripper=GRIP_CLOSE)
-        z = lo[2] + 0.008 + self._finger_drop()
-        start = np.array([c[0], c[1], z]) - u * (reach + 0.014)
-        self.move(start + np.array([0.0, 0.0, 0.08]), tol=0.012, overshoot=True)
-        self.move(start, tol=0.008, precise=True, max_steps=60)
-        self.pause()
+        z = float(lo[2]) + PUSH_TIP_CLEARANCE + self._finger_drop()
+        blocked: set[float] = set()
+        for _ in range(PUSH_LEGS):
+            c = self._centre_xy(obj)
+            want = goal - c
+            if float(np.linalg.norm(want)) < PUSH_ARRIVED:
+                break
+            u2 = self._push_leg_start(obj, c, _unit(want), reach, z, blocked)
+            if u2 is None:
+                break
+            if self._push_leg(obj, goal, u2, reach, z):
+                blocked.clear()  # the object moved on: every direction is worth a try again
+            self._retreat(-np.array([u2[0], u2[1], 0.0]), 0.03, 0.05)
+        self._retreat(np.zeros(3), 0.0, 0.04)
+        self.gripper = GRIP_OPEN
 
-        def centre() -> np.ndarray:
-            a, b = self.scene.box(obj)
-            return (a[:2] + b[:2]) / 2.0
+    def _centre_xy(self, obj: str) -> np.ndarray:
+        lo, hi = self.scene.box(obj)
+        return (lo[:2] + hi[:2]) / 2.0
+
+    def _push_leg(self, obj: str, goal: np.ndarray, u2: np.ndarray, reach: float, z: float) -> bool:
+        """One leg of :meth:`push` along ``u2`` from where the hand is; returns False when the object was lost."""
+        leg_from = self._centre_xy(obj)
+        want = goal - leg_from
+        straight = float(np.dot(u2, _unit(want))) > 0.99
+        # an angled leg goes a short way only: its job is to free the straight line
+        leg_length = float(np.linalg.norm(want)) if straight else min(float(np.linalg.norm(want)), 0.06)
+
+        def progress() -> float:
+            return float(np.dot(self._centre_xy(obj) - leg_from, u2))
+
+        def lost() -> bool:
+            pos, _ = self.env.eef_pose()
+            centre = self._centre_xy(obj)
+            behind = float(np.dot(centre - pos[:2], u2))
+            return behind < reach - PUSH_OVER_RIM or float(np.linalg.norm(centre - pos[:2])) > reach + 0.05
+
+        def arrived() -> bool:
+            return float(np.linalg.norm(goal - self._centre_xy(obj))) < PUSH_ARRIVED or progress() >= leg_length
 
         def target_of_hand() -> np.ndarray:
             pos, _ = self.env.eef_pose()
-            err = goal - centre()
+            err = goal - self._centre_xy(obj) if straight else u2 * (leg_length - progress())
             p = pos[:2] + err
             return np.array([p[0], p[1], z])
 
-        self._drive(target_of_hand, lambda: bool(np.linalg.norm(goal - centre()) < 0.012), scale=0.5, stall=12)
-        self._retreat(-u, 0.05, 0.06)
-        self.gripper = GRIP_OPEN
+        # a person meets the object slowly and only pushes on once it gives: a hand that arrives at speed on a
+        # plate at rest rides up its rim before the plate moves
+        def touching() -> bool:
+            return float(np.linalg.norm(self._centre_xy(obj) - leg_from)) > PUSH_TOUCHED
+
+        self._drive(target_of_hand, lambda: touching() or lost(), scale=PUSH_TOUCH_SCALE, max_steps=60, stall=12)
+        if not lost():
+            self._drive(target_of_hand, lambda: arrived() or lost(), scale=0.5, stall=12)
+        return not lost()
+
+    def _push_leg_start(
+        self, obj: str, c: np.ndarray, toward: np.ndarray, reach: float, z: float, blocked: set[float]
+    ) -> np.ndarray | None:
+        """Go down behind the object at ``c`` for a push along ``toward`` or, where the hand cannot get down there,
+        along a direction up to 50 degrees off it; returns the direction taken (``None``: every one is blocked).
+        A direction is blocked when the hand stops over 1.5 cm above where it was sent (on the cabinet's top, on
+        the object's rim): ``blocked`` keeps those angles, so that the next leg does not try them first again."""
+        for angle in PUSH_ANGLES:
+            if angle in blocked:
+                continue
+            ca, sa = np.cos(angle), np.sin(angle)
+            u2 = np.array([ca * toward[0] - sa * toward[1], sa * toward[0] + ca * toward[1]])
+            self.yaw = _yaw_for_axis(np.array([-u2[1], u2[0]]))
+            start = np.array([c[0], c[1], z]) - np.array([u2[0], u2[1], 0.0]) * (reach + PUSH_BACKOFF)
+            self.move(start + np.array([0.0, 0.0, 0.08]), tol=0.012, overshoot=True)
+            self.move(start, tol=0.008, precise=True, max_steps=60)
+            pos, _ = self.env.eef_pose()
+            if pos[2] - start[2] < 0.015:
+                self.pause()
+                return u2
+            blocked.add(angle)
+            self._retreat(np.zeros(3), 0.0, 0.06)
+        return None
 
     # ------------------------------------------------------------------------------------------ inserting
     def insert(self, obj: str, target: str) -> None:
