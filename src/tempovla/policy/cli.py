@@ -41,7 +41,8 @@ _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
         "state_keys",
         str,
         "comma-separated observation keys the state is composed of, in order (e.g. ee_pos,ee_ori,gripper_states "
-        "for LIBERO's released files); instead of --state-key",
+        "for LIBERO's released files), or goal: the robot and the objects and joints the task's goal names, the "
+        "same layout in every LIBERO scene (tempovla generate's data; libero_10); instead of --state-key",
     ),
     ("--holdout", "train", "holdout", int, "hold out the last N demonstrations of each task"),
     ("--ema-decay", "train", "ema_decay", float, "save an EMA of the weights as the policy (default 0: none)"),
@@ -97,6 +98,10 @@ def build_configs(args: argparse.Namespace):
             continue
         if name in ("image_keys", "state_keys"):
             value = tuple(k.strip() for k in value.split(",") if k.strip())
+        if name == "state_keys":
+            from tempovla.sim.goal_state import expand_state_keys
+
+            value = expand_state_keys(value)  # "goal": the goal state, the same layout in every LIBERO scene
         fields[which][name] = value
     # The action width is the layout's: `--layout joint_velocity` trains an 8-dim policy without another flag.
     from tempovla.retime import ActionLayout

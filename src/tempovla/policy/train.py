@@ -254,7 +254,13 @@ def read_training_episodes(train_cfg: TrainConfig) -> list:
 
     if not train_cfg.data:
         raise ValueError("no training data given (--data DIR)")
-    return read_episodes(train_cfg.data)
+    episodes = read_episodes(train_cfg.data)
+    if "goal_joints_qpos" in train_cfg.state_keys:
+        # files generated before the simulator emitted the goal state get it from their stored object poses
+        from tempovla.sim.goal_state import with_goal_slots
+
+        episodes = with_goal_slots(episodes)
+    return episodes
 
 
 def prepare_data(train_cfg: TrainConfig, model_cfg: ModelConfig, episodes: list | None = None):

@@ -187,6 +187,16 @@ class LiberoEnv:
         self.raw = self._env.env
         self.sim = self.raw.sim
         self.state_keys = self._state_layout()
+        from tempovla.sim.goal_state import goal_entities
+
+        # the goal state's slots (tempovla.sim.goal_state): the same meaning in every scene. A goal with more
+        # objects than slots emits no goal keys (a policy trained on them then names the missing key)
+        goal = [list(map(str, p)) for p in self.raw.parsed_problem["goal_state"]]
+        try:
+            entities = goal_entities(goal, list(self.raw.objects_dict), self.articulated_joints())
+        except ValueError:
+            entities = None
+        self.goal_entities = entities
         self._pin_fixtures()
         self._fast_physics()  # robosuite's repeated sub-step physics taken away; results bit for bit the same
 
@@ -325,6 +335,10 @@ class LiberoEnv:
         for joint in self.articulated_joints():
             obs[f"{joint}_qpos"] = np.array([self.sim.data.get_joint_qpos(joint)], np.float64).reshape(1)
         from tempovla.data import obs_names
+        from tempovla.sim.goal_state import goal_slots
+
+        if self.goal_entities is not None:
+            obs.update(goal_slots(obs, *self.goal_entities))
 
         naming = self.config.obs_names
         cams = {k: raw[k] for k in obs_names.RAW_CAMERAS} if self.config.images else {}

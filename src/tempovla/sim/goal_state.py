@@ -1,0 +1,142 @@
+"""A state that means the same in every LIBERO scene: the robot, then the things the task's goal names, in order.
+
+The flat ``state`` of a generated episode lists every object of its scene, so its layout is the scene's: libero_10's
+ten tasks use eight scenes, with state widths from 29 to 89, and one state-only policy cannot be trained across them.
+The goal state instead has fixed slots. Slot ``i`` holds the ``i``-th object the goal names (a region's owner counts:
+``basket_1_contain_region`` is the basket), as ``goal{i}_pos`` (3), ``goal{i}_quat`` (4), ``goal{i}_to_eef_pos`` (3)
+and ``goal{i}_present`` (1; 0 with zeros elsewhere for an empty slot); ``goal_joints_qpos`` holds the positions of the
+joints of the fixtures the goal names (a drawer, a door, a knob), zero-padded. The robot's own keys come first
+(:data:`GOAL_STATE_KEYS`). ``tempovla train --state-keys goal`` trains on it; the simulator emits the same keys.
+
+Numpy only; the one function that reads a dataset's task (:func:`with_goal_slots`) imports the simulator lazily.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+#: Objects (slots) and fixture joints the goal state has room for: libero_10's largest goal names four objects
+#: (two mugs, two plates) and a cabinet has three drawers.
+GOAL_SLOTS = 4
+GOAL_JOINT_SLOTS = 3
+ROBOT_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+_FIELDS = (("pos", 3), ("quat", 4), ("to_eef_pos", 3), ("present", 1))
+GOAL_STATE_KEYS = (
+    *ROBOT_KEYS,
+    *(f"goal{i}_{name}" for i in range(GOAL_SLOTS) for name, _ in _FIELDS),
+    "goal_joints_qpos",
+)
+#: What ``--state-keys`` accepts for :data:`GOAL_STATE_KEYS`.
+GOAL_STATE_PRESET = "goal"
+
+_OWNER = re.compile(r"^(.*?_\d+)(?:_|$)")  # "wooden_cabinet_1_top_region" -> "wooden_cabinet_1"
+
+
+def owner(name: str) -> str:
+    """The object or fixture a BDDL name belongs to: the name up to its first ``_<number>`` (itself if it has none)."""
+    m = _OWNER.match(name)
+    return m.group(1) if m else name
+
+
+def goal_entities(
+    goal: Sequence[Sequence[str]], objects: Sequence[str], joints: Sequence[str]
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The objects the goal names, in order of first mention, and the joints of the fixtures it names.
+
+    Args:
+        goal: the goal predicates, e.g. ``[["in", "mug_1", "microwave_1_heating_region"], ["close", "microwave_1"]]``.
+        objects: the scene's movable objects.
+        joints: the scene's articulated joints (a joint's name starts with its fixture's: ``microwave_1_microjoint``).
+
+    Raises:
+        ValueError: the goal names more objects than :data:`GOAL_SLOTS` or more joints than :data:`GOAL_JOINT_SLOTS`.
+    """
+    object_set = set(objects)
+    found_objects: list[str] = []
+    found_joints: list[str] = []
+    for predicate in goal:
+        for arg in predicate[1:]:
+            name = arg if arg in object_set else owner(arg)
+            if name in object_set:
+                if name not in found_objects:
+                    found_objects.append(name)
+                continue
+            for joint in sorted(joints):  # by name: the simulator's order and a file's sorted keys agree
+                if joint.startswith(name + "_") and joint not in found_joints:
+                    found_joints.append(joint)
+    text = " ".join(f"({' '.join(p)})" for p in goal)
+    if len(found_objects) > GOAL_SLOTS:
+        raise ValueError(f"the goal {text} names {len(found_objects)} objects; the goal state has {GOAL_SLOTS} slots")
+    if len(found_joints) > GOAL_JOINT_SLOTS:
+        raise ValueError(
+            f"the goal {text} moves {len(found_joints)} joints; the goal state has room for {GOAL_JOINT_SLOTS}"
+        )
+    return tuple(found_objects), tuple(found_joints)
+
+
+def goal_slots(obs: Mapping[str, Any], objects: Sequence[str], joints: Sequence[str]) -> dict[str, np.ndarray]:
+    """The goal-state keys of one observation (``(3,)``-shaped arrays) or of a demo's (``(T, 3)``), from its
+    ``<object>_pos`` / ``_quat`` / ``_to_eef_pos`` and ``<joint>_qpos`` keys (those :class:`~tempovla.sim.env.LiberoEnv`
+    emits and generated files store)."""
+    lead = np.shape(obs["robot0_eef_pos"])[:-1]  # () for one step, (T,) for a demo
+    out: dict[str, np.ndarray] = {}
+    for i in range(GOAL_SLOTS):
+        name = objects[i] if i < len(objects) else None
+        for field, width in _FIELDS:
+            key = f"goal{i}_{field}"
+            if name is None:
+                out[key] = np.zeros((*lead, width))
+            elif field == "present":
+                out[key] = np.ones((*lead, 1))
+            else:
+                out[key] = np.asarray(obs[f"{name}_{field}"], dtype=np.float64).reshape(*lead, width)
+    qpos = np.zeros((*lead, GOAL_JOINT_SLOTS))
+    for j, joint in enumerate(joints):
+        qpos[..., j] = np.asarray(obs[f"{joint}_qpos"], dtype=np.float64).reshape(lead)
+    out["goal_joints_qpos"] = qpos
+    return out
+
+
+def expand_state_keys(keys: Sequence[str]) -> tuple[str, ...]:
+    """``("goal",)`` -> :data:`GOAL_STATE_KEYS`; any other keys as given."""
+    out: list[str] = []
+    for k in keys:
+        out.extend(GOAL_STATE_KEYS if k == GOAL_STATE_PRESET else (k,))
+    return tuple(out)
+
+
+def with_goal_slots(episodes: Sequence[Any]) -> list[Any]:
+    """Episodes of ``tempovla generate`` files with the goal-state keys added to their observations (files made
+    before the simulator emitted them). The task's goal is read from its BDDL file (``suite`` and ``task_index``
+    attributes); objects and joints from the stored ``<object>_to_eef_pos`` and ``<joint>_qpos`` keys. Episodes
+    that already have the keys are returned as they are; one without a LIBERO task is a one-line ``ValueError``."""
+    import dataclasses
+
+    from tempovla.sim.env import task_info
+    from tempovla.sim.skills import bddl_goal
+
+    goals: dict[tuple[str, int], list[list[str]]] = {}
+    out = []
+    for ep in episodes:
+        obs = dict(ep.obs)
+        if "goal_joints_qpos" in obs:
+            out.append(ep)
+            continue
+        attrs = getattr(ep, "attrs", {}) or {}
+        if "suite" not in attrs or "task_index" not in attrs:
+            raise ValueError(
+                f"episode {ep.name!r} names no LIBERO task (suite, task_index attributes): the goal state needs one"
+            )
+        task = (str(attrs["suite"]), int(attrs["task_index"]))
+        if task not in goals:
+            goals[task] = bddl_goal(task_info(*task).bddl_file)
+        objects = [k[: -len("_to_eef_pos")] for k in sorted(obs) if k.endswith("_to_eef_pos")]
+        joints = [k[: -len("_qpos")] for k in sorted(obs) if k.endswith("_qpos") and k != "robot0_gripper_qpos"]
+        names, moved = goal_entities(goals[task], objects, joints)
+        obs.update(goal_slots(obs, names, moved))
+        out.append(dataclasses.replace(ep, obs=obs))
+    return out
