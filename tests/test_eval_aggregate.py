@@ -108,6 +108,21 @@ def test_rows_record_their_budget_and_overlap_with_the_training_data():
     assert mixed["budget"] is None  # never one number for two budgets
 
 
+def test_episodes_that_raised_are_marked_and_named():
+    eps = [
+        {**ep("a", "fixed:1", False, 0, episode=0), "error": "TypeError: reshape() takes exactly 1 argument"},
+        {**ep("a", "fixed:1", False, 0, episode=1), "error": "ValueError: later"},
+        ep("a", "fixed:1", True, 120, episode=2),
+    ]
+    (row,) = aggregate(eps, ["a"], [1.0], [])
+    assert row["errors"] == 2 and row["first_error"].startswith("TypeError")
+    table = markdown_table({"results": [row]})
+    assert "| a | 1x ! | 33.3" in table
+    assert "a fixed:1: 2 of 3 (the first: TypeError: reshape() takes exactly 1 argument)" in table
+    clean = markdown_table({"results": aggregate([eps[2]], ["a"], [1.0], [])})
+    assert "!" not in clean
+
+
 def test_no_success_at_1x_leaves_the_ratio_undefined():
     rows = aggregate([ep("a", "fixed:1", False, 280), ep("a", "fixed:2", True, 90)], ["a"], [1.0, 2.0], [])
     assert rows[0]["steps"] is None and rows[1]["model_ratio"] is None

@@ -190,6 +190,7 @@ def aggregate(
                 "clipped_fraction": _mean(e["clipped_fraction"] for e in eps),
                 "mean_commanded_speed": _mean(e["mean_speed"] for e in eps),
                 "errors": sum(e["error"] is not None for e in eps),
+                "first_error": next((e["error"] for e in eps if e["error"] is not None), None),
                 "per_suite": per_suite,
                 "within_reference_budget": _within_budget(eps, (reference_budgets or {}).get(cond)),
             }

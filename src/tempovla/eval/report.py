@@ -29,7 +29,7 @@ def markdown_table(results: dict) -> str:
         "| Data Ratio | gap pos (m) | gap rot (rad) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    overlapping = []
+    overlapping, raised = [], []
     for r in results["results"]:
         speed = "dynamic (" + r["condition"] + ")" if r["speed"] == "dynamic" else f"{format_speed(r['speed'])}x"
         mr = r["model_ratio"]
@@ -42,6 +42,9 @@ def markdown_table(results: dict) -> str:
         if r.get("train_eval_overlap"):
             overlapping.append(r)
             speed += " *"
+        if r.get("errors"):
+            raised.append(r)
+            speed += " !"
         lines.append(
             f"| {r['policy']} | {speed} | {100 * r['success_rate']:.1f}{_ci_text(r)} | {r['episodes']} "
             f"| {_fmt(r['steps'], '.0f')} | {_fmt(r.get('budget'), 'd')} | {mr_text} | {paired_text} | {_fmt(dr)} "
@@ -66,6 +69,17 @@ def markdown_table(results: dict) -> str:
             f"its 1x row (paired, {r.get('n_pairs', 0)} initial states), mean commanded speed "
             f"{_fmt(r['mean_commanded_speed'])}, scheduler faults {r.get('scheduler_faults', 0)}."
             + _time_at_speed_text(r.get("time_at_speed"))
+        )
+    if raised:
+        # an episode that raised counts as a failure: say so, or a broken policy reads as a weak one
+        lines.append("")
+        lines.append(
+            "! episodes that raised, counted as failures (tracebacks in the episodes log, `error_trace`): "
+            + "; ".join(
+                f"{r['policy']} {r['condition']}: {r['errors']} of {r['episodes']} (the first: {r.get('first_error')})"
+                for r in raised
+            )
+            + "."
         )
     if overlapping:
         lines.append("")
