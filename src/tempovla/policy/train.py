@@ -254,11 +254,11 @@ def read_training_episodes(train_cfg: TrainConfig) -> list:
 
     if not train_cfg.data:
         raise ValueError("no training data given (--data DIR)")
-    episodes = read_episodes(train_cfg.data)
-    if "goal_joints_qpos" in train_cfg.state_keys:
-        # files generated before the simulator emitted the goal state get it from their stored object poses
-        from tempovla.sim.goal_state import with_goal_slots
+    from tempovla.sim.goal_state import GOAL_STATE_KEYS, ROBOT_KEYS, with_goal_slots
 
+    episodes = read_episodes(train_cfg.data)
+    if set(train_cfg.state_keys) & (set(GOAL_STATE_KEYS) - set(ROBOT_KEYS)):
+        # files generated before the simulator emitted the goal state get it from their stored object poses
         episodes = with_goal_slots(episodes)
     return episodes
 

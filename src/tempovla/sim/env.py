@@ -30,6 +30,7 @@ import numpy as np
 
 from tempovla.common import did_you_mean
 from tempovla.quiet import silence_if_requested, third_party_stdout
+from tempovla.sim.goal_state import goal_entities, goal_slots
 
 #: The four LIBERO suites the testbed supports (paper Section 4).
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -187,8 +188,6 @@ class LiberoEnv:
         self.raw = self._env.env
         self.sim = self.raw.sim
         self.state_keys = self._state_layout()
-        from tempovla.sim.goal_state import goal_entities
-
         # the goal state's slots (tempovla.sim.goal_state): the same meaning in every scene. A goal with more
         # objects than slots emits no goal keys (a policy trained on them then names the missing key)
         goal = [list(map(str, p)) for p in self.raw.parsed_problem["goal_state"]]
@@ -335,7 +334,6 @@ class LiberoEnv:
         for joint in self.articulated_joints():
             obs[f"{joint}_qpos"] = np.array([self.sim.data.get_joint_qpos(joint)], np.float64).reshape(1)
         from tempovla.data import obs_names
-        from tempovla.sim.goal_state import goal_slots
 
         if self.goal_entities is not None:
             obs.update(goal_slots(obs, *self.goal_entities))
