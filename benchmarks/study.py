@@ -17,7 +17,8 @@ Several suites (``--suite libero_spatial,libero_object,libero_goal,libero_10``, 
 its own under ``OUT/<suite>/`` (its data, one policy per suite and block entry, its evals), run one suite after the
 other, and ``OUT/STUDY.md`` lays each block out as the paper does: a success column per suite with its interval, the
 average over suites, Steps, the paired Model Ratio and the Data Ratio, then the wall time and core-hours per suite.
-``--budget data`` evaluates under LIBERO's budget rule applied to the generated demos
+libero_10's policies train on the goal state (``--state-keys auto``; its tasks span eight scenes whose flat states
+differ in width). ``--budget data`` evaluates under LIBERO's budget rule applied to the generated demos
 (``tempovla.eval.config.pace_matched_budget``; the results then also give the success within LIBERO's own budget).
 """
 
@@ -32,6 +33,7 @@ from pathlib import Path
 
 from tempovla.eval.demo import run_cli, wait_all
 from tempovla.eval.metrics import wilson_interval
+from tempovla.sim.goal_state import expand_state_keys
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 
@@ -57,6 +59,20 @@ BLOCKS: dict[str, dict[str, tuple[str, str]]] = {
 }
 
 
+#: the state a suite's policies train on under ``--state-keys auto``: libero_10's ten tasks use eight scenes whose
+#: flat states differ in width (29-89 numbers: every object of the scene), which one state-only policy cannot mix, so
+#: it gets the goal state (``tempovla.sim.goal_state``, the same 56 numbers in every scene); the single-scene suites
+#: keep the flat state their RESULTS figures were measured with.
+AUTO_STATE_KEYS = {"libero_10": "goal"}
+
+
+def state_keys_for(suite: str, choice: str) -> str | None:
+    """The ``tempovla train --state-keys`` value of a suite's policies (None: train's default flat state)."""
+    if choice == "auto":
+        return AUTO_STATE_KEYS.get(suite)
+    return None if choice == "flat" else choice
+
+
 def trained(run: Path, steps: int) -> bool:
     return (run / "checkpoints" / f"step_{steps:06d}").is_dir()
 
@@ -68,6 +84,13 @@ def main() -> None:
     ap.add_argument("--budget", default="libero", choices=("libero", "data"), help="1x step budget rule of the evals")
     ap.add_argument("--tasks", default="0,1,2,3,4")
     ap.add_argument("--demos", type=int, default=10, help="generated demonstrations per task")
+    ap.add_argument("--max-attempts", type=int, help="generation attempts per task (default: generate's)")
+    ap.add_argument(
+        "--state-keys",
+        default="auto",
+        help="policy state: auto (goal for libero_10, the flat scene state elsewhere), flat, goal, or train's "
+        "comma-separated keys",
+    )
     ap.add_argument("--preset", default="tiny")
     ap.add_argument("--steps", type=int, default=4000, help="training steps per policy")
     ap.add_argument("--episodes", type=int, default=4, help="evaluation episodes per task and speed")
@@ -113,6 +136,8 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
     data = out / f"data_{suite}"
     gen = ["generate", "--suite", suite, "--episodes-per-task", str(args.demos), "--tasks", args.tasks]
     gen += ["--out", str(data), "--workers", str(args.parallel), "--seed", str(args.seed)]
+    gen += ["--max-attempts", str(args.max_attempts)] if args.max_attempts else []
+    state_keys = state_keys_for(suite, args.state_keys)
     chosen = [name for b in blocks for name in BLOCKS[b]]
     wanted = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else chosen
     for name in wanted:
@@ -120,10 +145,19 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
             raise SystemExit(f"unknown policy {name!r} for blocks {args.blocks!r}; expected one of {', '.join(chosen)}")
     selected = {block: [n for n in BLOCKS[block] if n in wanted] for block in blocks}
     jobs = [(b, name, *BLOCKS[b][name]) for b in blocks for name in selected[b]]
-    for block, name, _, _ in jobs:  # a folder of another suite's study would be silently reused: refuse it
+    wanted_keys = list(expand_state_keys(state_keys.split(","))) if state_keys else []
+    for block, name, _, _ in jobs:  # a folder of another suite's study (or state) would be silently reused: refuse it
         cfg = out / block / name / "config.json"
-        if cfg.is_file() and Path(json.loads(cfg.read_text())["train"]["data"]).resolve() != data.resolve():
+        if not cfg.is_file():
+            continue
+        saved = json.loads(cfg.read_text())["train"]
+        if Path(saved["data"]).resolve() != data.resolve():
             raise SystemExit(f"{cfg.parent} was trained on other data than {data}: choose another --out")
+        if list(saved.get("state_keys") or []) != wanted_keys:
+            raise SystemExit(
+                f"{cfg.parent} was trained on state keys {saved.get('state_keys') or 'flat'}, not "
+                f"{state_keys or 'flat'}: choose another --out or --state-keys"
+            )
     print(f"generating {args.demos} demos per task into {data}", flush=True)
     log = out / "logs" / "generate.log"
     wait_all({"generate": (run_cli(gen, log), log)})
@@ -146,6 +180,7 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
             cmd = ["train", "--preset", args.preset, "--data", str(data), "--speeds", speeds, "--conditioning", cond]
             cmd += ["--steps", str(args.steps), "--seed", str(args.seed), "--threads", "1", "--no-progress"]
             cmd += ["--save-every", "1000"]
+            cmd += ["--state-keys", state_keys] if state_keys else []
             saved = sorted((run / "checkpoints").glob("step_*")) if run.exists() else []
             if run.exists() and not saved:  # killed before its first checkpoint: nothing to resume
                 shutil.rmtree(run)

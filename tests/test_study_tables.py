@@ -47,3 +47,26 @@ def test_a_block_across_suites_has_a_column_per_suite_and_the_averages(study, tm
     write(tmp_path, "libero_spatial", "modulation", wins_1x=1, steps_1x=150, steps_fast=100, ratio=1.4)
     rows = study.suites_table(tmp_path, ["libero_spatial", "libero_object"], "table2").splitlines()
     assert rows[4] == "| modulation | 1x | 25 [5, 70] | - | 25.0 | 150 | 1.00 (1) | 1.00 |"
+
+
+def test_the_multi_scene_suite_trains_on_the_goal_state_and_the_others_keep_the_flat_one(study):
+    assert study.state_keys_for("libero_10", "auto") == "goal"
+    assert [study.state_keys_for(s, "auto") for s in ("libero_spatial", "libero_object", "libero_goal")] == [None] * 3
+    assert study.state_keys_for("libero_10", "flat") is None
+    assert study.state_keys_for("libero_object", "goal") == "goal"
+    assert study.state_keys_for("libero_object", "ee_pos,gripper_states") == "ee_pos,gripper_states"
+
+
+def test_a_policy_folder_trained_on_another_state_is_refused_before_anything_runs(study, tmp_path):
+    import argparse
+
+    out = tmp_path / "libero_10"
+    run = out / "table2" / "text"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"train": {"data": str(out / "data_libero_10"), "state_keys": []}}))
+    args = argparse.Namespace(
+        demos=2, tasks="0", parallel=1, seed=0, max_attempts=None, state_keys="auto", policies="text", blocks="table2"
+    )
+    with pytest.raises(SystemExit, match="trained on state keys flat, not goal"):
+        study.run_suite(args, "libero_10", ["table2"], out)
+    assert not (out / "logs").exists()  # refused before generating
