@@ -100,6 +100,25 @@ def test_thing_kind_is_checked() -> None:
         Thing("x", "lid")
 
 
+def test_a_rim_grip_turns_away_from_a_handle_on_its_side_and_only_then() -> None:
+    import numpy as np
+
+    from tempovla.sim.skills import rim_side_clear_of_handle
+
+    back = np.array([0.0, -1.0])
+    # no handle (under 5 mm of offset), or one 90 degrees off: the side as asked
+    assert np.allclose(rim_side_clear_of_handle(back, [0.0, -0.004]), back)
+    assert np.allclose(rim_side_clear_of_handle(back, [-0.02, 0.0]), back)
+    # the handle right on the side: turned 70 degrees (either way keeps 70 degrees from it)
+    turned = rim_side_clear_of_handle(back, [0.0, -0.02])
+    assert np.isclose(np.degrees(np.arccos(turned @ back)), 70.0)
+    # a handle 30 degrees toward +x of the side: turned the other way, 100 degrees from the handle
+    h = np.array([np.sin(np.radians(30.0)), -np.cos(np.radians(30.0))])
+    turned = rim_side_clear_of_handle(back, 0.02 * h)
+    assert np.isclose(np.degrees(np.arccos(turned @ h)), 100.0)
+    assert turned[0] < 0
+
+
 def test_parse_suites() -> None:
     assert parse_suites("all") == ("libero_spatial", "libero_object", "libero_goal", "libero_10")
     assert parse_suites("libero_goal, libero_10") == ("libero_goal", "libero_10")
@@ -142,6 +161,36 @@ def test_every_goal_of_the_suite_has_skills(suite: str) -> None:
 
     for t in range(n_tasks(suite)):
         check_heads(bddl_goal(task_info(suite, t).bddl_file))
+
+
+@needs_libero
+@pytest.mark.sim
+def test_a_mugs_cup_centre_is_the_centre_of_its_wall_not_of_its_box() -> None:
+    import numpy as np
+
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import Scene
+    from tempovla.sim.generate import placement_seed
+
+    env = make_env("libero_10", 9)  # the yellow-and-white mug goes into the microwave
+    env.reset(env.sample_init_state(placement_seed(0, 9, 1)))
+    scene = Scene(env)
+    mug = "white_yellow_mug_1"
+    bodies = scene._descendants(scene.body_id(mug))
+    geoms = [g for g in range(scene.m.ngeom) if int(scene.m.geom_bodyid[g]) in bodies and scene.m.geom_contype[g]]
+    # the wall: the geoms of the most common shape (a ring of upright slabs)
+    sizes = [tuple(np.round(scene.m.geom_size[g], 4)) for g in geoms]
+    ring = [g for g, s in zip(geoms, sizes) if s == max(set(sizes), key=sizes.count)]
+    assert len(ring) >= 12
+    wall = np.array([scene.d.geom_xpos[g][:2] for g in ring])
+    lo, hi = scene.box(mug)
+    for centre, spread in ((scene.cup_centre(mug), 0.003), ((lo[:2] + hi[:2]) / 2.0, None)):
+        radii = np.linalg.norm(wall - centre, axis=1)
+        if spread is not None:
+            assert radii.std() < spread  # every wall slab as far from the cup's centre
+        else:
+            assert radii.std() > 0.005  # the box centre is pulled toward the handle
+    env.close()
 
 
 @needs_libero

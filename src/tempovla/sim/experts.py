@@ -149,6 +149,20 @@ class Scene:
         horizontal = np.argsort(np.abs(rb[2, :]))[:2]
         return half[horizontal], rb[:, horizontal]
 
+    def cup_centre(self, name: str) -> np.ndarray:
+        """Horizontal centre of a mug's cup: the per-axis median of its collision geoms' centres. A mug's wall is a
+        ring of many small geoms and its handle a few, so the median sits on the cup's axis where the box centre
+        (and often the body origin) is pulled toward the handle."""
+        bodies = self._descendants(self.body_id(name))
+        centres = [
+            self.d.geom_xpos[g][:2]
+            for g in range(self.m.ngeom)
+            if int(self.m.geom_bodyid[g]) in bodies and (self.m.geom_contype[g] or self.m.geom_conaffinity[g])
+        ]
+        if not centres:
+            return np.array(self.d.xpos[self.body_id(name)][:2])
+        return np.median(np.asarray(centres), axis=0)
+
     def site_pos(self, name: str) -> np.ndarray:
         return np.array(self.env.sim.data.get_site_xpos(name))
 

@@ -39,6 +39,8 @@ SKILL_HEADS = {"in": 2, "on": 2, "open": 1, "close": 1, "turnon": 1, "turnoff": 
 KINDS = ("object", "fixture", "region", "drawer", "door", "knob")
 #: Objects lower than this (m) are pushed onto a table region rather than grasped (a plate is 1.9 cm tall).
 FLAT_HEIGHT = 0.03
+#: How far the fingers lean into a doorway (rad) when the insert skill carries an object through it.
+INSERT_LEAN = 0.9
 #: A push: the fingertips' height over the object's bottom (m: on a plate's rim), how far behind its edge the hand
 #: goes down (m), at most how many legs, the angles (rad) tried off the line to the region when the hand cannot get
 #: down on it, and how near the region's centre (m) counts as there.
@@ -289,6 +291,22 @@ def plan_for_env(env: object) -> list[Step]:
     return plan(goal_predicates(env), scene_things(env))  # type: ignore[arg-type]
 
 
+def rim_side_clear_of_handle(side: np.ndarray, handle: np.ndarray) -> np.ndarray:
+    """The rim side to grip (a horizontal unit vector from the cup's centre): ``side``, or, when the handle (the
+    horizontal offset of the mug's box centre from its cup's centre) lies within 60 degrees of it, ``side`` turned
+    70 degrees away from the handle. An offset under 5 mm is no handle."""
+    u = _unit(np.asarray(side, dtype=np.float64)[:2])
+    handle = np.asarray(handle, dtype=np.float64)[:2]
+    if np.linalg.norm(handle) <= 0.005:
+        return u
+    h = _unit(handle)
+    if float(u @ h) <= np.cos(np.radians(60.0)):
+        return u
+    turn = np.radians(70.0) * (1.0 if float(u[0] * h[1] - u[1] * h[0]) < 0 else -1.0)
+    c, s = np.cos(turn), np.sin(turn)
+    return np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
+
+
 # ------------------------------------------------------------------------------------------------------ the expert
 @dataclass(frozen=True)
 class Articulation:
@@ -320,6 +338,9 @@ class SkillExpert(Expert):
         #: a pitch applied to the top-down orientation (a grasp at the far, low edge of the workspace)
         self.tilt: np.ndarray | None = None
         self._slot = (0, 1)
+        #: the side of a rim-held object (a mug) to grip, a horizontal unit vector from its centre (None: the
+        #: side toward the robot): the insert skill grips the trailing side, so that the cup leads the hand
+        self.rim_side: np.ndarray | None = None
 
     # --------------------------------------------------------------------------------------------- plumbing
     def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
@@ -745,7 +766,22 @@ class SkillExpert(Expert):
         inward = _unit(inward)
         extent = float(abs(half[:2] @ np.abs(inward[:2])))
         floor = float(p[2] - half[2])
-        if not self.pick(obj):
+        # an open door stands out from the fixture as high as the fixture: the hand's way to the object goes over
+        # it (a straight path from where the hand is swept the door shut, and the object with it)
+        door_top = float(self._body_box(art.body)[1][2])
+        pos, _ = self.env.eef_pose()
+        if pos[2] < door_top + 0.05:
+            self.move(np.array([pos[0], pos[1], door_top + 0.05]), tol=0.015)
+        # a rim-held object is gripped on its trailing side: the cup goes through the doorway ahead of the hand,
+        # which meets the fixture's top slab a few centimetres before the doorway
+        self.rim_side = -inward[:2]
+        above = self.grasp_plan(obj)[0]
+        self.move(np.array([above[0], above[1], max(door_top + 0.05, above[2] + 0.08)]), tol=0.015)
+        try:
+            picked = self.pick(obj)
+        finally:
+            self.rim_side = None
+        if not picked:
             self.hold(6, gripper=GRIP_OPEN)
             self._retreat(np.zeros(3), 0.0, 0.06)
             return
@@ -758,7 +794,7 @@ class SkillExpert(Expert):
         z = floor + hang + 0.04
         mouth = p - inward * (extent + size + 0.04)
         # the fingers lean into the doorway: the hand trails them and stays out from under the fixture's top
-        lean = self._tilt_toward(p + inward, 0.45)
+        lean = self._tilt_toward(p + inward, INSERT_LEAN)
         self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], max(z, pos[2])]), tol=0.012, scale=0.7)
         self.tilt = lean
         try:
@@ -774,7 +810,11 @@ class SkillExpert(Expert):
                 if self.scene.gripper_width() > 0.07:
                     break
                 self.hold(1)
-            self._retreat(-inward, 0.05, 0.0)
+            # the open inner finger stands in the cup, about its radius from the trailing wall: back off less than
+            # that, lift it out, then back out (backing out at once, or closing the fingers there, drags the cup)
+            self._retreat(-inward, 0.03, 0.0)
+            self._retreat(np.zeros(3), 0.0, 0.06)
+            self._retreat(-inward, 0.04, 0.0)
             if self.holds(("in", obj, target)) and self._inside(obj, p, inward, extent):
                 self._retreat(-inward, 0.03, 0.06)
                 return
@@ -843,12 +883,25 @@ class SkillExpert(Expert):
         center = (lo + hi) / 2.0
         middle = float(np.linalg.norm(pt[:2] - center[:2])) < 1e-6  # the base skill grips across the middle
         if middle and 2.0 * float(half.min()) > 0.075 and hi[2] - lo[2] < 0.13:
+            if self.rim_side is not None:
+                pt, yaw = self._rim_grasp(obj, self.rim_side, float(half.min()), float(hi[2]))
+                return pt, yaw, up
             radius = float(min(half.min(), (hi[0] - lo[0]) / 2.0))
             pt = np.array([center[0] - (radius - 0.017), center[1], hi[2] - 0.028])
             return pt, _yaw_for_axis(np.array([-1.0, 0.0])), up
         if middle:
             pt = pt + self._clutter_shift(obj, pt, yaw)
         return pt, yaw, up
+
+    def _rim_grasp(self, obj: str, side: np.ndarray, radius: float, top: float) -> tuple[np.ndarray, float]:
+        """Grasp point and yaw on the rim of the cup at ``side`` of its centre, fingers across the wall, turned
+        away from the handle: the handle is where the box centre is pulled from the cup's centre; a side within
+        60 degrees of it is turned 70 degrees away (the fingers would close on the handle)."""
+        centre = self.scene.cup_centre(obj)
+        lo, hi = self.scene.box(obj)
+        u = rim_side_clear_of_handle(side, (lo[:2] + hi[:2]) / 2.0 - centre)
+        pt = centre + u * (radius - 0.017)
+        return np.array([pt[0], pt[1], top - 0.028]), _yaw_for_axis(u)
 
     def _clutter_shift(self, obj: str, pt: np.ndarray, yaw: float) -> np.ndarray:
         """Shift a grasp along the finger axis, away from a neighbour that an open finger would land on (the
