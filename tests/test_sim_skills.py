@@ -19,7 +19,8 @@ def _things(*items: Thing) -> dict[str, Thing]:
 
 KITCHEN = _things(
     Thing("bowl_1", "object", height=0.05),
-    Thing("plate_1", "object", height=0.019),
+    Thing("plate_1", "object", height=0.019, width=0.137),
+    Thing("pudding_1", "object", height=0.027, width=0.046),
     Thing("mug_1", "object", height=0.10),
     Thing("pot_1", "object", height=0.15),
     Thing("pot_2", "object", height=0.15),
@@ -77,6 +78,8 @@ def test_flat_object_onto_a_table_region_is_pushed_but_not_onto_a_fixture() -> N
     assert plan([["on", "plate_1", "table_front_region"]], KITCHEN)[0].skill == "push"
     assert plan([["on", "plate_1", "cabinet_1_top_side"]], KITCHEN)[0].skill == "pick_place"
     assert plan([["on", "bowl_1", "table_front_region"]], KITCHEN)[0].skill == "pick_place"
+    # flat but narrow enough for the open fingers: picked, not pushed
+    assert plan([["on", "pudding_1", "table_front_region"]], KITCHEN)[0].skill == "pick_place"
 
 
 def test_unknown_predicate_is_refused_naming_it() -> None:
@@ -180,7 +183,7 @@ def test_a_mugs_cup_centre_is_the_centre_of_its_wall_not_of_its_box() -> None:
     geoms = [g for g in range(scene.m.ngeom) if int(scene.m.geom_bodyid[g]) in bodies and scene.m.geom_contype[g]]
     # the wall: the geoms of the most common shape (a ring of upright slabs)
     sizes = [tuple(np.round(scene.m.geom_size[g], 4)) for g in geoms]
-    ring = [g for g, s in zip(geoms, sizes) if s == max(set(sizes), key=sizes.count)]
+    ring = [g for g, s in zip(geoms, sizes, strict=True) if s == max(set(sizes), key=sizes.count)]
     assert len(ring) >= 12
     wall = np.array([scene.d.geom_xpos[g][:2] for g in ring])
     lo, hi = scene.box(mug)
@@ -206,8 +209,13 @@ def test_scene_things_read_from_the_real_scene() -> None:
         assert things["flat_stove_1"].kind == "knob"
         assert things["wooden_cabinet_1"].kind == "fixture"
         assert things["plate_1"].kind == "object" and things["plate_1"].height < 0.03
+        assert things["plate_1"].width > 0.12  # too wide for the open fingers: pushed
         assert things["main_table_stove_front_region"] == Thing("main_table_stove_front_region", "region")
         assert [s.skill for s in plan_for_env(env)] == ["open"]
+    with make_env("libero_10", 6) as env:  # the mug on the plate, the flat pudding box right of the plate
+        things = scene_things(env)
+        assert things["chocolate_pudding_1"].height < 0.03 and things["chocolate_pudding_1"].width < 0.06
+        assert [s.skill for s in plan_for_env(env)] == ["pick_place", "pick_place"]
     with make_env("libero_10", 9) as env:  # the yellow-and-white mug into the microwave, then close it
         things = scene_things(env)
         assert things["microwave_1"].kind == "door"

@@ -37,8 +37,12 @@ from tempovla.sim.experts import GRIP_CLOSE, GRIP_OPEN, Expert, _yaw_for_axis, r
 SKILL_HEADS = {"in": 2, "on": 2, "open": 1, "close": 1, "turnon": 1, "turnoff": 1}
 #: What a name in a goal can be (see :class:`Thing`).
 KINDS = ("object", "fixture", "region", "drawer", "door", "knob")
-#: Objects lower than this (m) are pushed onto a table region rather than grasped (a plate is 1.9 cm tall).
+#: Objects lower than this (m) and wider than :data:`OPEN_FINGERS` every way are pushed onto a table region rather
+#: than grasped (a plate: 1.9 cm tall, 13.7 cm wide); a flat box that fits between the fingers (the chocolate
+#: pudding: 2.7 cm tall, 4.6 cm across) is picked and placed.
 FLAT_HEIGHT = 0.03
+#: The widest object (m, its smallest horizontal extent) that fits between the open fingers.
+OPEN_FINGERS = 0.075
 #: How far the fingers lean into a doorway (rad) when the insert skill carries an object through it.
 INSERT_LEAN = 0.9
 #: A push: the fingertips' height over the object's bottom (m: on a plate's rim), how far behind its edge the hand
@@ -71,12 +75,14 @@ class Thing:
             (a fixture with a hinge that opens and closes), ``knob`` (a fixture turned on by a hinge).
         parent: the object or fixture a site belongs to.
         height: vertical extent of an object's collision geometry (m), 0 for the others.
+        width: an object's smallest horizontal extent (m, along its own axes), 0 for the others.
     """
 
     name: str
     kind: str
     parent: str | None = None
     height: float = 0.0
+    width: float = 0.0
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -175,7 +181,8 @@ def plan(goal: Sequence[Sequence[str]], things: dict[str, Thing]) -> list[Step]:
             box = container_of(target, things)
             if box is not None:
                 steps.append(Step("open", (box,), ("open", box)))
-            flat_onto_table = obj.height < FLAT_HEIGHT and target.kind == "region" and target.parent is None
+            flat = obj.height < FLAT_HEIGHT and obj.width > OPEN_FINGERS  # too low and too wide to grasp
+            flat_onto_table = flat and target.kind == "region" and target.parent is None
             skill = "push" if flat_onto_table else "insert" if box is not None and box != target.name else "pick_place"
             steps.append(Step(skill, (obj.name, target.name), key))
         elif head in ("open", "close"):
@@ -259,7 +266,7 @@ def scene_things(env: object) -> dict[str, Thing]:
     """What every object, fixture and site of a live LIBERO scene is, for :func:`plan`.
 
     A site on slide joints is a drawer; a fixture with a hinge is a knob when it has LIBERO's ``turn_on`` and a door
-    when it implements ``is_open``; an object's height comes from its collision geometry.
+    when it implements ``is_open``; an object's height and width come from its collision geometry.
     """
     from tempovla.sim.experts import Scene
 
@@ -268,7 +275,8 @@ def scene_things(env: object) -> dict[str, Thing]:
     things: dict[str, Thing] = {}
     for name in raw.objects_dict:
         lo, hi = scene.box(name)
-        things[name] = Thing(name, "object", height=float(hi[2] - lo[2]))
+        width = 2.0 * float(scene.local_extent(name)[0].min())
+        things[name] = Thing(name, "object", height=float(hi[2] - lo[2]), width=width)
     for name, fixture in raw.fixtures_dict.items():
         types = _joint_types(env, getattr(fixture, "joints", None))
         kind = "fixture"
