@@ -43,6 +43,10 @@ KINDS = ("object", "fixture", "region", "drawer", "door", "knob")
 FLAT_HEIGHT = 0.03
 #: The widest object (m, its smallest horizontal extent) that fits between the open fingers.
 OPEN_FINGERS = 0.075
+#: The Panda hand's body around the grasp point (m, measured from its collision geometry): half its length along
+#: the finger axis, half its width across it, and its underside above the grasp point (the fingertips reach 1.3 cm
+#: below the grasp point, the hand's body starts 2.4 cm above it).
+HAND_HALF_LENGTH, HAND_HALF_WIDTH, HAND_UNDERSIDE = 0.105, 0.035, 0.024
 #: How far the fingers lean into a doorway (rad) when the insert skill carries an object through it.
 INSERT_LEAN = 0.9
 #: A push: the fingertips' height over the object's bottom (m: on a plate's rim), how far behind its edge the hand
@@ -884,13 +888,15 @@ class SkillExpert(Expert):
 
     def grasp_plan(self, obj: str) -> tuple[np.ndarray, float, float]:
         """As the base skill, except that an object wider than the open fingers everywhere (a mug) is held by its
-        rim, like a bowl."""
+        rim, like a bowl, and that a grasp across the middle moves away from neighbours: along the finger axis
+        from one an open finger would land on, and, for a flat object, across it from one the hand's body would
+        come down on."""
         pt, yaw, up = super().grasp_plan(obj)
         half, _ = self.scene.local_extent(obj)
         lo, hi = self.scene.box(obj)
         center = (lo + hi) / 2.0
         middle = float(np.linalg.norm(pt[:2] - center[:2])) < 1e-6  # the base skill grips across the middle
-        if middle and 2.0 * float(half.min()) > 0.075 and hi[2] - lo[2] < 0.13:
+        if middle and 2.0 * float(half.min()) > OPEN_FINGERS and hi[2] - lo[2] < 0.13:
             if self.rim_side is not None:
                 pt, yaw = self._rim_grasp(obj, self.rim_side, float(half.min()), float(hi[2]))
                 return pt, yaw, up
@@ -899,6 +905,8 @@ class SkillExpert(Expert):
             return pt, _yaw_for_axis(np.array([-1.0, 0.0])), up
         if middle:
             pt = pt + self._clutter_shift(obj, pt, yaw)
+            if hi[2] - lo[2] < FLAT_HEIGHT:  # gripped a centimetre over the table: the hand's body is low
+                pt = pt + self._hand_clearance_shift(obj, pt, yaw)
         return pt, yaw, up
 
     def _rim_grasp(self, obj: str, side: np.ndarray, radius: float, top: float) -> tuple[np.ndarray, float]:
@@ -910,6 +918,48 @@ class SkillExpert(Expert):
         u = rim_side_clear_of_handle(side, (lo[:2] + hi[:2]) / 2.0 - centre)
         pt = centre + u * (radius - 0.017)
         return np.array([pt[0], pt[1], top - 0.028]), _yaw_for_axis(u)
+
+    def _hand_clearance_shift(self, obj: str, pt: np.ndarray, yaw: float) -> np.ndarray:
+        """Shift the grasp of a flat object across the finger axis, along the object, away from a tall neighbour that
+        the hand's body would come down on (a standing milk carton beside a cream cheese box lying flat; traced on
+        libero_10 task 1: the hand stopped on the carton's top and knocked it over): the hand is 21 cm long
+        along the finger axis and 7 cm across it, its underside 3.7 cm above the fingertips, so a low grasp next
+        to a tall object stops the hand on the neighbour's top, the fingers closing on air over the object. The
+        shift clears the neighbour by 5 mm, at most as far as keeps the fingers 1.5 cm inside the object's end."""
+        axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
+        across = np.array([-axis[1], axis[0]])
+        half, axes = self.scene.local_extent(obj)
+        # how far the object reaches either way across the fingers, from the grasp point
+        reach_obj = float(np.abs(axes[:2, :].T @ across) @ half) if axes.shape[0] >= 2 else 0.0
+        limit = max(reach_obj - 0.015, 0.0)
+        underside = pt[2] + HAND_UNDERSIDE
+        need = {1.0: 0.0, -1.0: 0.0}
+        for other in self.env.raw.objects_dict:
+            if other == obj:
+                continue
+            olo, ohi = self.scene.box(other)
+            if ohi[2] < underside:
+                continue  # lower than the hand's underside
+            corners = np.array([[x, y] for x in (olo[0], ohi[0]) for y in (olo[1], ohi[1])]) - pt[:2]
+            along, side = corners @ axis, corners @ across
+            if along.max() < -HAND_HALF_LENGTH or along.min() > HAND_HALF_LENGTH:
+                continue  # beyond the hand's ends
+            if side.max() < -HAND_HALF_WIDTH or side.min() > HAND_HALF_WIDTH:
+                continue  # clear of the hand already
+            if side.min() < 0.0 < side.max():
+                continue  # reaches across the grasp line (the basket the object lies by): no shift clears it
+            # the neighbour overlaps the hand's footprint: move away from the side it is on
+            if side.mean() >= 0:
+                need[-1.0] = max(need[-1.0], HAND_HALF_WIDTH - float(side.min()) + 0.005)
+            else:
+                need[1.0] = max(need[1.0], HAND_HALF_WIDTH + float(side.max()) + 0.005)
+        if need[1.0] > 0 and need[-1.0] > 0:
+            return np.zeros(3)  # hemmed in on both sides: a shift would only trade one neighbour for the other
+        sign = 1.0 if need[1.0] > 0 else -1.0
+        shift = min(need[sign], limit)
+        if shift <= 0:
+            return np.zeros(3)
+        return np.array([across[0] * shift * sign, across[1] * shift * sign, 0.0])
 
     def _clutter_shift(self, obj: str, pt: np.ndarray, yaw: float) -> np.ndarray:
         """Shift a grasp along the finger axis, away from a neighbour that an open finger would land on (the
