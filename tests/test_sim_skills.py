@@ -122,6 +122,32 @@ def test_a_rim_grip_turns_away_from_a_handle_on_its_side_and_only_then() -> None
     assert turned[0] < 0
 
 
+def test_a_flat_grasp_moves_its_hand_clear_of_a_tall_neighbour_and_only_where_a_shift_helps() -> None:
+    import numpy as np
+
+    from tempovla.sim.skills import hand_clearance_shift
+
+    # libero_10 task 1 as traced: the cream cheese lying flat, 8.1 cm long along x, gripped across its 4.2 cm,
+    # at x 0.115, fingers along y; a standing milk carton at x 0.037-0.089, 12.5 cm tall, beside it
+    pt, reach = np.array([0.115, -0.183, 0.449]), 0.041
+    milk = (np.array([0.037, -0.125, 0.437]), np.array([0.089, -0.072, 0.568]))
+    shift = hand_clearance_shift(pt, 0.0, [milk], reach)
+    # the hand reaches 3.5 cm either side of the grasp across the fingers: 0.115 - 0.035 = 0.080 < 0.089, so move
+    # +x by 0.089 - 0.080 + 0.005
+    assert np.allclose(shift, [0.014, 0.0, 0.0])
+    # a neighbour lower than the hand's underside (2.4 cm over the grasp), or beyond the hand's ends: no shift
+    low = (milk[0], np.array([0.089, -0.072, 0.470]))
+    far = (milk[0] + [0, 0.2, 0], milk[1] + [0, 0.2, 0])
+    assert np.allclose(hand_clearance_shift(pt, 0.0, [low, far], reach), 0.0)
+    # one reaching across the grasp line (a basket), or neighbours on both sides: no shift
+    basket = (np.array([0.05, -0.15, 0.437]), np.array([0.20, -0.10, 0.60]))
+    mirror = (np.array([0.141, -0.125, 0.437]), np.array([0.193, -0.072, 0.568]))
+    assert np.allclose(hand_clearance_shift(pt, 0.0, [basket], reach), 0.0)
+    assert np.allclose(hand_clearance_shift(pt, 0.0, [milk, mirror], reach), 0.0)
+    # capped so the fingers stay 1.5 cm inside the object's end
+    assert np.allclose(hand_clearance_shift(pt, 0.0, [milk], 0.025), [0.010, 0.0, 0.0])
+
+
 def test_parse_suites() -> None:
     assert parse_suites("all") == ("libero_spatial", "libero_object", "libero_goal", "libero_10")
     assert parse_suites("libero_goal, libero_10") == ("libero_goal", "libero_10")

@@ -319,6 +319,47 @@ def rim_side_clear_of_handle(side: np.ndarray, handle: np.ndarray) -> np.ndarray
     return np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
 
 
+def hand_clearance_shift(
+    pt: np.ndarray, yaw: float, boxes: Sequence[tuple[np.ndarray, np.ndarray]], reach: float
+) -> np.ndarray:
+    """How far to move a flat object's grasp across the finger axis, along the object, so that the hand's body
+    clears the tall neighbours it would come down on (a standing milk carton beside a cream cheese box lying flat;
+    traced on libero_10 task 1: the hand stopped on the carton's top and knocked it over).
+
+    The hand is 21 cm long along the finger axis and 7 cm across it, its underside 2.4 cm above the grasp point
+    (:data:`HAND_HALF_LENGTH`, ...). A neighbour box ``(lo, hi)`` whose top is above that underside and which
+    overlaps the footprint on one side of the grasp line is cleared by 5 mm; one that reaches across the grasp line
+    (a basket the object lies by) cannot be cleared by a shift and is left; neighbours on both sides: no shift. The
+    shift is at most ``reach - 1.5 cm`` (``reach``: how far the object extends across the fingers from the grasp),
+    so the fingers stay on the object. Returns the world shift (3,)."""
+    axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
+    across = np.array([-axis[1], axis[0]])
+    underside = float(pt[2]) + HAND_UNDERSIDE
+    need = {1.0: 0.0, -1.0: 0.0}
+    for lo, hi in boxes:
+        if hi[2] < underside:
+            continue  # lower than the hand's underside
+        corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - np.asarray(pt)[:2]
+        along, side = corners @ axis, corners @ across
+        if along.max() < -HAND_HALF_LENGTH or along.min() > HAND_HALF_LENGTH:
+            continue  # beyond the hand's ends
+        if side.max() < -HAND_HALF_WIDTH or side.min() > HAND_HALF_WIDTH:
+            continue  # clear of the hand already
+        if side.min() < 0.0 < side.max():
+            continue  # reaches across the grasp line: no shift clears it
+        if side.min() >= 0.0:  # on the +across side: move the other way
+            need[-1.0] = max(need[-1.0], HAND_HALF_WIDTH - float(side.min()) + 0.005)
+        else:
+            need[1.0] = max(need[1.0], HAND_HALF_WIDTH + float(side.max()) + 0.005)
+    if need[1.0] > 0 and need[-1.0] > 0:
+        return np.zeros(3)  # hemmed in on both sides: a shift would only trade one neighbour for the other
+    sign = 1.0 if need[1.0] > 0 else -1.0
+    shift = min(need[sign], max(reach - 0.015, 0.0))
+    if shift <= 0:
+        return np.zeros(3)
+    return np.array([across[0] * shift * sign, across[1] * shift * sign, 0.0])
+
+
 # ------------------------------------------------------------------------------------------------------ the expert
 @dataclass(frozen=True)
 class Articulation:
@@ -920,46 +961,12 @@ class SkillExpert(Expert):
         return np.array([pt[0], pt[1], top - 0.028]), _yaw_for_axis(u)
 
     def _hand_clearance_shift(self, obj: str, pt: np.ndarray, yaw: float) -> np.ndarray:
-        """Shift the grasp of a flat object across the finger axis, along the object, away from a tall neighbour that
-        the hand's body would come down on (a standing milk carton beside a cream cheese box lying flat; traced on
-        libero_10 task 1: the hand stopped on the carton's top and knocked it over): the hand is 21 cm long
-        along the finger axis and 7 cm across it, its underside 3.7 cm above the fingertips, so a low grasp next
-        to a tall object stops the hand on the neighbour's top, the fingers closing on air over the object. The
-        shift clears the neighbour by 5 mm, at most as far as keeps the fingers 1.5 cm inside the object's end."""
-        axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
-        across = np.array([-axis[1], axis[0]])
+        """:func:`hand_clearance_shift` for ``obj``'s grasp at ``pt`` among the scene's other objects."""
         half, axes = self.scene.local_extent(obj)
-        # how far the object reaches either way across the fingers, from the grasp point
-        reach_obj = float(np.abs(axes[:2, :].T @ across) @ half) if axes.shape[0] >= 2 else 0.0
-        limit = max(reach_obj - 0.015, 0.0)
-        underside = pt[2] + HAND_UNDERSIDE
-        need = {1.0: 0.0, -1.0: 0.0}
-        for other in self.env.raw.objects_dict:
-            if other == obj:
-                continue
-            olo, ohi = self.scene.box(other)
-            if ohi[2] < underside:
-                continue  # lower than the hand's underside
-            corners = np.array([[x, y] for x in (olo[0], ohi[0]) for y in (olo[1], ohi[1])]) - pt[:2]
-            along, side = corners @ axis, corners @ across
-            if along.max() < -HAND_HALF_LENGTH or along.min() > HAND_HALF_LENGTH:
-                continue  # beyond the hand's ends
-            if side.max() < -HAND_HALF_WIDTH or side.min() > HAND_HALF_WIDTH:
-                continue  # clear of the hand already
-            if side.min() < 0.0 < side.max():
-                continue  # reaches across the grasp line (the basket the object lies by): no shift clears it
-            # the neighbour overlaps the hand's footprint: move away from the side it is on
-            if side.mean() >= 0:
-                need[-1.0] = max(need[-1.0], HAND_HALF_WIDTH - float(side.min()) + 0.005)
-            else:
-                need[1.0] = max(need[1.0], HAND_HALF_WIDTH + float(side.max()) + 0.005)
-        if need[1.0] > 0 and need[-1.0] > 0:
-            return np.zeros(3)  # hemmed in on both sides: a shift would only trade one neighbour for the other
-        sign = 1.0 if need[1.0] > 0 else -1.0
-        shift = min(need[sign], limit)
-        if shift <= 0:
-            return np.zeros(3)
-        return np.array([across[0] * shift * sign, across[1] * shift * sign, 0.0])
+        across = np.array([np.cos(yaw), np.sin(yaw)])  # across the finger axis (either sign: only its extent counts)
+        reach = float(np.abs(axes[:2, :].T @ across) @ half)  # how far the object reaches across the fingers
+        boxes = [self.scene.box(o) for o in self.env.raw.objects_dict if o != obj]
+        return hand_clearance_shift(pt, yaw, boxes, reach)
 
     def _clutter_shift(self, obj: str, pt: np.ndarray, yaw: float) -> np.ndarray:
         """Shift a grasp along the finger axis, away from a neighbour that an open finger would land on (the
