@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from tempovla.common import atomic_path, write_json_atomic
+from tempovla.sim.experts import SUCCESS_HOLD
 
 FORMAT_VERSION = 1
 #: Where an episode's initial state comes from: fresh placements (default) or LIBERO's fixed evaluation states.
@@ -85,7 +86,7 @@ class GenerateConfig:
     max_steps: int | None = None
     init_states: str = "sampled"
     settle_steps: int = 10
-    success_hold: int = 10
+    success_hold: int = SUCCESS_HOLD
 
     def __post_init__(self) -> None:
         from tempovla.sim.env import check_suite
