@@ -110,16 +110,20 @@ class Scene:
             return int(ids[name])
         return int(self.env.sim.model.body_name2id(name))
 
+    def collision_geoms(self, name: str) -> list[int]:
+        """The collision geoms of a body and its children (visual-only meshes left out)."""
+        bodies = self._descendants(self.body_id(name))
+        return [
+            g
+            for g in range(self.m.ngeom)
+            if int(self.m.geom_bodyid[g]) in bodies and (self.m.geom_contype[g] or self.m.geom_conaffinity[g])
+        ]
+
     def box(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """World axis-aligned box ``(lo, hi)`` of a body's collision geoms (children included)."""
-        bodies = self._descendants(self.body_id(name))
         lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
         corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-        for g in range(self.m.ngeom):
-            if int(self.m.geom_bodyid[g]) not in bodies:
-                continue
-            if self.m.geom_contype[g] == 0 and self.m.geom_conaffinity[g] == 0:
-                continue  # visual-only mesh
+        for g in self.collision_geoms(name):
             c, h = self.m.geom_aabb[g, :3], self.m.geom_aabb[g, 3:]
             w = (corners * h + c) @ self.d.geom_xmat[g].reshape(3, 3).T + self.d.geom_xpos[g]
             lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
@@ -133,14 +137,12 @@ class Scene:
         bid = self.body_id(name)
         rb = self.d.xmat[bid].reshape(3, 3)
         pb = self.d.xpos[bid]
-        bodies = self._descendants(bid)
         pts = []
         corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-        for g in range(self.m.ngeom):
-            if int(self.m.geom_bodyid[g]) in bodies and (self.m.geom_contype[g] or self.m.geom_conaffinity[g]):
-                c, h = self.m.geom_aabb[g, :3], self.m.geom_aabb[g, 3:]
-                w = (corners * h + c) @ self.d.geom_xmat[g].reshape(3, 3).T + self.d.geom_xpos[g]
-                pts.append((w - pb) @ rb)
+        for g in self.collision_geoms(name):
+            c, h = self.m.geom_aabb[g, :3], self.m.geom_aabb[g, 3:]
+            w = (corners * h + c) @ self.d.geom_xmat[g].reshape(3, 3).T + self.d.geom_xpos[g]
+            pts.append((w - pb) @ rb)
         if not pts:
             return np.array([0.02, 0.02]), np.eye(3)[:, :2]
         local = np.concatenate(pts)
@@ -153,12 +155,7 @@ class Scene:
         """Horizontal centre of a mug's cup: the per-axis median of its collision geoms' centres. A mug's wall is a
         ring of many small geoms and its handle a few, so the median sits on the cup's axis where the box centre
         (and often the body origin) is pulled toward the handle."""
-        bodies = self._descendants(self.body_id(name))
-        centres = [
-            self.d.geom_xpos[g][:2]
-            for g in range(self.m.ngeom)
-            if int(self.m.geom_bodyid[g]) in bodies and (self.m.geom_contype[g] or self.m.geom_conaffinity[g])
-        ]
+        centres = [self.d.geom_xpos[g][:2] for g in self.collision_geoms(name)]
         if not centres:
             return np.array(self.d.xpos[self.body_id(name)][:2])
         return np.median(np.asarray(centres), axis=0)

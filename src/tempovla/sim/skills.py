@@ -933,55 +933,51 @@ class SkillExpert(Expert):
         from one an open finger would land on, and, for a flat object, across it from one the hand's body would
         come down on."""
         pt, yaw, up = super().grasp_plan(obj)
-        half, _ = self.scene.local_extent(obj)
+        half, axes = self.scene.local_extent(obj)
         lo, hi = self.scene.box(obj)
         center = (lo + hi) / 2.0
         middle = float(np.linalg.norm(pt[:2] - center[:2])) < 1e-6  # the base skill grips across the middle
         if middle and 2.0 * float(half.min()) > OPEN_FINGERS and hi[2] - lo[2] < 0.13:
             if self.rim_side is not None:
-                pt, yaw = self._rim_grasp(obj, self.rim_side, float(half.min()), float(hi[2]))
+                pt, yaw = self._rim_grasp(obj, self.rim_side, float(half.min()), lo, hi)
                 return pt, yaw, up
             radius = float(min(half.min(), (hi[0] - lo[0]) / 2.0))
             pt = np.array([center[0] - (radius - 0.017), center[1], hi[2] - 0.028])
             return pt, _yaw_for_axis(np.array([-1.0, 0.0])), up
         if middle:
-            pt = pt + self._clutter_shift(obj, pt, yaw)
+            # the neighbours' boxes, read once for both shifts (this runs at every step of an approach)
+            neighbours = [self.scene.box(o) for o in self.env.raw.objects_dict if o != obj]
+            pt = pt + self._clutter_shift(pt, yaw, neighbours)
             if hi[2] - lo[2] < FLAT_HEIGHT:  # gripped a centimetre over the table: the hand's body is low
-                pt = pt + self._hand_clearance_shift(obj, pt, yaw)
+                across = np.array([np.cos(yaw), np.sin(yaw)])  # across the finger axis (its sign does not count)
+                reach = float(np.abs(axes[:2, :].T @ across) @ half)  # how far the object reaches that way
+                pt = pt + hand_clearance_shift(pt, yaw, neighbours, reach)
         return pt, yaw, up
 
-    def _rim_grasp(self, obj: str, side: np.ndarray, radius: float, top: float) -> tuple[np.ndarray, float]:
-        """Grasp point and yaw on the rim of the cup at ``side`` of its centre, fingers across the wall, turned
-        away from the handle: the handle is where the box centre is pulled from the cup's centre; a side within
-        60 degrees of it is turned 70 degrees away (the fingers would close on the handle)."""
+    def _rim_grasp(
+        self, obj: str, side: np.ndarray, radius: float, lo: np.ndarray, hi: np.ndarray
+    ) -> tuple[np.ndarray, float]:
+        """Grasp point and yaw on the rim of the cup at ``side`` of its centre (``lo``, ``hi``: the mug's box),
+        fingers across the wall, turned away from the handle: the handle is where the box centre is pulled from the
+        cup's centre; a side within 60 degrees of it is turned 70 degrees away (the fingers would close on it)."""
         centre = self.scene.cup_centre(obj)
-        lo, hi = self.scene.box(obj)
         u = rim_side_clear_of_handle(side, (lo[:2] + hi[:2]) / 2.0 - centre)
         pt = centre + u * (radius - 0.017)
-        return np.array([pt[0], pt[1], top - 0.028]), _yaw_for_axis(u)
+        return np.array([pt[0], pt[1], hi[2] - 0.028]), _yaw_for_axis(u)
 
-    def _hand_clearance_shift(self, obj: str, pt: np.ndarray, yaw: float) -> np.ndarray:
-        """:func:`hand_clearance_shift` for ``obj``'s grasp at ``pt`` among the scene's other objects."""
-        half, axes = self.scene.local_extent(obj)
-        across = np.array([np.cos(yaw), np.sin(yaw)])  # across the finger axis (either sign: only its extent counts)
-        reach = float(np.abs(axes[:2, :].T @ across) @ half)  # how far the object reaches across the fingers
-        boxes = [self.scene.box(o) for o in self.env.raw.objects_dict if o != obj]
-        return hand_clearance_shift(pt, yaw, boxes, reach)
-
-    def _clutter_shift(self, obj: str, pt: np.ndarray, yaw: float) -> np.ndarray:
-        """Shift a grasp along the finger axis, away from a neighbour that an open finger would land on (the
-        cream cheese beside the milk): the fingers open 4 cm either side of the grasp, and closing still centres
-        the object between them."""
+    def _clutter_shift(
+        self, pt: np.ndarray, yaw: float, neighbours: Sequence[tuple[np.ndarray, np.ndarray]]
+    ) -> np.ndarray:
+        """Shift a grasp along the finger axis, away from a neighbour (its box in ``neighbours``) that an open
+        finger would land on (the cream cheese beside the milk): the fingers open 4 cm either side of the grasp,
+        and closing still centres the object between them."""
         axis = np.array([-np.sin(yaw), np.cos(yaw)])  # R_DOWN's finger axis (world +y) turned by yaw
         side = np.array([-axis[1], axis[0]])
         reach = 0.045  # an open finger's outer face from the grasp point
         room = {}
         for sign in (1.0, -1.0):
             free = reach
-            for other in self.env.raw.objects_dict:
-                if other == obj:
-                    continue
-                olo, ohi = self.scene.box(other)
+            for olo, ohi in neighbours:
                 if ohi[2] < pt[2] - 0.01:
                     continue  # below the fingers' height
                 corners = np.array([[x, y] for x in (olo[0], ohi[0]) for y in (olo[1], ohi[1])]) - pt[:2]
