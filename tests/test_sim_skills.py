@@ -148,6 +148,33 @@ def test_a_flat_grasp_moves_its_hand_clear_of_a_tall_neighbour_and_only_where_a_
     assert np.allclose(hand_clearance_shift(pt, 0.0, [milk], 0.025), [0.010, 0.0, 0.0])
 
 
+def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then() -> None:
+    import numpy as np
+
+    from tempovla.sim.skills import HAND_HALF_LENGTH, HAND_HALF_WIDTH, overhang_slide
+
+    # libero_goal task 3 as traced (seed 5, attempt 0): the bowl gripped by its robot-side rim, fingers along x
+    # (yaw pi/2), the open top drawer's box 10 cm over the table reaching back to x -0.083 and out to y 0.023
+    pt, yaw = np.array([-0.133, -0.011, 0.926]), np.pi / 2
+    drawer = (np.array([-0.083, -0.18, 1.054]), np.array([0.136, 0.023, 1.122]))
+    bowl = (np.array([-0.151, -0.064, 0.9]), np.array([-0.044, 0.043, 0.951]))
+    wine = (np.array([-0.212, -0.072, 0.9]), np.array([-0.169, -0.027, 1.057]))  # standing right behind the bowl
+    # alone: back toward the robot (-x) until the hand's far end (10.5 cm along the fingers) is 1 cm past x -0.083
+    alone = overhang_slide(pt, yaw, [drawer], bowl, [], 0.35)
+    assert np.allclose(alone, [-0.083 - HAND_HALF_LENGTH - 0.01 - pt[0], 0.0, 0.0], atol=1e-9)
+    # the wine bottle blocks that way: sideways (+y) until the hand's side (3.5 cm) is 1 cm past y 0.023
+    side = overhang_slide(pt, yaw, [drawer], bowl, [wine], 0.35)
+    assert np.allclose(side, [0.0, 0.023 + HAND_HALF_WIDTH + 0.01 - pt[1], 0.0], atol=1e-9)
+    # a drawer beyond the lift, or shut away from the hand's footprint: no slide
+    high = (drawer[0] + [0, 0, 0.4], drawer[1] + [0, 0, 0.4])
+    shut = (drawer[0] + [0.22, 0, 0], drawer[1] + [0.22, 0, 0])
+    assert np.allclose(overhang_slide(pt, yaw, [high, shut], bowl, [wine], 0.35), 0.0)
+    # hemmed in on all four sides: None (the caller lifts straight, as before)
+    up = np.array([0.0, 0.0, 0.2])
+    walls = [(bowl[0] + d, bowl[1] + d + up) for d in 0.11 * np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]])]
+    assert overhang_slide(pt, yaw, [drawer], bowl, walls, 0.35) is None
+
+
 def test_parse_suites() -> None:
     assert parse_suites("all") == ("libero_spatial", "libero_object", "libero_goal", "libero_10")
     assert parse_suites("libero_goal, libero_10") == ("libero_goal", "libero_10")
@@ -313,6 +340,36 @@ def test_a_plate_push_blocked_and_lost_on_the_way_still_arrives(monkeypatch: pyt
         env.close()
     assert result.success and len(result.actions) < 600
     assert len(legs) >= 2 and not all(legs)  # more than one leg, and at least one of them lost the plate
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
+def test_the_bowl_into_the_top_drawer_slides_out_from_under_it_and_goes_in(monkeypatch: pytest.MonkeyPatch) -> None:
+    """libero_goal 3 (open the top drawer, put the bowl inside), seed 5 attempt 0: the open drawer stands over the
+    bowl, so the bowl is slid out from under it before the lift (the lift stopped at the drawer's underside before,
+    and the episode ran out of its 600 steps)."""
+    from tempovla.sim import skills
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import run_expert
+    from tempovla.sim.generate import episode_rng, placement_seed
+
+    slides: list[bool] = []
+    lift_clearance = skills.SkillExpert.lift_clearance
+
+    def counted(self: skills.SkillExpert, obj: str, pt: object) -> object:
+        slide = lift_clearance(self, obj, pt)  # type: ignore[arg-type]
+        slides.append(bool(slide.any()))
+        return slide
+
+    monkeypatch.setattr(skills.SkillExpert, "lift_clearance", counted)
+    env = make_env("libero_goal", 3, images=False)
+    try:
+        result = run_expert(env, env.sample_init_state(placement_seed(5, 3, 0)), episode_rng(5, 3, 0), max_steps=600)
+    finally:
+        env.close()
+    assert result.success and len(result.actions) < 600
+    assert slides and slides[0]  # the first pick slid the bowl
 
 
 @needs_libero

@@ -37,6 +37,8 @@ GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 #: 16 mm) is held with 2 to 8 N and creeps out of the fingers, about 1 mm per step while it hangs (libero_goal task 3,
 #: traced); a can (6 cm) is squeezed at the 20 N limit.
 WEAK_GRIP = 0.02
+#: finger opening (m) at or under which the fingers closed on nothing (fully closed reads about 0.001)
+EMPTY_GRIP = 0.003
 #: Recording ends once the goal has held this many steps past its first successful step, the expert carrying on with
 #: its skill meanwhile: the rule of robosuite's and LIBERO's demonstration collection scripts, which stop a human demo
 #: only after 10 more steps of success (``collect_human_demonstrations.py``, ``task_completion_hold_count``). Stopping
@@ -400,9 +402,21 @@ class Expert:
         self.watch_fingers()
         self.hold(self.pace.dwell("grasp"))
         self.weak_grip = self.scene.gripper_width() < WEAK_GRIP
+        slide = self.lift_clearance(obj, pt)
+        if slide.any():
+            # drag it out from under what stands over it, a centimetre off the table, then lift
+            pt = pt + slide
+            self.move(pt + np.array([0.0, 0.0, 0.01]), tol=0.01, precise=True, max_steps=60)
         self.move(pt + np.array([0.0, 0.0, 0.15]), tol=0.015, scale=0.8, max_steps=60)
-        lifted = self.scene.box(obj)[0][2] > z0 + 0.04 and self.scene.gripper_width() > 0.004
+        # came up with the hand, and the fingers did not close on nothing (about 0.001 apart): a bowl's rim pinched
+        # between them reads 0.004 (at a 0.004 threshold the rim grasp was let go and tried again)
+        lifted = self.scene.box(obj)[0][2] > z0 + 0.04 and self.scene.gripper_width() > EMPTY_GRIP
         return bool(lifted)
+
+    def lift_clearance(self, obj: str, pt: np.ndarray) -> np.ndarray:
+        """World shift (3,) to slide ``obj``, gripped at ``pt``, before lifting it: none here (the scenes of
+        libero_object and libero_spatial have nothing standing over an object; the skills' expert has drawers)."""
+        return np.zeros(3)
 
     def place(self, obj: str, target: str) -> None:
         """Carry the held ``obj`` above ``target``, lower it and release."""

@@ -47,6 +47,11 @@ OPEN_FINGERS = 0.075
 #: the finger axis, half its width across it, and its underside above the grasp point (the fingertips reach 1.3 cm
 #: below the grasp point, the hand's body starts 2.4 cm above it).
 HAND_HALF_LENGTH, HAND_HALF_WIDTH, HAND_UNDERSIDE = 0.105, 0.035, 0.024
+#: How high over the hand's underside (m) a fixture part counts as standing over a gripped object: the pick's
+#: lift and the carry above it (a drawer's top stands up to 30 cm over the table).
+OVERHANG_LIFT = 0.35
+#: The longest slide (m) along the table that :func:`overhang_slide` proposes (a person drags a bowl a hand's width).
+MAX_SLIDE = 0.12
 #: How far the fingers lean into a doorway (rad) when the insert skill carries an object through it.
 INSERT_LEAN = 0.9
 #: A push: the fingertips' height over the object's bottom (m: on a plate's rim), how far behind its edge the hand
@@ -360,6 +365,65 @@ def hand_clearance_shift(
     return np.array([across[0] * shift * sign, across[1] * shift * sign, 0.0])
 
 
+def overhang_slide(
+    pt: np.ndarray,
+    yaw: float,
+    overhangs: Sequence[tuple[np.ndarray, np.ndarray]],
+    held: tuple[np.ndarray, np.ndarray],
+    neighbours: Sequence[tuple[np.ndarray, np.ndarray]],
+    lift: float,
+) -> np.ndarray | None:
+    """How far to slide a just-gripped object along the table before lifting it, so that the hand's body rises clear
+    of what stands over it (an open drawer above a bowl: libero_goal task 3, traced: the hand's body met the drawer's
+    underside 10 cm up and the lift stopped there, the bowl still on the table).
+
+    The hand's footprint (:data:`HAND_HALF_LENGTH` along the finger axis, :data:`HAND_HALF_WIDTH` across, around the
+    grasp point ``pt`` at ``yaw``) must clear every ``overhangs`` box ``(lo, hi)`` that it lies under and whose
+    underside the hand's underside meets within ``lift`` m. Tried: the four directions of the hand's axes, each the
+    shortest travel that clears them all by 1 cm; a direction that needs more than :data:`MAX_SLIDE`, or drags the
+    ``held`` object's box through a ``neighbours`` box standing above the table, is out. Returns the shortest world
+    shift (3,), zeros when nothing overhangs, None when every direction is blocked."""
+    axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
+    across = np.array([-axis[1], axis[0]])
+    frame = ((axis, HAND_HALF_LENGTH), (across, HAND_HALF_WIDTH))
+    underside = float(pt[2]) + HAND_UNDERSIDE
+
+    def corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        return np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - np.asarray(pt)[:2]
+
+    over = [
+        c
+        for lo, hi in overhangs
+        if underside < lo[2] < underside + lift
+        for c in [corners(lo, hi)]
+        if all((c @ u).max() > -h and (c @ u).min() < h for u, h in frame)
+    ]
+    if not over:
+        return np.zeros(3)
+    olo, ohi = held
+
+    def overlap(alo: np.ndarray, ahi: np.ndarray, blo: np.ndarray, bhi: np.ndarray) -> bool:
+        return bool((np.minimum(ahi[:2], bhi[:2]) > np.maximum(alo[:2], blo[:2])).all())
+
+    best: np.ndarray | None = None
+    for u, h in frame:
+        for d in (u, -u):
+            # the hand's trailing end (h behind the grasp along d) must pass each box's far side along d
+            travel = max(float((c @ d).max()) + h + 0.01 for c in over)
+            shift = np.array([d[0] * travel, d[1] * travel, 0.0])
+            if travel > MAX_SLIDE:
+                continue
+            # the box the held object sweeps on its way (its start and end boxes' hull)
+            slo, shi = np.minimum(olo, olo + shift), np.maximum(ohi, ohi + shift)
+            dragged_into = any(
+                nhi[2] > olo[2] + 0.01 and overlap(slo, shi, nlo, nhi) and not overlap(olo, ohi, nlo, nhi)
+                for nlo, nhi in neighbours
+            )
+            if not dragged_into and (best is None or travel < float(np.linalg.norm(best))):
+                best = shift
+    return best
+
+
 # ------------------------------------------------------------------------------------------------------ the expert
 @dataclass(frozen=True)
 class Articulation:
@@ -565,7 +629,7 @@ class SkillExpert(Expert):
             inward = -out
             # the hand points into the drawer, fingers vertical: the bar is gripped from above and below, and the
             # handles of the drawers above and below stay clear of the fingers
-            x = np.array([0.0, 0.0, 1.0])
+            x = np.array([0.0, 0.0, -1.0])
             self.orient = np.column_stack([x, np.cross(inward, x), inward])
             try:
                 self.move(handle + out * 0.11 + np.array([0.0, 0.0, 0.02]), tol=0.015, overshoot=True)
@@ -953,6 +1017,15 @@ class SkillExpert(Expert):
                 reach = float(np.abs(axes[:2, :].T @ across) @ half)  # how far the object reaches that way
                 pt = pt + hand_clearance_shift(pt, yaw, neighbours, reach)
         return pt, yaw, up
+
+    def lift_clearance(self, obj: str, pt: np.ndarray) -> np.ndarray:
+        """Slide ``obj`` out from under an open drawer before lifting it (:func:`overhang_slide`); no slide when
+        every direction drags it onto a neighbour."""
+        bodies = {self.articulation(n).body for n, t in self.things.items() if t.kind == "drawer"}
+        overhangs = [self._body_box(b) for b in bodies]
+        neighbours = [self.scene.box(o) for o in self.env.raw.objects_dict if o != obj]
+        slide = overhang_slide(pt, self.yaw, overhangs, self.scene.box(obj), neighbours, OVERHANG_LIFT)
+        return np.zeros(3) if slide is None else slide
 
     def _rim_grasp(
         self, obj: str, side: np.ndarray, radius: float, lo: np.ndarray, hi: np.ndarray
