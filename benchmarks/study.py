@@ -17,8 +17,8 @@ Several suites (``--suite libero_spatial,libero_object,libero_goal,libero_10``, 
 its own under ``OUT/<suite>/`` (its data, one policy per suite and block entry, its evals), run one suite after the
 other, and ``OUT/STUDY.md`` lays each block out as the paper does: a success column per suite with its interval, the
 average over suites, Steps, the paired Model Ratio and the Data Ratio, then the wall time and core-hours per suite.
-libero_10's policies train on the goal state (``--state-keys auto``; its tasks span eight scenes whose flat states
-differ in width). ``--budget data`` evaluates under LIBERO's budget rule applied to the generated demos
+Policies train on the goal state (``--state-keys auto``: libero_10's tasks span eight scenes whose flat states
+differ in width, and on the other suites it ties or wins against the flat state). ``--budget data`` evaluates under LIBERO's budget rule applied to the generated demos
 (``tempovla.eval.config.pace_matched_budget``; the results then also give the success within LIBERO's own budget).
 """
 
@@ -59,11 +59,13 @@ BLOCKS: dict[str, dict[str, tuple[str, str]]] = {
 }
 
 
-#: the state a suite's policies train on under ``--state-keys auto``: libero_10's ten tasks use eight scenes whose
-#: flat states differ in width (29-89 numbers: every object of the scene), which one state-only policy cannot mix, so
-#: it gets the goal state (``tempovla.sim.goal_state``, the same 56 numbers in every scene); the single-scene suites
-#: keep the flat state their RESULTS figures were measured with.
-AUTO_STATE_KEYS = {"libero_10": "goal"}
+#: the state a suite's policies train on under ``--state-keys auto``: the goal state (``tempovla.sim.goal_state``,
+#: the same 56 numbers in every scene) everywhere. libero_10 needs it (its ten tasks use eight scenes whose flat
+#: states differ in width, 29-89 numbers, which one state-only policy cannot mix); on the other three it ties or wins
+#: against the flat scene state, paired on held-out states with only the state changed (docs/policy.md, *The goal
+#: state instead of the flat scene state*): libero_goal +13 [+3, +23], libero_spatial 0 [-6, +6], libero_object
+#: 0 [-4, +3] (and +7 [+1, +13] within LIBERO's 280 steps).
+AUTO_STATE_KEYS = {"libero_spatial": "goal", "libero_object": "goal", "libero_goal": "goal", "libero_10": "goal"}
 
 
 def state_keys_for(suite: str, choice: str) -> str | None:
@@ -88,7 +90,7 @@ def main() -> None:
     ap.add_argument(
         "--state-keys",
         default="auto",
-        help="policy state: auto (goal for libero_10, the flat scene state elsewhere), flat, goal, or train's "
+        help="policy state: auto (the goal state in every suite), flat (the flat scene state), goal, or train's "
         "comma-separated keys",
     )
     ap.add_argument("--preset", default="tiny")

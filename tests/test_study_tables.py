@@ -49,9 +49,8 @@ def test_a_block_across_suites_has_a_column_per_suite_and_the_averages(study, tm
     assert rows[4] == "| modulation | 1x | 25 [5, 70] | - | 25.0 | 150 | 1.00 (1) | 1.00 |"
 
 
-def test_the_multi_scene_suite_trains_on_the_goal_state_and_the_others_keep_the_flat_one(study):
-    assert study.state_keys_for("libero_10", "auto") == "goal"
-    assert [study.state_keys_for(s, "auto") for s in ("libero_spatial", "libero_object", "libero_goal")] == [None] * 3
+def test_every_suite_trains_on_the_goal_state_unless_told_otherwise(study):
+    assert [study.state_keys_for(s, "auto") for s in study.SUITES] == ["goal"] * 4
     assert study.state_keys_for("libero_10", "flat") is None
     assert study.state_keys_for("libero_object", "goal") == "goal"
     assert study.state_keys_for("libero_object", "ee_pos,gripper_states") == "ee_pos,gripper_states"
