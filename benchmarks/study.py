@@ -18,8 +18,9 @@ its own under ``OUT/<suite>/`` (its data, one policy per suite and block entry, 
 other, and ``OUT/STUDY.md`` lays each block out as the paper does: a success column per suite with its interval, the
 average over suites, Steps, the paired Model Ratio and the Data Ratio, then the wall time and core-hours per suite.
 Policies train on the goal state (``--state-keys auto``: libero_10's tasks span eight scenes whose flat states
-differ in width, and on the other suites it ties or wins against the flat state). ``--budget data`` evaluates under LIBERO's budget rule applied to the generated demos
-(``tempovla.eval.config.pace_matched_budget``; the results then also give the success within LIBERO's own budget).
+differ in width, and on the other suites it ties or wins against the flat state). ``--budget data`` evaluates under
+LIBERO's budget rule applied to the generated demos (``tempovla.eval.config.pace_matched_budget``; the results then
+also give the success within LIBERO's own budget).
 """
 
 from __future__ import annotations
