@@ -628,7 +628,9 @@ class SkillExpert(Expert):
             self.gripper = GRIP_OPEN
             inward = -out
             # the hand points into the drawer, fingers vertical: the bar is gripped from above and below, and the
-            # handles of the drawers above and below stay clear of the fingers
+            # handles of the drawers above and below stay clear of the fingers. Its x axis points down: the same
+            # grasp with x up turns joint 7 from 0.79 to about -2, and the next top-down pick then winds it into its
+            # limit (-2.9; the hand stayed 1.2-1.5 rad off top-down for the whole pick, libero_goal task 3, traced)
             x = np.array([0.0, 0.0, -1.0])
             self.orient = np.column_stack([x, np.cross(inward, x), inward])
             try:
@@ -1020,7 +1022,7 @@ class SkillExpert(Expert):
 
     def lift_clearance(self, obj: str, pt: np.ndarray) -> np.ndarray:
         """Slide ``obj`` out from under an open drawer before lifting it (:func:`overhang_slide`); no slide when
-        every direction drags it onto a neighbour."""
+        every direction is blocked (by a neighbour, or longer than :data:`MAX_SLIDE`)."""
         bodies = {self.articulation(n).body for n, t in self.things.items() if t.kind == "drawer"}
         overhangs = [self._body_box(b) for b in bodies]
         neighbours = [self.scene.box(o) for o in self.env.raw.objects_dict if o != obj]
