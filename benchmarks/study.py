@@ -66,7 +66,7 @@ BLOCKS: dict[str, dict[str, tuple[str, str]]] = {
 #: against the flat scene state, paired on held-out states with only the state changed (docs/policy.md, *The goal
 #: state instead of the flat scene state*): libero_goal +13 [+3, +23], libero_spatial 0 [-6, +6], libero_object
 #: 0 [-4, +3] (and +7 [+1, +13] within LIBERO's 280 steps).
-AUTO_STATE_KEYS = {"libero_spatial": "goal", "libero_object": "goal", "libero_goal": "goal", "libero_10": "goal"}
+AUTO_STATE_KEYS = dict.fromkeys(SUITES, "goal")
 
 
 def state_keys_for(suite: str, choice: str) -> str | None:

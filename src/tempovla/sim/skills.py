@@ -324,6 +324,11 @@ def rim_side_clear_of_handle(side: np.ndarray, handle: np.ndarray) -> np.ndarray
     return np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
 
 
+def corners_xy(lo: np.ndarray, hi: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """The four horizontal corners (4, 2) of the box ``(lo, hi)``, relative to ``origin``'s x and y."""
+    return np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - np.asarray(origin)[:2]
+
+
 def hand_clearance_shift(
     pt: np.ndarray, yaw: float, boxes: Sequence[tuple[np.ndarray, np.ndarray]], reach: float
 ) -> np.ndarray:
@@ -344,7 +349,7 @@ def hand_clearance_shift(
     for lo, hi in boxes:
         if hi[2] < underside:
             continue  # lower than the hand's underside
-        corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - np.asarray(pt)[:2]
+        corners = corners_xy(lo, hi, pt)
         along, side = corners @ axis, corners @ across
         if along.max() < -HAND_HALF_LENGTH or along.min() > HAND_HALF_LENGTH:
             continue  # beyond the hand's ends
@@ -388,14 +393,11 @@ def overhang_slide(
     frame = ((axis, HAND_HALF_LENGTH), (across, HAND_HALF_WIDTH))
     underside = float(pt[2]) + HAND_UNDERSIDE
 
-    def corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        return np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - np.asarray(pt)[:2]
-
     over = [
         c
         for lo, hi in overhangs
         if underside < lo[2] < underside + lift
-        for c in [corners(lo, hi)]
+        for c in [corners_xy(lo, hi, pt)]
         if all((c @ u).max() > -h and (c @ u).min() < h for u, h in frame)
     ]
     if not over:
@@ -410,9 +412,9 @@ def overhang_slide(
         for d in (u, -u):
             # the hand's trailing end (h behind the grasp along d) must pass each box's far side along d
             travel = max(float((c @ d).max()) + h + 0.01 for c in over)
-            shift = np.array([d[0] * travel, d[1] * travel, 0.0])
             if travel > MAX_SLIDE:
                 continue
+            shift = np.array([d[0] * travel, d[1] * travel, 0.0])
             # the box the held object sweeps on its way (its start and end boxes' hull)
             slo, shi = np.minimum(olo, olo + shift), np.maximum(ohi, ohi + shift)
             dragged_into = any(
@@ -961,7 +963,7 @@ class SkillExpert(Expert):
         """Whether the whole object is past the doorway (LIBERO's ``in`` looks at its centre only, and a door
         closing on an object half in would push it back out)."""
         lo, hi = self.scene.box(obj)
-        corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - p[:2]
+        corners = corners_xy(lo, hi, p)
         return bool((corners @ inward[:2]).min() > -extent + 0.005)
 
     # ------------------------------------------------------------------------------------------- placing
@@ -1012,7 +1014,7 @@ class SkillExpert(Expert):
             return pt, _yaw_for_axis(np.array([-1.0, 0.0])), up
         if middle:
             # the neighbours' boxes, read once for both shifts (this runs at every step of an approach)
-            neighbours = [self.scene.box(o) for o in self.env.raw.objects_dict if o != obj]
+            neighbours = self._neighbour_boxes(obj)
             pt = pt + self._clutter_shift(pt, yaw, neighbours)
             if hi[2] - lo[2] < FLAT_HEIGHT:  # gripped a centimetre over the table: the hand's body is low
                 across = np.array([np.cos(yaw), np.sin(yaw)])  # across the finger axis (its sign does not count)
@@ -1025,9 +1027,12 @@ class SkillExpert(Expert):
         every direction is blocked (by a neighbour, or longer than :data:`MAX_SLIDE`)."""
         bodies = {self.articulation(n).body for n, t in self.things.items() if t.kind == "drawer"}
         overhangs = [self._body_box(b) for b in bodies]
-        neighbours = [self.scene.box(o) for o in self.env.raw.objects_dict if o != obj]
-        slide = overhang_slide(pt, self.yaw, overhangs, self.scene.box(obj), neighbours, OVERHANG_LIFT)
+        slide = overhang_slide(pt, self.yaw, overhangs, self.scene.box(obj), self._neighbour_boxes(obj), OVERHANG_LIFT)
         return np.zeros(3) if slide is None else slide
+
+    def _neighbour_boxes(self, obj: str) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The boxes of the scene's objects other than ``obj``."""
+        return [self.scene.box(o) for o in self.env.raw.objects_dict if o != obj]
 
     def _rim_grasp(
         self, obj: str, side: np.ndarray, radius: float, lo: np.ndarray, hi: np.ndarray
@@ -1055,7 +1060,7 @@ class SkillExpert(Expert):
             for olo, ohi in neighbours:
                 if ohi[2] < pt[2] - 0.01:
                     continue  # below the fingers' height
-                corners = np.array([[x, y] for x in (olo[0], ohi[0]) for y in (olo[1], ohi[1])]) - pt[:2]
+                corners = corners_xy(olo, ohi, pt)
                 along, across = corners @ axis * sign, corners @ side
                 if across.max() < -0.012 or across.min() > 0.012 or along.max() < 0:
                     continue  # not in the finger's path
