@@ -148,6 +148,33 @@ def test_a_flat_grasp_moves_its_hand_clear_of_a_tall_neighbour_and_only_where_a_
     assert np.allclose(hand_clearance_shift(pt, 0.0, [milk], 0.025), [0.010, 0.0, 0.0])
 
 
+def test_the_way_down_to_a_grasp_comes_in_above_a_carton_it_would_sweep_through_and_only_then() -> None:
+    import numpy as np
+
+    from tempovla.sim.skills import APPROACH_MARGIN, FINGERTIP_DROP, approach_height
+
+    # libero_10 task 1 as traced (seed 1, attempt 1): the hand starts at its home pose and goes down diagonally to
+    # hover over the cream cheese; the milk carton (12.5 cm tall) stands half way, and the fingers (1.3 cm below the
+    # hand) pass it at 0.55-0.59 m, under its top (0.568): it fell onto the cream cheese
+    start, hover = np.array([-0.058, 0.0, 0.681]), np.array([0.114, -0.187, 0.502])
+    milk = (np.array([0.004, -0.151, 0.437]), np.array([0.057, -0.098, 0.568]))
+    assert np.isclose(approach_height(start, hover, [milk]), 0.568 + FINGERTIP_DROP + APPROACH_MARGIN)
+    # the butter lying flat on the way (1.7 cm tall), or a carton 6 cm beside the path: the straight move
+    butter = (np.array([0.022, -0.12, 0.437]), np.array([0.098, -0.08, 0.454]))
+    aside = (milk[0] + [0.0, 0.16, 0.0], milk[1] + [0.0, 0.16, 0.0])
+    assert approach_height(start, hover, [butter, aside]) is None
+    # a hover point already above the carton's top plus the margin: nothing to add
+    assert approach_height(start, hover + np.array([0.0, 0.0, 0.1]), [milk]) is None
+    # starting low, right beside the carton: in the way from the first step
+    assert approach_height(np.array([0.03, -0.09, 0.5]), hover, [milk]) is not None
+    # an open drawer over the hover point, its underside 10 cm up: no room to come in high, the straight move
+    drawer = (np.array([0.05, -0.25, 0.60]), np.array([0.25, -0.05, 0.68]))
+    assert approach_height(start, hover, [milk], [drawer]) is None
+    # the same drawer 30 cm higher leaves the room
+    high = (drawer[0] + [0.0, 0.0, 0.3], drawer[1] + [0.0, 0.0, 0.3])
+    assert approach_height(start, hover, [milk], [high]) is not None
+
+
 def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then() -> None:
     import numpy as np
 

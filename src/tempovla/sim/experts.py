@@ -389,7 +389,11 @@ class Expert:
             p = self.grasp_plan(obj)[0]
             return np.array([p[0], p[1], max(p[2] + 0.05, self.scene.box(obj)[1][2] + 0.04)])
 
-        self.move(hover, tol=0.005, overshoot=True)
+        via = self.approach_height(obj, hover())
+        if via is not None:
+            # something tall stands beside the object on the way down: come in above it, then go straight down
+            self.move(lambda: np.array([*hover()[:2], via]), tol=0.01, overshoot=True)
+        self.move(hover, tol=0.005, overshoot=via is None)
         self.pause()
         pt, yaw, _ = self.grasp_plan(obj)
         self.yaw = yaw
@@ -412,6 +416,11 @@ class Expert:
         # between them reads 0.004 (at a 0.004 threshold the rim grasp was let go and tried again)
         lifted = self.scene.box(obj)[0][2] > z0 + 0.04 and self.scene.gripper_width() > EMPTY_GRIP
         return bool(lifted)
+
+    def approach_height(self, obj: str, hover: np.ndarray) -> float | None:
+        """Height to come in at above ``hover`` before going down to grasp ``obj``, or None for the straight move:
+        None here (the skills' expert checks the neighbours on the way, :func:`tempovla.sim.skills.approach_height`)."""
+        return None
 
     def lift_clearance(self, obj: str, pt: np.ndarray) -> np.ndarray:
         """World shift (3,) to slide ``obj``, gripped at ``pt``, before lifting it: none here (the scenes of

@@ -47,6 +47,11 @@ OPEN_FINGERS = 0.075
 #: the finger axis, half its width across it, and its underside above the grasp point (the fingertips reach 1.3 cm
 #: below the grasp point, the hand's body starts 2.4 cm above it).
 HAND_HALF_LENGTH, HAND_HALF_WIDTH, HAND_UNDERSIDE = 0.105, 0.035, 0.024
+#: The open fingers around the grasp point (m): how far they reach out (4.5 cm to an open finger's outer face, plus
+#: its half width), how far the fingertips hang below it, and how high an approach clears a neighbour's top.
+FINGER_REACH, FINGERTIP_DROP, APPROACH_MARGIN = 0.05, 0.013, 0.02
+#: The hand and wrist above the grasp point (m): the room a hand needs under a fixture (a drawer's underside).
+HAND_HEIGHT = 0.15
 #: How high over the hand's underside (m) a fixture part counts as standing over a gripped object: the pick's
 #: lift and the carry above it (a drawer's top stands up to 30 cm over the table).
 OVERHANG_LIFT = 0.35
@@ -368,6 +373,44 @@ def hand_clearance_shift(
     if shift <= 0:
         return np.zeros(3)
     return np.array([across[0] * shift * sign, across[1] * shift * sign, 0.0])
+
+
+def approach_height(
+    start: np.ndarray,
+    hover: np.ndarray,
+    boxes: Sequence[tuple[np.ndarray, np.ndarray]],
+    ceilings: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+) -> float | None:
+    """The height to come in at before going down to a grasp's ``hover`` point, when the straight line from the hand's
+    ``start`` would sweep the open fingers through a neighbour standing beside the object (traced on libero_10 task 1:
+    the hand came down diagonally from its start toward the cream cheese and knocked the milk carton over onto it;
+    every later grasp closed on the carton).
+
+    Along the straight path, the open fingers reach :data:`FINGER_REACH` from the hand's centre (either way: the wrist
+    is still turning) and :data:`FINGERTIP_DROP` below it. A ``boxes`` box ``(lo, hi)`` that this footprint meets
+    within 1 cm of its top is in the way. Returns the height that clears the tallest such box by
+    :data:`APPROACH_MARGIN` (the hand then goes down vertically onto ``hover``), None when the path is clear, the
+    hover point is already that high, or one of the ``ceilings`` (an open drawer over the object) leaves no room up
+    there: its underside within :data:`HAND_HEIGHT` over that height and its footprint within the hand's half length
+    of the hover point (libero_goal task 3: the bowl under the open top drawer, a wine bottle beside it)."""
+    start, hover = np.asarray(start, dtype=np.float64), np.asarray(hover, dtype=np.float64)
+    need = -np.inf
+    for t in np.linspace(0.0, 1.0, 41):
+        p = start + t * (hover - start)
+        tip = p[2] - FINGERTIP_DROP
+        for lo, hi in boxes:
+            if hi[2] + 0.01 < tip:
+                continue  # the fingertips pass over it
+            gap = np.maximum(np.maximum(lo[:2] - p[:2], p[:2] - hi[:2]), 0.0)  # from the hand to the box's footprint
+            if float(np.linalg.norm(gap)) < FINGER_REACH:
+                need = max(need, float(hi[2]) + FINGERTIP_DROP + APPROACH_MARGIN)
+    if need <= hover[2]:
+        return None
+    for lo, hi in ceilings:
+        gap = np.maximum(np.maximum(lo[:2] - hover[:2], hover[:2] - hi[:2]), 0.0)
+        if hover[2] < lo[2] < need + HAND_HEIGHT and float(np.linalg.norm(gap)) < HAND_HALF_LENGTH:
+            return None
+    return need
 
 
 def overhang_slide(
@@ -1022,12 +1065,23 @@ class SkillExpert(Expert):
                 pt = pt + hand_clearance_shift(pt, yaw, neighbours, reach)
         return pt, yaw, up
 
+    def approach_height(self, obj: str, hover: np.ndarray) -> float | None:
+        """Come in above a neighbour the straight way down to ``hover`` would sweep the fingers through
+        (:func:`approach_height`)."""
+        pos, _ = self.env.eef_pose()
+        return approach_height(pos, hover, self._neighbour_boxes(obj), self._drawer_boxes())
+
+    def _drawer_boxes(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The boxes of the scene's drawers (what can stand over an object once it is open)."""
+        bodies = {self.articulation(n).body for n, t in self.things.items() if t.kind == "drawer"}
+        return [self._body_box(b) for b in bodies]
+
     def lift_clearance(self, obj: str, pt: np.ndarray) -> np.ndarray:
         """Slide ``obj`` out from under an open drawer before lifting it (:func:`overhang_slide`); no slide when
         every direction is blocked (by a neighbour, or longer than :data:`MAX_SLIDE`)."""
-        bodies = {self.articulation(n).body for n, t in self.things.items() if t.kind == "drawer"}
-        overhangs = [self._body_box(b) for b in bodies]
-        slide = overhang_slide(pt, self.yaw, overhangs, self.scene.box(obj), self._neighbour_boxes(obj), OVERHANG_LIFT)
+        slide = overhang_slide(
+            pt, self.yaw, self._drawer_boxes(), self.scene.box(obj), self._neighbour_boxes(obj), OVERHANG_LIFT
+        )
         return np.zeros(3) if slide is None else slide
 
     def _neighbour_boxes(self, obj: str) -> list[tuple[np.ndarray, np.ndarray]]:
