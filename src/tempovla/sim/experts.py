@@ -48,6 +48,13 @@ EMPTY_GRIP = 0.003
 SUCCESS_HOLD = 10
 
 
+#: Objects taller than this (m) are bottles and cartons, gripped by the neck near the top (they tip easily).
+TALL = 0.1
+#: How far (m) the Panda palm's underside, between the fingers, stands above the grasp point (the end-effector
+#: site): traced on libero_goal task 9, where the wine bottle's neck top first touched the hand at 3.1 cm.
+PALM_ABOVE_GRASP = 0.031
+
+
 def rot_z(yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -330,8 +337,10 @@ class Expert:
         short_axis = axes[:, int(np.argmin(half))]
         short_axis = short_axis[:2] / max(np.linalg.norm(short_axis[:2]), 1e-9)
         yaw = _yaw_for_axis(short_axis) if abs(half[0] - half[1]) > 0.004 else 0.0
-        if height > 0.1:
-            z = hi[2] - 0.045  # tall bottles: grip near the top, where the neck is graspable and tipping is unlikely
+        if height > TALL:
+            # tall bottles: grip near the top, where the neck is graspable and tipping is unlikely, but with the top
+            # clear of the palm: pressed into it, a thin neck tips and pushes the hand aside before the close
+            z = hi[2] - PALM_ABOVE_GRASP - 0.005
         else:
             z = max(center[2], lo[2] + 0.012, hi[2] - 0.03)
         return np.array([center[0], center[1], z]), yaw, 0.08
@@ -434,7 +443,7 @@ class Expert:
         carry_z = max(carry, pos[2])
         # a tall object held by its neck swings about the finger axis when the hand accelerates hard: carry it gently
         lo, hi = self.scene.box(obj)
-        gentle = 0.6 if hi[2] - lo[2] > 0.1 else 1.0
+        gentle = 0.6 if hi[2] - lo[2] > TALL else 1.0
         self.move(
             lambda: np.array([release[0], release[1], carry_z]),
             tol=0.012,
@@ -445,12 +454,16 @@ class Expert:
         if not self.weak_grip:
             self.pause()
 
+        # a tall bottle let go above its surface tips over (off a wine rack's cradle, traced on libero_goal task 9):
+        # it goes down until it nearly touches; anything else stops a little higher
+        gap = 0.003 if hi[2] - lo[2] > TALL else 0.012
+
         def lower() -> np.ndarray:
             # lower until the object's own bottom is just above the surface: pressing a held object into a thin
             # container bottom can push it through, and a slipped grasp makes the gripper height a poor guide
             p, _ = self.env.eef_pose()
             bottom = self.scene.box(obj)[0][2]
-            return np.array([release[0], release[1], max(p[2] + surface + 0.012 - bottom, clearance)])
+            return np.array([release[0], release[1], max(p[2] + surface + gap - bottom, clearance)])
 
         self.move(lower, tol=0.008, precise=True, max_steps=60)
         self.watch_hand()
