@@ -430,3 +430,57 @@ def test_generate_suites_writes_one_summary_per_suite(
     ]
     lines = capsys.readouterr().out.splitlines()
     assert lines[-2].split() == ["libero_goal", "4/4", "6", "66.7%", "16", "4.0"]
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
+def test_the_cream_cheese_beside_the_milk_is_approached_from_above(monkeypatch: pytest.MonkeyPatch) -> None:
+    """libero_10 1 (the cream cheese and the butter into the basket), seed 1 attempt 1: the straight way down to the
+    cream cheese swept the fingers through the milk carton, which fell onto it, and the episode ran out of steps; now
+    the hand comes in above the carton and both go in."""
+    from tempovla.sim import skills
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import run_expert
+    from tempovla.sim.generate import episode_rng, placement_seed
+
+    vias: dict[str, float | None] = {}
+    approach_height = skills.SkillExpert.approach_height
+
+    def recorded(self: skills.SkillExpert, obj: str, hover: object) -> float | None:
+        vias.setdefault(obj, approach_height(self, obj, hover))  # type: ignore[arg-type]
+        return vias[obj]
+
+    monkeypatch.setattr(skills.SkillExpert, "approach_height", recorded)
+    env = make_env("libero_10", 1, images=False)
+    try:
+        result = run_expert(env, env.sample_init_state(placement_seed(1, 1, 1)), episode_rng(1, 1, 1), max_steps=1200)
+    finally:
+        env.close()
+    assert result.success and len(result.actions) < 700
+    assert vias["cream_cheese_1"] is not None and vias["cream_cheese_1"] > 0.568  # above the carton's top
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
+def test_the_wine_bottle_goes_onto_the_rack_gripped_below_the_palm_and_set_down_low() -> None:
+    """libero_goal 9 (the wine bottle on the rack), seed 11 attempt 0: gripped 4.5 cm under its top, the neck met
+    the palm, tipped and pushed the hand aside, and every grasp closed on nothing; now it is gripped with its top
+    clear of the palm, set down until it nearly touches the rack, and stays there."""
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import PALM_ABOVE_GRASP, run_expert
+    from tempovla.sim.generate import episode_rng, placement_seed
+    from tempovla.sim.skills import SkillExpert
+
+    env = make_env("libero_goal", 9, images=False)
+    try:
+        start = env.sample_init_state(placement_seed(11, 9, 0))
+        env.reset(start, settle_steps=10)
+        expert = SkillExpert(env, episode_rng(11, 9, 0))
+        pt, top = expert.grasp_plan("wine_bottle_1")[0], expert.scene.box("wine_bottle_1")[1][2]
+        result = run_expert(env, start, episode_rng(11, 9, 0), max_steps=600)
+    finally:
+        env.close()
+    assert top - pt[2] > PALM_ABOVE_GRASP
+    assert result.success and len(result.actions) < 400
