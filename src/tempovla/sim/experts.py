@@ -53,6 +53,8 @@ TALL = 0.1
 #: How far (m) the Panda palm's underside, between the fingers, stands above the grasp point (the end-effector
 #: site): traced on libero_goal task 9, where the wine bottle's neck top first touched the hand at 3.1 cm.
 PALM_ABOVE_GRASP = 0.031
+#: What reaches into the palm narrower than this (m) is a bottle's neck (the wine bottle's: 1.4 cm).
+NECK_WIDTH = 0.03
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -128,18 +130,34 @@ class Scene:
             if int(self.m.geom_bodyid[g]) in bodies and (self.m.geom_contype[g] or self.m.geom_conaffinity[g])
         ]
 
-    def box(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """World axis-aligned box ``(lo, hi)`` of a body's collision geoms (children included)."""
-        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    def _geom_boxes(self, name: str) -> list[tuple[np.ndarray, np.ndarray]]:
+        """World axis-aligned boxes ``(lo, hi)`` of each of a body's collision geoms (children included)."""
         corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+        out = []
         for g in self.collision_geoms(name):
             c, h = self.m.geom_aabb[g, :3], self.m.geom_aabb[g, 3:]
             w = (corners * h + c) @ self.d.geom_xmat[g].reshape(3, 3).T + self.d.geom_xpos[g]
-            lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
-        if not np.isfinite(lo).all():
+            out.append((w.min(0), w.max(0)))
+        return out
+
+    def box(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World axis-aligned box ``(lo, hi)`` of a body's collision geoms (children included)."""
+        boxes = self._geom_boxes(name)
+        if not boxes:
             p = self.d.xpos[self.body_id(name)]
             return p - 0.02, p + 0.02
-        return lo, hi
+        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+
+    def top_width(self, name: str, depth: float) -> float:
+        """The wider horizontal extent (m) of what of a body reaches within ``depth`` of its top: a wine bottle's
+        neck (1.4 cm) over its 4.4-cm body, a moka pot's whole 6-cm body under its lid."""
+        boxes = self._geom_boxes(name)
+        if not boxes:
+            return 0.04
+        top = max(float(b[1][2]) for b in boxes)
+        upper = [b for b in boxes if float(b[1][2]) > top - depth]
+        lo, hi = np.min([b[0] for b in upper], axis=0), np.max([b[1] for b in upper], axis=0)
+        return float(np.max(hi[:2] - lo[:2]))
 
     def local_extent(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """Horizontal half extents of a body's collision geoms along its own x and y axes, and those axes in world."""
@@ -338,9 +356,11 @@ class Expert:
         short_axis = short_axis[:2] / max(np.linalg.norm(short_axis[:2]), 1e-9)
         yaw = _yaw_for_axis(short_axis) if abs(half[0] - half[1]) > 0.004 else 0.0
         if height > TALL:
-            # tall bottles: grip near the top, where the neck is graspable and tipping is unlikely, but with the top
-            # clear of the palm: pressed into it, a thin neck tips and pushes the hand aside before the close
-            z = hi[2] - PALM_ABOVE_GRASP - 0.005
+            # tall bottles: grip near the top, where the neck is graspable and tipping is unlikely; a thin neck with
+            # its top clear of the palm (pressed into it, the wine bottle's neck tipped and pushed the hand aside
+            # before the close), anything wide up there (a carton, a moka pot) 4.5 cm under the top, as before
+            neck = self.scene.top_width(obj, PALM_ABOVE_GRASP + 0.005) < NECK_WIDTH
+            z = hi[2] - (PALM_ABOVE_GRASP + 0.005 if neck else 0.045)
         else:
             z = max(center[2], lo[2] + 0.012, hi[2] - 0.03)
         return np.array([center[0], center[1], z]), yaw, 0.08
@@ -384,6 +404,15 @@ class Expert:
         # carry high enough that the hanging object clears the target's rim (a basket wall, a plate's edge)
         carry = max(z + 0.06, max(top, surface) + hang + 0.035)
         return np.array([xy[0] + offset[0], xy[1] + offset[1], z]), float(surface), float(clearance), float(carry)
+
+    def _support_half_width(self, target: str) -> float:
+        """The smaller horizontal half extent (m) of a region site ``target`` (a wine rack's cradle: 1.2 cm), inf for
+        an object (a plate, a bowl) or a site without a size."""
+        sites = self.env.raw.object_sites_dict
+        if target not in sites or not hasattr(sites[target], "size"):
+            return float("inf")
+        half = np.abs(np.asarray(self.env.sim.data.get_site_xmat(target)) @ np.asarray(sites[target].size))
+        return float(np.min(half[:2]))
 
     # ------------------------------------------------------------------------------------------------- skills
     def pick(self, obj: str) -> bool:
@@ -454,9 +483,11 @@ class Expert:
         if not self.weak_grip:
             self.pause()
 
-        # a tall bottle let go above its surface tips over (off a wine rack's cradle, traced on libero_goal task 9):
-        # it goes down until it nearly touches; anything else stops a little higher
-        gap = 0.003 if hi[2] - lo[2] > TALL else 0.012
+        # a tall bottle let go above a support narrower than itself tips over (off a wine rack's 2.4-cm cradle, traced
+        # on libero_goal task 9): it goes down until it nearly touches; anything else (a moka pot onto the stove
+        # went over when set down that low, libero_10 task 8) is let go a little higher
+        narrow = self._support_half_width(target) < float(np.min(hi[:2] - lo[:2])) / 2.0
+        gap = 0.003 if hi[2] - lo[2] > TALL and narrow else 0.012
 
         def lower() -> np.ndarray:
             # lower until the object's own bottom is just above the surface: pressing a held object into a thin
