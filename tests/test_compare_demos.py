@@ -1,6 +1,5 @@
 """benchmarks/compare_demos.py: two generate runs of the same placements, attempt by attempt."""
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -8,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from scripts import load_script
 
 h5py = pytest.importorskip("h5py")
 
@@ -17,10 +18,7 @@ SCRIPT = ROOT / "benchmarks" / "compare_demos.py"
 
 @pytest.fixture(scope="module")
 def cd():
-    spec = importlib.util.spec_from_file_location("compare_demos", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/compare_demos.py")
 
 
 def write_run(folder: Path, task: int, kept: dict[int, np.ndarray]) -> None:

@@ -15,13 +15,9 @@ torch = pytest.importorskip("torch")
 
 
 def load_example():
-    import importlib.util
+    from scripts import load_script
 
-    spec = importlib.util.spec_from_file_location("own_policy_server", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return load_script("examples/own_policy_server.py")
 
 
 def test_the_stand_in_model_moves_in_proportion_to_the_commanded_speed():

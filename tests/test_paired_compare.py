@@ -1,6 +1,5 @@
 """benchmarks/paired_compare.py: arms (policy at a condition), the paired difference and the paired speed ratio."""
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -9,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from scripts import load_script
 from test_eval_aggregate import ep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,10 +17,7 @@ SCRIPT = ROOT / "benchmarks" / "paired_compare.py"
 
 @pytest.fixture(scope="module")
 def pc():
-    spec = importlib.util.spec_from_file_location("paired_compare", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/paired_compare.py")
 
 
 def results(tmp_path: Path) -> Path:

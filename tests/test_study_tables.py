@@ -1,11 +1,11 @@
 """benchmarks/study.py across suites: the paper-layout table from per-suite results JSONs (no simulator)."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
+from scripts import load_script
 from tempovla.eval.metrics import aggregate
 from test_eval_aggregate import ep
 
@@ -14,10 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def study():
-    spec = importlib.util.spec_from_file_location("study", ROOT / "benchmarks" / "study.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/study.py")
 
 
 def write(out: Path, suite: str, name: str, wins_1x: int, steps_1x: int, steps_fast: int, ratio: float) -> None:
