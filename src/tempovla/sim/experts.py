@@ -51,7 +51,8 @@ SUCCESS_HOLD = 10
 #: Objects taller than this (m) are bottles and cartons, gripped by the neck near the top (they tip easily).
 TALL = 0.1
 #: How far (m) the Panda palm's underside, between the fingers, stands above the grasp point (the end-effector
-#: site): traced on libero_goal task 9, where the wine bottle's neck top first touched the hand at 3.1 cm.
+#: site): traced on libero_goal task 9, where the wine bottle's neck top first touched the hand at 3.1 cm (the
+#: hand's body reaches lower at its sides: ``skills.HAND_UNDERSIDE``).
 PALM_ABOVE_GRASP = 0.031
 #: What reaches into the palm narrower than this (m) is a bottle's neck (the wine bottle's: 1.4 cm).
 NECK_WIDTH = 0.03
