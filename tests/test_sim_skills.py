@@ -148,6 +148,32 @@ def test_a_flat_grasp_moves_its_hand_clear_of_a_tall_neighbour_and_only_where_a_
     assert np.allclose(hand_clearance_shift(pt, 0.0, [milk], 0.025), [0.010, 0.0, 0.0])
 
 
+def test_a_moka_pots_lid_knob_is_found_and_flat_tops_and_wide_shoulders_have_none() -> None:
+    import numpy as np
+
+    from tempovla.sim.experts import top_knob
+
+    def box(lo: list[float], hi: list[float]) -> tuple[np.ndarray, np.ndarray]:
+        return np.array(lo), np.array(hi)
+
+    # libero_10 task 2's moka pot as measured (seed 13, attempt 0): the hexagonal body's plates up to 1.033, the spout
+    # and handle up to 1.034, the lid knob 1.029-1.052, 1.0 x 1.2 cm
+    body = [box([0.02, -0.047, 0.9], [0.07, 0.003, 1.033]), box([0.004, -0.025, 0.9], [0.027, 0.009, 1.033])]
+    spout = box([0.028, 0.008, 0.984], [0.063, 0.02, 1.033])
+    handle = box([0.039, -0.113, 1.006], [0.052, -0.082, 1.034])
+    knob = box([0.04, -0.027, 1.029], [0.05, -0.015, 1.052])
+    found = top_knob([*body, spout, handle, knob])
+    assert found is not None
+    assert np.allclose(found[0], [0.045, -0.021]) and np.isclose(found[1], 1.034)
+    # without the knob the top is flat within the rise (handle 1 mm over the body): none
+    assert top_knob([*body, spout, handle]) is None
+    # a knob wider than a neck (a 4-cm cap): none; a single box: none
+    assert top_knob([*body, box([0.02, -0.03, 1.03], [0.06, 0.01, 1.06])]) is None
+    assert top_knob([knob]) is None
+    # the rise is a parameter: a 1.8-cm knob is none at a 2-cm rise
+    assert top_knob([*body, knob], rise=0.02) is None
+
+
 def test_the_way_down_to_a_grasp_comes_in_above_a_carton_it_would_sweep_through_and_only_then() -> None:
     import numpy as np
 

@@ -56,6 +56,18 @@ TALL = 0.1
 PALM_ABOVE_GRASP = 0.031
 #: What reaches into the palm narrower than this (m) is a bottle's neck (the wine bottle's: 1.4 cm).
 NECK_WIDTH = 0.03
+#: How far (m) the open fingertips hang below the grasp point (from the fingers' collision geometry).
+FINGERTIP_DROP = 0.013
+#: The open fingers' clear gap (m, between the pads: 7.8 cm measured, less a few millimetres of aim): an object
+#: wider than this across its short side cannot be gripped about its body (a moka pot's hexagon: 8.2 cm across
+#: its corners).
+OPEN_GAP = 0.075
+#: Orientation error (rad) over which the hand is still turning at the hover point: the pick waits there until it
+#: is under (a person lines the fingers up before going down). A pick after the stove knob's turn started down with
+#: the hand 89 degrees short of its yaw and tilted 20 degrees, one finger 4 cm under the other (libero_10 task 2).
+LINE_UP_TOL = 0.1
+#: A knob stands at least this far (m) above the rest of an object's top (a moka pot's lid knob: 1.9 cm).
+KNOB_RISE = 0.012
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -159,6 +171,10 @@ class Scene:
         upper = [b for b in boxes if float(b[1][2]) > top - depth]
         lo, hi = np.min([b[0] for b in upper], axis=0), np.max([b[1] for b in upper], axis=0)
         return float(np.max(hi[:2] - lo[:2]))
+
+    def knob(self, name: str) -> tuple[np.ndarray, float] | None:
+        """The knob on top of a body (:func:`top_knob` of its collision geoms' boxes), or None."""
+        return top_knob(self._geom_boxes(name))
 
     def local_extent(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """Horizontal half extents of a body's collision geoms along its own x and y axes, and those axes in world."""
@@ -297,6 +313,20 @@ class Expert:
             # per-axis cap: a re-timed (faster) copy of this step must still fit the controller's range
             self._act(np.concatenate([self.pace.cap(direction * mag + noise), rot, [self.gripper]]))
 
+    def line_up(self, target: Callable[[], np.ndarray], *, tol: float = LINE_UP_TOL, max_steps: int = 100) -> None:
+        """Stay at ``target`` while the hand turns to the current yaw target, until its orientation error is under
+        ``tol``: a move ends on its position alone, and a hand that still has a large turn to make comes down with
+        its fingers across the object (or one finger lower than the other)."""
+        target_r = rot_z(self.yaw) @ R_DOWN
+        for k in range(max_steps):
+            pos, r = self.env.eef_pose()
+            if float(np.linalg.norm(rotvec_of(target_r @ r.T))) < tol:
+                break
+            err = target() - pos
+            dist = float(np.linalg.norm(err))
+            mag = self.pace.speed(k, dist, scale=0.6)
+            self._act(np.concatenate([self.pace.cap(err / max(dist, 1e-9) * mag), self._rot_cmd(target_r), [self.gripper]]))
+
     def hold(self, steps: int, *, gripper: float | None = None) -> None:
         """Stay (almost) still for ``steps`` steps, optionally switching the gripper."""
         if gripper is not None:
@@ -361,6 +391,13 @@ class Expert:
             # its top clear of the palm (pressed into it, the wine bottle's neck tipped and pushed the hand aside
             # before the close), anything wide up there (a carton, a moka pot) 4.5 cm under the top, as before
             neck = self.scene.top_width(obj, PALM_ABOVE_GRASP + 0.005) < NECK_WIDTH
+            knob = self.scene.knob(obj) if 2.0 * float(half.min()) > OPEN_GAP else None
+            if knob is not None and not neck:
+                # too wide for the open fingers about its body (a moka pot: one finger came down on its corner, 4-7
+                # cm over the grasp, and pushed it aside): by the knob on its top, the fingertips just over the rest
+                # of the top. Everything else of the pot stands lower, so nothing meets the fingers on the way down.
+                xy, rest_top = knob
+                return np.array([xy[0], xy[1], rest_top + FINGERTIP_DROP + 0.002]), yaw, 0.08
             z = hi[2] - (PALM_ABOVE_GRASP + 0.005 if neck else 0.045)
         else:
             z = max(center[2], lo[2] + 0.012, hi[2] - 0.03)
@@ -433,6 +470,7 @@ class Expert:
             # something tall stands beside the object on the way down: come in above it, then go straight down
             self.move(lambda: np.array([*hover()[:2], via]), tol=0.01, overshoot=True)
         self.move(hover, tol=0.005, overshoot=via is None)
+        self.line_up(hover)
         self.pause()
         pt, yaw, _ = self.grasp_plan(obj)
         self.yaw = yaw
@@ -507,6 +545,25 @@ class Expert:
         self.hold(self.pace.dwell("release"))
         pos, _ = self.env.eef_pose()
         self.move(pos + np.array([0.0, 0.0, 0.08]), tol=0.015, max_steps=40)
+
+
+def top_knob(
+    boxes: list[tuple[np.ndarray, np.ndarray]], *, rise: float = KNOB_RISE, max_width: float = NECK_WIDTH
+) -> tuple[np.ndarray, float] | None:
+    """A knob on an object's top, from its collision geoms' world boxes ``(lo, hi)``: the horizontal centre of what
+    stands at least ``rise`` above the rest of the top, if that is narrower than ``max_width``, and the height of the
+    rest's top. None for a flat top, a single box, or a wide upper part (a carton's gable, a bottle's shoulders)."""
+    if len(boxes) < 2:
+        return None
+    top = max(float(b[1][2]) for b in boxes)
+    upper = [b for b in boxes if float(b[1][2]) > top - rise]
+    rest = [float(b[1][2]) for b in boxes if float(b[1][2]) <= top - rise]
+    if not rest:
+        return None
+    lo, hi = np.min([b[0] for b in upper], axis=0), np.max([b[1] for b in upper], axis=0)
+    if float(np.max(hi[:2] - lo[:2])) >= max_width:
+        return None
+    return (lo[:2] + hi[:2]) / 2.0, max(rest)
 
 
 def _yaw_for_axis(axis_xy: np.ndarray) -> float:

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tempovla.sim.experts import GRIP_CLOSE, GRIP_OPEN, Expert, _yaw_for_axis, rotvec_of
+from tempovla.sim.experts import FINGERTIP_DROP, GRIP_CLOSE, GRIP_OPEN, Expert, _yaw_for_axis, rotvec_of
 
 #: Predicate heads that have a skill, with their arity (arguments after the head).
 SKILL_HEADS = {"in": 2, "on": 2, "open": 1, "close": 1, "turnon": 1, "turnoff": 1}
@@ -49,7 +49,7 @@ OPEN_FINGERS = 0.075
 HAND_HALF_LENGTH, HAND_HALF_WIDTH, HAND_UNDERSIDE = 0.105, 0.035, 0.024
 #: The open fingers around the grasp point (m): how far they reach out (4.5 cm to an open finger's outer face, plus
 #: its half width), how far the fingertips hang below it, and how high an approach clears a neighbour's top.
-FINGER_REACH, FINGERTIP_DROP, APPROACH_MARGIN = 0.05, 0.013, 0.02
+FINGER_REACH, APPROACH_MARGIN = 0.05, 0.02  # FINGERTIP_DROP: experts.FINGERTIP_DROP
 #: The hand and wrist above the grasp point (m): the room a hand needs under a fixture (a drawer's underside).
 HAND_HEIGHT = 0.15
 #: How high over the hand's underside (m) a fixture part counts as standing over a gripped object: the pick's
