@@ -510,3 +510,43 @@ def test_the_wine_bottle_goes_onto_the_rack_gripped_below_the_palm_and_set_down_
         env.close()
     assert top - pt[2] > PALM_ABOVE_GRASP
     assert result.success and len(result.actions) < 400
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
+def test_the_moka_pot_after_the_stove_knob_is_gripped_by_its_lid_knob_with_the_hand_lined_up(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """libero_10 2 (turn on the stove, the moka pot onto it), seed 13 attempt 0: after the knob's turn the pick went
+    down 89 degrees short of its yaw, one finger landed on the pot's hexagon (8.2 cm across its corners, wider than
+    the open fingers) and all four grasps closed on nothing; now the hand lines up at the hover point and grips the
+    lid knob."""
+    import numpy as np
+
+    from tempovla.sim import experts
+    from tempovla.sim.env import make_env
+    from tempovla.sim.generate import episode_rng, placement_seed
+
+    errors: list[float] = []
+    line_up = experts.Expert.line_up
+
+    def recorded(self: experts.Expert, target: object, **kw: object) -> None:
+        line_up(self, target, **kw)  # type: ignore[arg-type]
+        _, r = self.env.eef_pose()
+        errors.append(float(np.linalg.norm(experts.rotvec_of(experts.rot_z(self.yaw) @ experts.R_DOWN @ r.T))))
+
+    monkeypatch.setattr(experts.Expert, "line_up", recorded)
+    env = make_env("libero_10", 2, images=False)
+    try:
+        start = env.sample_init_state(placement_seed(13, 2, 0))
+        env.reset(start, settle_steps=10)
+        expert = experts.Expert(env, episode_rng(13, 2, 0))
+        pt = expert.grasp_plan("moka_pot_1")[0]
+        knob = expert.scene.knob("moka_pot_1")
+        result = experts.run_expert(env, start, episode_rng(13, 2, 0), max_steps=1200)
+    finally:
+        env.close()
+    assert knob is not None and np.allclose(pt[:2], knob[0]) and pt[2] > knob[1]
+    assert result.success and len(result.actions) < 600
+    assert len(errors) == 1 and errors[0] < 0.25  # one pick, begun lined up to within 14 degrees

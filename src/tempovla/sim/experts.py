@@ -62,10 +62,12 @@ FINGERTIP_DROP = 0.013
 #: wider than this across its short side cannot be gripped about its body (a moka pot's hexagon: 8.2 cm across
 #: its corners).
 OPEN_GAP = 0.075
-#: Orientation error (rad) over which the hand is still turning at the hover point: the pick waits there until it
-#: is under (a person lines the fingers up before going down). A pick after the stove knob's turn started down with
-#: the hand 89 degrees short of its yaw and tilted 20 degrees, one finger 4 cm under the other (libero_10 task 2).
-LINE_UP_TOL = 0.1
+#: Orientation error (rad, 11.5 degrees) over which the hand is still turning at the hover point: the pick waits
+#: there until it is under (a person lines the fingers up before going down). A pick after the stove knob's turn
+#: started down with the hand 89 degrees short of its yaw and tilted 20 degrees, one finger 4 cm under the other
+#: (libero_10 task 2). At 0.1 rad, just over the rotation dead band, the residual of two in three ordinary picks
+#: waited too (libero_object: 33 of 50 demos changed, 2.5% longer).
+LINE_UP_TOL = 0.2
 #: A knob stands at least this far (m) above the rest of an object's top (a moka pot's lid knob: 1.9 cm).
 KNOB_RISE = 0.012
 
