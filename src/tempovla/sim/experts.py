@@ -327,7 +327,8 @@ class Expert:
             err = target() - pos
             dist = float(np.linalg.norm(err))
             mag = self.pace.speed(k, dist, scale=0.6)
-            self._act(np.concatenate([self.pace.cap(err / max(dist, 1e-9) * mag), self._rot_cmd(target_r), [self.gripper]]))
+            step = self.pace.cap(err / max(dist, 1e-9) * mag)
+            self._act(np.concatenate([step, self._rot_cmd(target_r), [self.gripper]]))
 
     def hold(self, steps: int, *, gripper: float | None = None) -> None:
         """Stay (almost) still for ``steps`` steps, optionally switching the gripper."""
