@@ -263,10 +263,12 @@ def test_a_killed_sweep_resumes_to_the_uninterrupted_results(run: Path, tmp_path
 
 @pytest.fixture(scope="module")
 def served(run: Path):
-    """``tempovla serve`` of the same run, a real process on loopback (any free port, read from its stdout line)."""
+    """``tempovla serve`` of the same run, a real process on loopback (any free port, read from its stdout line),
+    on one torch thread like the evaluation's workers: on some CPUs (an AMD EPYC here) two intra-op threads sum a
+    matmul in another order, and the path then differs from the local run's by about 1e-9 m."""
     pytest.importorskip("websockets", reason="needs the serve extra: pip install -e '.[serve]'")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tempovla.serve.cli", "--run", str(run), "--port", "0", "--quiet"],
+        [sys.executable, "-m", "tempovla.serve.cli", "--run", str(run), "--port", "0", "--quiet", "--threads", "1"],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
