@@ -76,24 +76,19 @@ def main() -> None:
         raise SystemExit(f"--margin must be > 0, got {args.margin}")
     os.environ.setdefault(QUIET_ENV, "1")
     from tempovla.sim.env import make_env
-    from tempovla.sim.replay import dataset_files, load_units
+    from tempovla.sim.replay import iter_units
 
     rows = []
-    for f in dataset_files(args.dataset):
+    for _, f, suite, task, eps in iter_units(args.dataset):
+        env = make_env(suite, task)
         try:
-            units = load_units(Path(f), None)
-        except ValueError:
-            continue
-        for suite, task, eps in units:
-            env = make_env(suite, task)
-            try:
-                for ep in eps:
-                    steps = scan(env, ep, args.margin)
-                    rows.append({"file": Path(f).name, "task": task, "episode": ep.name, "steps": steps})
-                    if any(steps):
-                        print(f"{suite} task {task} {ep.name}: steps near a limit per joint {steps}", flush=True)
-            finally:
-                env.close()
+            for ep in eps:
+                steps = scan(env, ep, args.margin)
+                rows.append({"file": f.name, "task": task, "episode": ep.name, "steps": steps})
+                if any(steps):
+                    print(f"{suite} task {task} {ep.name}: steps near a limit per joint {steps}", flush=True)
+        finally:
+            env.close()
     if not rows:
         raise SystemExit(f"no demonstrations read from {args.dataset!r}")
     result: dict[str, Any] = {"margin": args.margin, "demos": rows}

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import os
 from collections import defaultdict
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -191,7 +190,7 @@ def main() -> None:
     args = ap.parse_args()
     os.environ.setdefault(QUIET_ENV, "1")
     from tempovla.sim.env import make_env
-    from tempovla.sim.replay import dataset_files, load_units
+    from tempovla.sim.replay import iter_units
 
     if args.pace_check:
         from tempovla.sim.env import SETTLE_STEPS, init_states
@@ -220,32 +219,25 @@ def main() -> None:
     pick = {int(x) for x in args.files.split(",")} if args.files else None
     rows: list[dict] = []
     totals: list[dict] = []
-    for fi, f in enumerate(dataset_files(args.dataset)):
-        if pick is not None and fi not in pick:
-            continue
+    for fi, _, suite, task, eps in iter_units(args.dataset, args.episodes, pick):
+        env = make_env(suite, task)
         try:
-            units = load_units(Path(f), args.episodes)
-        except ValueError:
-            continue
-        for suite, task, eps in units:
-            env = make_env(suite, task)
-            try:
-                for ep in eps:
-                    seg_rows = drift_segments(env, ep, speeds, args.seed, args.hold)
-                    total = {
-                        str(s): np.round(np.sum([r["error_cm"][str(s)] for r in seg_rows], axis=0), 2).tolist()
-                        for s in speeds
-                    }
-                    print(
-                        f"f{fi} {suite} task {task} {ep.name}: {len(seg_rows)} segments, summed error (cm) {total}",
-                        flush=True,
-                    )
-                    for r in seg_rows:
-                        r.update(file_index=fi, suite=suite, task=task, episode=ep.name)
-                        rows.append(r)
-                    totals.append({"file_index": fi, "task": task, "episode": ep.name, "summed_error_cm": total})
-            finally:
-                env.close()
+            for ep in eps:
+                seg_rows = drift_segments(env, ep, speeds, args.seed, args.hold)
+                total = {
+                    str(s): np.round(np.sum([r["error_cm"][str(s)] for r in seg_rows], axis=0), 2).tolist()
+                    for s in speeds
+                }
+                print(
+                    f"f{fi} {suite} task {task} {ep.name}: {len(seg_rows)} segments, summed error (cm) {total}",
+                    flush=True,
+                )
+                for r in seg_rows:
+                    r.update(file_index=fi, suite=suite, task=task, episode=ep.name)
+                    rows.append(r)
+                totals.append({"file_index": fi, "task": task, "episode": ep.name, "summed_error_cm": total})
+        finally:
+            env.close()
     if not rows:
         raise SystemExit(f"no demonstrations read from {args.dataset!r}")
     summary = summarise(rows, speeds)

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -175,31 +174,30 @@ def main() -> None:
     os.environ.setdefault(QUIET_ENV, "1")  # LIBERO's [info] lines would land in the printed table
     from tempovla.sim.controller import make_controlled_env
     from tempovla.sim.experts import goal_predicates
-    from tempovla.sim.replay import dataset_files, load_units
+    from tempovla.sim.replay import iter_units
 
     speeds = list(parse_speeds(args.speeds))
     rows: list[dict] = []
-    for f in dataset_files(args.dataset):
-        for suite, task, eps in load_units(Path(f), args.episodes):
-            env = make_controlled_env(suite, task, args.controller)
-            obj = goal_predicates(env)[0][1]
-            try:
-                for ep in eps:
-                    r, ok1 = trace_episode(env, ep, obj, speeds, args.seed, suite)
-                    for row in r:
-                        row.update({"file": Path(f).name, "ref_success": ok1})
-                        rows.append(row)
-                        print(
-                            f"{Path(f).name[:22]} {ep.name:8s} {row['speed']:>4}x {row['outcome']:8s} "
-                            f"depart@{row['depart_source_step']} ({row['depart_phase']}) "
-                            f"close_off={row['close_offset_xy']:.4f} fingers {row['finger_steps_before_lift']}"
-                            f"/{row['source_finger_steps']} w_lift={row['width_at_lift']:.3f}"
-                            f"/{row['ref_width_at_lift']:.3f} rel_off={row['release_offset_xy']:.3f} "
-                            f"clip={row['clipped_trans']}",
-                            flush=True,
-                        )
-            finally:
-                env.close()
+    for _, f, suite, task, eps in iter_units(args.dataset, args.episodes):
+        env = make_controlled_env(suite, task, args.controller)
+        obj = goal_predicates(env)[0][1]
+        try:
+            for ep in eps:
+                r, ok1 = trace_episode(env, ep, obj, speeds, args.seed, suite)
+                for row in r:
+                    row.update({"file": f.name, "ref_success": ok1})
+                    rows.append(row)
+                    print(
+                        f"{f.name[:22]} {ep.name:8s} {row['speed']:>4}x {row['outcome']:8s} "
+                        f"depart@{row['depart_source_step']} ({row['depart_phase']}) "
+                        f"close_off={row['close_offset_xy']:.4f} fingers {row['finger_steps_before_lift']}"
+                        f"/{row['source_finger_steps']} w_lift={row['width_at_lift']:.3f}"
+                        f"/{row['ref_width_at_lift']:.3f} rel_off={row['release_offset_xy']:.3f} "
+                        f"clip={row['clipped_trans']}",
+                        flush=True,
+                    )
+        finally:
+            env.close()
     print()
     for s in speeds:
         sel = [r for r in rows if r["speed"] == s and r["ref_success"]]

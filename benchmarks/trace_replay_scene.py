@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -193,41 +192,35 @@ def main() -> None:
     args = ap.parse_args()
     os.environ.setdefault(QUIET_ENV, "1")
     from tempovla.sim.controller import make_controlled_env
-    from tempovla.sim.replay import dataset_files, load_units
+    from tempovla.sim.replay import iter_units
 
     speeds = list(parse_speeds(args.speeds))
     pick = {int(x) for x in args.files.split(",")} if args.files else None
     rows: list[dict] = []
-    for fi, f in enumerate(dataset_files(args.dataset)):
-        if pick is not None and fi not in pick:
-            continue
+    offsets: dict[int, int] = {}  # episodes of a file already traced: a LeRobot folder holds several tasks
+    for fi, _, suite, task, eps in iter_units(args.dataset, args.episodes, pick):
+        off = offsets.get(fi, 0)
+        env = make_controlled_env(suite, task, "default")
         try:
-            units = load_units(Path(f), args.episodes)
-        except ValueError:
-            continue
-        off = 0
-        for suite, task, eps in units:
-            env = make_controlled_env(suite, task, "default")
-            try:
-                for ei, ep in enumerate(eps, start=off):
-                    for row in trace(env, ep, fi, ei, speeds, args.seed, suite, args.detail):
-                        row["file_index"] = fi
-                        rows.append(row)
-                        print(
-                            f"f{fi} {ep.name:7s} {row['speed']:>4}x {'ok ' if row['success'] else 'FAIL'} "
-                            f"holds={''.join('1' if h else '0' for h in row['holds'])} "
-                            f"eef@{row['eef_depart']} {row['eef_depart_at']} "
-                            f"obj@{row['obj_depart']} {row['obj_depart_at']} {row['obj_depart_name']} "
-                            f"(hand off {row['obj_depart_eef_dev']}) "
-                            f"joint@{row['joint_depart']} {row['joint_depart_name']} | events {row['events']} "
-                            f"hand off at closes (cm) {row['close_offset_cm']}",
-                            flush=True,
-                        )
-                        for m in row.get("eef_offset_cm", []):
-                            print(f"    src {m[0]:4d} {m[1]:4s} hand - 1x (cm):", *(f"{v:+6.2f}" for v in m[2:]))
-            finally:
-                env.close()
-            off += len(eps)
+            for ei, ep in enumerate(eps, start=off):
+                for row in trace(env, ep, fi, ei, speeds, args.seed, suite, args.detail):
+                    row["file_index"] = fi
+                    rows.append(row)
+                    print(
+                        f"f{fi} {ep.name:7s} {row['speed']:>4}x {'ok ' if row['success'] else 'FAIL'} "
+                        f"holds={''.join('1' if h else '0' for h in row['holds'])} "
+                        f"eef@{row['eef_depart']} {row['eef_depart_at']} "
+                        f"obj@{row['obj_depart']} {row['obj_depart_at']} {row['obj_depart_name']} "
+                        f"(hand off {row['obj_depart_eef_dev']}) "
+                        f"joint@{row['joint_depart']} {row['joint_depart_name']} | events {row['events']} "
+                        f"hand off at closes (cm) {row['close_offset_cm']}",
+                        flush=True,
+                    )
+                    for m in row.get("eef_offset_cm", []):
+                        print(f"    src {m[0]:4d} {m[1]:4s} hand - 1x (cm):", *(f"{v:+6.2f}" for v in m[2:]))
+        finally:
+            env.close()
+        offsets[fi] = off + len(eps)
     if args.json:
         write_json_atomic(args.json, rows)
 

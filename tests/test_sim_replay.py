@@ -158,3 +158,26 @@ def test_empty_task_files_are_skipped_with_their_index_kept(tmp_path: Path, caps
         replay_mod._replayable([files[0]], None)
     with pytest.raises(ValueError, match=r"no file of .* holds a demonstration"):
         replay_mod._replayable([files[0], files[2]], None)
+
+
+def test_iter_units_keeps_the_folder_index_skips_empty_files_and_filters(tmp_path: Path, capsys) -> None:
+    # the traces (benchmarks/trace_replay*.py, retime_drift.py, joint_limits.py) walk a folder with iter_units: file i
+    # must come with index i, the one replay seeds its re-timing with, whatever is skipped or filtered before it
+    for name, n in (("t0.hdf5", 0), ("t1.hdf5", 2), ("t2.hdf5", 1)):
+        with h5py.File(tmp_path / name, "w") as f:
+            data = f.create_group("data")
+            data.attrs["suite"], data.attrs["task_index"] = "libero_object", int(name[1])
+            for d in range(n):
+                data.create_dataset(f"demo_{d}/actions", data=np.zeros((5, 7)))
+                data.create_dataset(f"demo_{d}/states", data=np.zeros((5, 3)))
+    got = [(i, p.name, suite, task, len(eps)) for i, p, suite, task, eps in replay_mod.iter_units(tmp_path)]
+    assert got == [(1, "t1.hdf5", "libero_object", 1, 2), (2, "t2.hdf5", "libero_object", 2, 1)]
+    assert capsys.readouterr().err.count("warning: skipping") == 1
+    assert [(i, len(eps)) for i, _, _, _, eps in replay_mod.iter_units(tmp_path, episodes=1, files={1})] == [(1, 1)]
+    with h5py.File(tmp_path / "t3.hdf5", "w") as f:  # not empty but unreadable for a replay: an error, not a skip
+        data = f.create_group("data")
+        data.attrs["suite"], data.attrs["task_index"] = "libero_object", 3
+        data.create_dataset("demo_0/actions", data=np.zeros((5, 6)))
+        data.create_dataset("demo_0/states", data=np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="actions of width 6"):
+        list(replay_mod.iter_units(tmp_path))

@@ -22,7 +22,7 @@ import json
 import math
 import multiprocessing as mp
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,6 +141,27 @@ def load_units(path: Path, episodes: int | None = None) -> list[tuple[str, int, 
             raise ValueError(f"{path}: {ep.name} has no stored simulator states; replay needs states[0]")
         groups.setdefault(_file_task(path, ep.attrs), []).append(ep)
     return [(suite, task, group[:episodes] if episodes else group) for (suite, task), group in groups.items()]
+
+
+def iter_units(
+    dataset: str | Path, episodes: int | None = None, files: set[int] | None = None
+) -> Iterator[tuple[int, Path, str, int, list[Any]]]:
+    """``(file index, path, suite, task, episodes)`` for every task of a dataset, in the folder's order. The file
+    index is the one :func:`replay` seeds that file's re-timing with, so a trace of file ``i`` re-times exactly as
+    the replay did. ``files``: only these indices. An empty task file (a task that kept no demo) is skipped with a
+    warning; any other unreadable file is an error."""
+    from tempovla.data.episodes import EmptyEpisodeFile
+
+    for i, f in enumerate(dataset_files(dataset)):
+        if files is not None and i not in files:
+            continue
+        try:
+            units = load_units(Path(f), episodes)
+        except EmptyEpisodeFile as exc:
+            print(f"warning: skipping {exc}", file=sys.stderr)
+            continue
+        for suite, task, eps in units:
+            yield i, Path(f), suite, task, eps
 
 
 def replay_actions(
