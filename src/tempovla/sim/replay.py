@@ -150,18 +150,25 @@ def iter_units(
     index is the one :func:`replay` seeds that file's re-timing with, so a trace of file ``i`` re-times exactly as
     the replay did. ``files``: only these indices. An empty task file (a task that kept no demo) is skipped with a
     warning; any other unreadable file is an error."""
-    from tempovla.data.episodes import EmptyEpisodeFile
-
     for i, f in enumerate(dataset_files(dataset)):
         if files is not None and i not in files:
             continue
-        try:
-            units = load_units(Path(f), episodes)
-        except EmptyEpisodeFile as exc:
-            print(f"warning: skipping {exc}", file=sys.stderr)
-            continue
-        for suite, task, eps in units:
-            yield i, Path(f), suite, task, eps
+        for suite, task, eps in _units_or_skip(f, episodes):
+            yield i, f, suite, task, eps
+
+
+def _units_or_skip(path: Path, episodes: int | None, *, alone: bool = False) -> list[tuple[str, int, list[Any]]]:
+    """:func:`load_units`, or ``[]`` with a warning for an empty task file (a task that kept no demo); ``alone``: the
+    dataset is this one file, whose emptiness is then the error."""
+    from tempovla.data.episodes import EmptyEpisodeFile
+
+    try:
+        return load_units(path, episodes)
+    except EmptyEpisodeFile as exc:
+        if alone:
+            raise
+        print(f"warning: skipping {exc}", file=sys.stderr)
+        return []
 
 
 def replay_actions(
@@ -311,18 +318,7 @@ def _replayable(files: list[Path], episodes: int | None) -> list[tuple[int, Path
     """Validate every file before any simulation (fail fast on a bad one); a folder's empty task files (a task that
     kept no demo) are skipped with a warning, a dataset with nothing left is an error. Each file keeps its index in
     the folder, which seeds its re-timing: skipping one does not change the others' results."""
-    from tempovla.data.episodes import EmptyEpisodeFile
-
-    keep = []
-    for i, f in enumerate(files):
-        try:
-            load_units(f, episodes)
-        except EmptyEpisodeFile as exc:
-            if len(files) == 1:
-                raise
-            print(f"warning: skipping {exc}", file=sys.stderr)
-            continue
-        keep.append((i, f))
+    keep = [(i, f) for i, f in enumerate(files) if _units_or_skip(f, episodes, alone=len(files) == 1)]
     if not keep:
         raise ValueError(f"no file of {files[0].parent} holds a demonstration")
     return keep
