@@ -123,8 +123,12 @@ def main() -> None:
             r = json.loads(Path(p).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise SystemExit(f"{p}: not a readable replay JSON ({exc})") from None
-        if not isinstance(r, dict) or "speeds" not in r:
-            raise SystemExit(f"{p}: no 'speeds' in it; give the output of tempovla replay --json")
+        if not isinstance(r, dict) or not isinstance(r.get("speeds"), list):
+            raise SystemExit(f"{p}: no 'speeds' list in it; give the output of tempovla replay --json")
+        for row in r["speeds"]:
+            missing = [k for k in ("speed", "successes", "episodes") if not isinstance(row, dict) or k not in row]
+            if missing:
+                raise SystemExit(f"{p}: a 'speeds' entry lacks {', '.join(missing)}: {row!r}")
         results.append((suite_of(r), r))
     try:
         table = pool(results)
