@@ -60,6 +60,26 @@ def test_rollout_executes_k_steps_per_chunk_and_measures_the_gap(libero_object_e
     z = np.array(out["path"])[:, 2]
     assert z[-1] < z[0] - 0.01  # it really moved down
     assert 0 <= out["controller_gap_pos"] < 0.015
+    # the soup is never in the basket: its one goal predicate never held
+    assert out["goal_final"] == [False] and out["goal_first_step"] == [None]
+
+
+@pytest.mark.sim
+def test_the_record_says_when_each_goal_predicate_first_held(libero_object_env):
+    e, init = libero_object_env
+    e.reset(init)
+    assert e.goal_predicates == [["in", "alphabet_soup_1", "basket_1_contain_region"]]
+    assert e.goal_progress() == (False,)
+    # the soup put into the basket by hand: the predicate holds, and an episode from that state succeeds at once
+    sim = e.sim
+    basket = sim.data.body_xpos[sim.model.body_name2id("basket_1_main")].copy()
+    adr = sim.model.get_joint_qpos_addr("alphabet_soup_1_joint0")[0]
+    sim.data.qpos[adr : adr + 3] = basket + np.array([0.0, 0.0, 0.03])
+    sim.forward()
+    assert e.goal_progress() == (True,)
+    out = rollout(e, DownPolicy(), e.get_sim_state(), scheduler=FixedScheduler(1.0))
+    assert out["success"] is True and out["steps"] == 1
+    assert out["goal_final"] == [True] and out["goal_first_step"] == [1]
 
 
 @pytest.mark.sim

@@ -283,3 +283,24 @@ def test_exact_mcnemar_p_values():
     assert mcnemar_p(0, 6) == pytest.approx(2 / 64) and mcnemar_p(6, 7) == 1.0 and mcnemar_p(0, 0) == 1.0
     with pytest.raises(ValueError, match="got -1, 2"):
         mcnemar_p(-1, 2)
+
+
+def test_goal_progress_counts_the_predicates_held_at_the_end_and_the_part_way_failures():
+    eps = [
+        {**ep("a", "fixed:1", True, 300, episode=0), "goal_final": [True, True]},
+        {**ep("a", "fixed:1", False, 1142, episode=1), "goal_final": [True, False]},
+        {**ep("a", "fixed:1", False, 1142, episode=2), "goal_final": [False, False]},
+        {**ep("a", "fixed:1", False, 1142, episode=3), "goal_final": [False, True]},
+    ]
+    (row,) = aggregate(eps, ["a"], [1.0], [])
+    assert row["goal_progress"] == pytest.approx((1 + 0.5 + 0 + 0.5) / 4)
+    assert row["goal_partial"] == pytest.approx(2 / 4)
+    table = markdown_table({"results": [row]})
+    assert "| a | 1x | 50.0 | 50.0 |" in table
+    # episodes that record no goal (a served policy's env, an older log) leave both undefined and the table alone
+    (bare,) = aggregate([ep("a", "fixed:1", True, 300)], ["a"], [1.0], [])
+    assert bare["goal_progress"] is None and bare["goal_partial"] is None
+    assert "Goal progress" not in markdown_table({"results": [bare]})
+    # one-predicate goals never fail part-way: no table either
+    (whole,) = aggregate([{**eps[2], "goal_final": [False]}], ["a"], [1.0], [])
+    assert whole["goal_progress"] == 0.0 and "Goal progress" not in markdown_table({"results": [whole]})

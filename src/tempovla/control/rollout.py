@@ -130,6 +130,10 @@ class _Episode:
         self.error_trace: str | None = None
         self.t_policy = self.t_sched = 0.0
         self.t0 = time.perf_counter()
+        #: per goal predicate, the step at whose chunk end it was first seen to hold (None: never); an env without
+        #: ``goal_progress`` records none
+        self.goal_first_step: list[int | None] | None = None
+        self.goal_final: tuple[bool, ...] | None = None
 
     def run(self, init_state: np.ndarray) -> None:
         settle = self.config.settle_steps
@@ -142,6 +146,20 @@ class _Episode:
             self.t_policy += time.perf_counter() - tp
             self.chunk_speeds.append(speed)
             obs = self.execute(chunk, obs, speed)
+            self.record_progress()
+
+    def record_progress(self) -> None:
+        """Which goal predicates hold at this chunk's end (checked per chunk, not per step: it costs a predicate
+        evaluation each), and the first step each was seen to hold."""
+        if not hasattr(self.env, "goal_progress"):
+            return
+        held = tuple(self.env.goal_progress())
+        if self.goal_first_step is None:
+            self.goal_first_step = [None] * len(held)
+        for i, h in enumerate(held):
+            if h and self.goal_first_step[i] is None:
+                self.goal_first_step[i] = self.step
+        self.goal_final = held
 
     def choose_speed(self, obs: Mapping[str, Any]) -> float:
         """The scheduler's speed for the next chunk, or its fallback when it fails (counted): never a crash."""
@@ -204,6 +222,9 @@ class _Episode:
             "scheduler": self.scheduler.stats(),
             "error": self.error,
         }
+        if self.goal_final is not None:
+            out["goal_final"] = list(self.goal_final)
+            out["goal_first_step"] = self.goal_first_step
         if self.error_trace:
             out["error_trace"] = self.error_trace
         if self.config.record_path:

@@ -15,6 +15,10 @@ A row per (policy, condition), from the episodes of that cell:
   when ``--max-steps`` raised it): the successes that finished within the reference budget, with their rate and
   interval. Episodes are deterministic, so this is the row that a run under the reference budget would have given;
 * ``train_eval_overlap``: episodes whose initial state a training demonstration started from (None: not known);
+* ``goal_progress``: where the episodes record their goal predicates (LIBERO's env does), the mean share of the
+  goal's predicates holding at the episode's end, and ``goal_partial``, the share of episodes that failed with some
+  but not all of them holding: a two-step libero_10 task that fails half-way shows here, not in ``success_rate``
+  (None: no episode records them; :func:`goal_progress`);
 * for dynamic rows ``realised_speedup``, the paired ratio against the same policy's 1x row (and its ``n_pairs``),
   ``mean_commanded_speed``, ``time_at_speed`` and the scheduler's faults.
 """
@@ -93,6 +97,16 @@ def time_at_speed(episodes: Sequence[Mapping]) -> dict[str, float] | None:
     return shares
 
 
+def goal_progress(episodes: Sequence[Mapping]) -> tuple[float | None, float | None]:
+    """(mean share of goal predicates holding at the end, share of episodes ending with some but not all holding)
+    over the episodes that record ``goal_final``; (None, None) when none does."""
+    finals = [e["goal_final"] for e in episodes if e.get("goal_final")]
+    if not finals:
+        return None, None
+    shares = [sum(f) / len(f) for f in finals]
+    return float(np.mean(shares)), float(np.mean([0.0 < x < 1.0 for x in shares]))
+
+
 def _mean(values: Iterable) -> float | None:
     vals = [v for v in values if v is not None]
     return float(np.mean(vals)) if vals else None
@@ -159,6 +173,7 @@ def aggregate(
             wins = [e for e in eps if e["success"]]
             steps = float(np.mean([e["steps"] for e in wins])) if wins else None
             lo, hi = wilson_interval(len(wins), len(eps))
+            progress, partial = goal_progress(eps)
             paired, n_pairs = paired_ratio(one_x, eps) if one_x else (None, 0)
             seen = [e.get("seen_in_training") for e in eps]
             per_suite = {}
@@ -192,6 +207,8 @@ def aggregate(
                 "errors": sum(e["error"] is not None for e in eps),
                 "first_error": next((e["error"] for e in eps if e["error"] is not None), None),
                 "per_suite": per_suite,
+                "goal_progress": progress,
+                "goal_partial": partial,
                 "within_reference_budget": _within_budget(eps, (reference_budgets or {}).get(cond)),
             }
             if speed == "dynamic":

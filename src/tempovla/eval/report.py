@@ -62,6 +62,16 @@ def markdown_table(results: dict) -> str:
                 f"| {r['policy']} | {speed} | {w['budget']} | {100 * w['success_rate']:.1f} "
                 f"[{100 * lo:.0f}, {100 * hi:.0f}] ({w['successes']}/{r['episodes']}) |"
             )
+    partial = [r for r in results["results"] if r.get("goal_partial")]
+    if partial:
+        # only where some episode failed half-way: a one-predicate goal is all or nothing, the rate says it all
+        lines += ["", "Goal progress (the goal's predicates holding at the episode's end):", ""]
+        lines += ["| policy | speed | predicates held (%) | failed part-way (%) |", "|---|---|---|---|"]
+        for r in partial:
+            speed = r["condition"] if r["speed"] == "dynamic" else f"{format_speed(r['speed'])}x"
+            lines.append(
+                f"| {r['policy']} | {speed} | {100 * r['goal_progress']:.1f} | {100 * r['goal_partial']:.1f} |"
+            )
     for r in (r for r in results["results"] if r["speed"] == "dynamic"):
         lines.append("")
         lines.append(

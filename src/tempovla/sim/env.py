@@ -191,6 +191,8 @@ class LiberoEnv:
         # the goal state's slots (tempovla.sim.goal_state): the same meaning in every scene. A goal with more
         # objects than slots emits no goal keys (a policy trained on them then names the missing key)
         goal = [list(map(str, p)) for p in self.raw.parsed_problem["goal_state"]]
+        #: the goal's predicates, e.g. ``[["in", "mug_1", "microwave_1_heating_region"], ["close", "microwave_1"]]``
+        self.goal_predicates = goal
         try:
             entities = goal_entities(goal, list(self.raw.objects_dict), self.articulated_joints())
         except ValueError:
@@ -268,6 +270,11 @@ class LiberoEnv:
 
     def check_success(self) -> bool:
         return bool(self._env.check_success())
+
+    def goal_progress(self) -> tuple[bool, ...]:
+        """Whether each of the goal's predicates (:attr:`goal_predicates`) holds now, by LIBERO's own predicate
+        functions: the task succeeds when all do. A two-step libero_10 task that ends ``(True, False)`` got half-way."""
+        return tuple(bool(self.raw._eval_predicate(list(p))) for p in self.goal_predicates)
 
     def get_sim_state(self) -> np.ndarray:
         """The flattened MuJoCo state, ``(S,)`` float64, as LIBERO stores it in ``states``."""
