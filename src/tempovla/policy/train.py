@@ -254,12 +254,21 @@ def read_training_episodes(train_cfg: TrainConfig) -> list:
 
     if not train_cfg.data:
         raise ValueError("no training data given (--data DIR)")
-    from tempovla.sim.goal_state import GOAL_STATE_KEYS, ROBOT_KEYS, with_goal_slots
+    from tempovla.sim.goal_state import (
+        GOAL_PROGRESS_KEY,
+        GOAL_STATE_KEYS,
+        ROBOT_KEYS,
+        with_goal_progress,
+        with_goal_slots,
+    )
 
     episodes = read_episodes(train_cfg.data)
     if set(train_cfg.state_keys) & (set(GOAL_STATE_KEYS) - set(ROBOT_KEYS)):
         # files generated before the simulator emitted the goal state get it from their stored object poses
         episodes = with_goal_slots(episodes)
+    if GOAL_PROGRESS_KEY in train_cfg.state_keys:
+        # the sub-task indicator, from the stored simulator states (files made before the simulator emitted it)
+        episodes = with_goal_progress(episodes)
     return episodes
 
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from tempovla.common import did_you_mean
 from tempovla.quiet import silence_if_requested, third_party_stdout
-from tempovla.sim.goal_state import goal_entities, goal_slots
+from tempovla.sim.goal_state import GOAL_PROGRESS_KEY, goal_entities, goal_slots, progress_vector
 
 #: The four LIBERO suites the testbed supports (paper Section 4).
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -344,6 +344,9 @@ class LiberoEnv:
 
         if self.goal_entities is not None:
             obs.update(goal_slots(obs, *self.goal_entities))
+        progress = progress_vector(self.goal_progress())
+        if progress is not None:
+            obs[GOAL_PROGRESS_KEY] = progress
 
         naming = self.config.obs_names
         cams = {k: raw[k] for k in obs_names.RAW_CAMERAS} if self.config.images else {}

@@ -8,6 +8,13 @@ and ``goal{i}_present`` (1; 0 with zeros elsewhere for an empty slot); ``goal_jo
 joints of the fixtures the goal names (a drawer, a door, a knob), zero-padded. The robot's own keys come first
 (:data:`GOAL_STATE_KEYS`). ``tempovla train --state-keys goal`` trains on it; the simulator emits the same keys.
 
+``goal_progress`` (:data:`GOAL_PROGRESS_KEY`, :data:`GOAL_PREDICATE_SLOTS` wide) says which of the goal's predicates
+hold now, 1 or 0 in the goal's order, zero-padded: a sub-task indicator for the two-step goals of libero_10 (the
+soup is in the basket; the sauce is next). It is what the task's own success check reads, so it is as privileged as
+the object poses: a real robot would need a detector or a VLM to supply it. ``--state-keys goal,goal_progress``
+trains on both; files made before the simulator emitted it get it from their stored simulator states
+(:func:`with_goal_progress`).
+
 Numpy only; the one function that reads a dataset's task (:func:`with_goal_slots`) imports the simulator lazily.
 """
 
@@ -32,6 +39,9 @@ GOAL_STATE_KEYS = (
 )
 #: What ``--state-keys`` accepts for :data:`GOAL_STATE_KEYS`.
 GOAL_STATE_PRESET = "goal"
+#: The sub-task indicator's key and width: LIBERO's longest goals have two predicates, one slot spare.
+GOAL_PROGRESS_KEY = "goal_progress"
+GOAL_PREDICATE_SLOTS = 3
 
 _OWNER = re.compile(r"^(.*?_\d+)(?:_|$)")  # "wooden_cabinet_1_top_region" -> "wooden_cabinet_1"
 
@@ -98,6 +108,59 @@ def goal_slots(obs: Mapping[str, Any], objects: Sequence[str], joints: Sequence[
     for j, joint in enumerate(joints):
         qpos[..., j] = np.asarray(obs[f"{joint}_qpos"], dtype=np.float64).reshape(lead)
     out["goal_joints_qpos"] = qpos
+    return out
+
+
+def progress_vector(held: Sequence[bool]) -> np.ndarray | None:
+    """The :data:`GOAL_PROGRESS_KEY` vector of one step: ``(GOAL_PREDICATE_SLOTS,)`` float64, 1 where the predicate
+    holds; None for a goal with more predicates than slots (no key is emitted; a policy trained on it names it)."""
+    if len(held) > GOAL_PREDICATE_SLOTS:
+        return None
+    out = np.zeros(GOAL_PREDICATE_SLOTS)
+    out[: len(held)] = np.asarray(held, dtype=bool)
+    return out
+
+
+def with_goal_progress(episodes: Sequence[Any]) -> list[Any]:
+    """Episodes with :data:`GOAL_PROGRESS_KEY` added to their observations, from their stored simulator states:
+    each state is set in the task's simulator and the goal's predicates are evaluated there (about 0.2 ms a state).
+    Episodes that already have the key are returned as they are; one without states or a LIBERO task is a one-line
+    ``ValueError``."""
+    import dataclasses
+
+    from tempovla.sim.env import make_env
+
+    envs: dict[tuple[str, int], Any] = {}
+    out = []
+    try:
+        for ep in episodes:
+            if GOAL_PROGRESS_KEY in ep.obs:
+                out.append(ep)
+                continue
+            attrs = getattr(ep, "attrs", {}) or {}
+            if "suite" not in attrs or "task_index" not in attrs:
+                raise ValueError(f"episode {ep.name!r} names no LIBERO task (suite, task_index attributes)")
+            if ep.states is None:
+                raise ValueError(f"episode {ep.name!r} has no simulator states to read its goal progress from")
+            task = (str(attrs["suite"]), int(attrs["task_index"]))
+            if task not in envs:
+                envs[task] = make_env(*task)
+            env = envs[task]
+            rows = []
+            for state in ep.states:
+                env.sim.set_state_from_flattened(state)
+                env.sim.forward()
+                rows.append(progress_vector(env.goal_progress()))
+            if rows and rows[0] is None:
+                raise ValueError(
+                    f"episode {ep.name!r}: its goal has {len(env.goal_predicates)} predicates, "
+                    f"goal_progress has {GOAL_PREDICATE_SLOTS} slots"
+                )
+            progress = np.array(rows).reshape(-1, GOAL_PREDICATE_SLOTS)
+            out.append(dataclasses.replace(ep, obs={**ep.obs, GOAL_PROGRESS_KEY: progress}))
+    finally:
+        for env in envs.values():
+            env.close()
     return out
 
 
