@@ -61,7 +61,7 @@ def test_rollout_executes_k_steps_per_chunk_and_measures_the_gap(libero_object_e
     assert z[-1] < z[0] - 0.01  # it really moved down
     assert 0 <= out["controller_gap_pos"] < 0.015
     # the soup is never in the basket: its one goal predicate never held
-    assert out["goal_final"] == [False] and out["goal_first_step"] == [None]
+    assert out["goal_final"] == [False] and out["goal_first_step"] == [None] and out["goal_initial"] == [False]
 
 
 @pytest.mark.sim
@@ -79,7 +79,7 @@ def test_the_record_says_when_each_goal_predicate_first_held(libero_object_env):
     assert e.goal_progress() == (True,)
     out = rollout(e, DownPolicy(), e.get_sim_state(), scheduler=FixedScheduler(1.0))
     assert out["success"] is True and out["steps"] == 1
-    assert out["goal_final"] == [True] and out["goal_first_step"] == [1]
+    assert out["goal_final"] == [True] and out["goal_first_step"] == [1] and out["goal_initial"] == [True]
 
 
 @pytest.mark.sim

@@ -134,11 +134,15 @@ class _Episode:
         #: ``goal_progress`` records none
         self.goal_first_step: list[int | None] | None = None
         self.goal_final: tuple[bool, ...] | None = None
+        self.goal_initial: tuple[bool, ...] | None = None
 
     def run(self, init_state: np.ndarray) -> None:
         settle = self.config.settle_steps
         obs = self.env.reset(init_state, settle_steps=settle) if settle else self.env.reset(init_state)
         self.record_pose(obs)
+        if hasattr(self.env, "goal_progress"):
+            # what already holds before the first action (libero_10 task 3's drawer starts closed): not progress
+            self.goal_initial = tuple(self.env.goal_progress())
         while self.step < self.max_steps and not self.success:
             speed = self.choose_speed(obs)
             tp = time.perf_counter()
@@ -225,6 +229,7 @@ class _Episode:
         if self.goal_final is not None:
             out["goal_final"] = list(self.goal_final)
             out["goal_first_step"] = self.goal_first_step
+            out["goal_initial"] = list(self.goal_initial) if self.goal_initial is not None else None
         if self.error_trace:
             out["error_trace"] = self.error_trace
         if self.config.record_path:

@@ -16,9 +16,9 @@ A row per (policy, condition), from the episodes of that cell:
   interval. Episodes are deterministic, so this is the row that a run under the reference budget would have given;
 * ``train_eval_overlap``: episodes whose initial state a training demonstration started from (None: not known);
 * ``goal_progress``: where the episodes record their goal predicates (LIBERO's env does), the mean share of the
-  goal's predicates holding at the episode's end, and ``goal_partial``, the share of episodes that failed with some
-  but not all of them holding: a two-step libero_10 task that fails half-way shows here, not in ``success_rate``
-  (None: no episode records them; :func:`goal_progress`);
+  goal's predicates to achieve (not holding at the start) that hold at the episode's end, and ``goal_partial``, the
+  share of episodes that failed with some but not all of them holding: a two-step libero_10 task that fails
+  half-way shows here, not in ``success_rate`` (None: no episode records them; :func:`goal_progress`);
 * for dynamic rows ``realised_speedup``, the paired ratio against the same policy's 1x row (and its ``n_pairs``),
   ``mean_commanded_speed``, ``time_at_speed`` and the scheduler's faults.
 """
@@ -98,12 +98,23 @@ def time_at_speed(episodes: Sequence[Mapping]) -> dict[str, float] | None:
 
 
 def goal_progress(episodes: Sequence[Mapping]) -> tuple[float | None, float | None]:
-    """(mean share of goal predicates holding at the end, share of episodes ending with some but not all holding)
-    over the episodes that record ``goal_final``; (None, None) when none does."""
-    finals = [e["goal_final"] for e in episodes if e.get("goal_final")]
-    if not finals:
+    """(mean share of the goal's predicates to achieve that hold at the end, share of episodes that ended with some
+    but not all of them holding) over the episodes that record ``goal_final``; (None, None) when none does.
+
+    A predicate to achieve is one that did not hold before the first action (``goal_initial``; libero_10 task 3's
+    drawer starts closed, so its ``close`` is not progress); an episode without ``goal_initial`` counts them all;
+    one whose every predicate held at the start is left out."""
+    shares = []
+    for e in episodes:
+        final = e.get("goal_final")
+        if not final:
+            continue
+        initial = e.get("goal_initial") or [False] * len(final)
+        todo = [f for f, i in zip(final, initial, strict=True) if not i]
+        if todo:
+            shares.append(sum(todo) / len(todo))
+    if not shares:
         return None, None
-    shares = [sum(f) / len(f) for f in finals]
     return float(np.mean(shares)), float(np.mean([0.0 < x < 1.0 for x in shares]))
 
 
