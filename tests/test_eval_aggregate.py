@@ -301,8 +301,8 @@ def test_goal_progress_counts_the_predicates_held_at_the_end_and_the_part_way_fa
     (bare,) = aggregate([ep("a", "fixed:1", True, 300)], ["a"], [1.0], [])
     assert bare["goal_progress"] is None and bare["goal_partial"] is None
     assert "Goal progress" not in markdown_table({"results": [bare]})
-    # a predicate that held before the first action is no progress: the closed drawer of libero_10 task 3
-    closed = {**eps[2], "goal_final": [False, True], "goal_initial": [False, True]}
+    # a predicate that held before the first action is no progress: the stove of libero_10 task 8, on from the start
+    closed = {**eps[2], "goal_final": [False, False, True], "goal_initial": [False, False, True]}
     (drawer,) = aggregate([closed], ["a"], [1.0], [])
     assert drawer["goal_progress"] == 0.0 and drawer["goal_partial"] == 0.0
     # one-predicate goals never fail part-way: no table either

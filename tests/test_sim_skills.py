@@ -148,35 +148,6 @@ def test_a_flat_grasp_moves_its_hand_clear_of_a_tall_neighbour_and_only_where_a_
     assert np.allclose(hand_clearance_shift(pt, 0.0, [milk], 0.025), [0.010, 0.0, 0.0])
 
 
-def test_a_bowl_is_gripped_on_the_side_where_the_hand_clears_its_neighbours() -> None:
-    import numpy as np
-
-    from tempovla.sim.skills import clear_rim_side, hand_hits_box
-
-    # libero_goal task 3 as traced (seed 31, attempt 8): the bowl centred at (-0.084, -0.013), its rim grasp 3.6 cm
-    # from the centre at z 0.926; a wine bottle standing at x -0.221..-0.179 beside the side toward the robot, a
-    # cream cheese box at y 0.123..0.166 (top 0.918) and a plate at x -0.008..0.13 (top 0.919)
-    centre, inset, z = np.array([-0.084, -0.013]), 0.036, 0.926
-    bottle = (np.array([-0.221, -0.064, 0.9]), np.array([-0.179, -0.02, 1.057]))
-    cheese = (np.array([-0.099, 0.123, 0.9]), np.array([-0.018, 0.166, 0.918]))
-    plate = (np.array([-0.008, -0.102, 0.9]), np.array([0.13, 0.035, 0.919]))
-    # toward the robot the hand (10.5 cm + 5 mm along the radial finger axis) reaches x -0.230: onto the bottle
-    assert hand_hits_box(np.array([-0.120, -0.013, z]), np.array([-1.0, 0.0]), bottle)
-    # the low cheese box and plate stand under the hand's underside (z + 2.4 cm = 0.950): never in the way
-    assert not hand_hits_box(np.array([-0.120, -0.013, z]), np.array([1.0, 0.0]), plate)
-    # the nearest clear turn of -x: 45 degrees one way reaches the bottle too, -45 degrees (toward +y) clears it
-    side = clear_rim_side(centre, inset, z, [bottle, cheese, plate])
-    assert np.allclose(side, [-np.sqrt(0.5), np.sqrt(0.5)])
-    # nothing in the way: the side toward the robot, as before
-    assert np.array_equal(clear_rim_side(centre, inset, z, [cheese, plate]), [-1.0, 0.0])
-    # a box standing higher than the hand's top (a drawer 20 cm up) is not in the way either
-    high = (bottle[0] + [0, 0, 0.2], bottle[1] + [0, 0, 0.2])
-    assert np.array_equal(clear_rim_side(centre, inset, z, [high]), [-1.0, 0.0])
-    # hemmed in all round (a box over the whole table): the side toward the robot
-    wall = (np.array([-0.5, -0.5, 0.9]), np.array([0.5, 0.5, 1.2]))
-    assert np.array_equal(clear_rim_side(centre, inset, z, [wall]), [-1.0, 0.0])
-
-
 def test_a_moka_pots_lid_knob_is_found_and_flat_tops_and_wide_shoulders_have_none() -> None:
     import numpy as np
 

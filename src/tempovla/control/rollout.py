@@ -141,7 +141,7 @@ class _Episode:
         obs = self.env.reset(init_state, settle_steps=settle) if settle else self.env.reset(init_state)
         self.record_pose(obs)
         if hasattr(self.env, "goal_progress"):
-            # what already holds before the first action (libero_10 task 3's drawer starts closed): not progress
+            # what already holds before the first action (libero_10 task 8's stove starts on): not progress
             self.goal_initial = tuple(self.env.goal_progress())
         while self.step < self.max_steps and not self.success:
             speed = self.choose_speed(obs)

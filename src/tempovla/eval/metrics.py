@@ -101,8 +101,8 @@ def goal_progress(episodes: Sequence[Mapping]) -> tuple[float | None, float | No
     """(mean share of the goal's predicates to achieve that hold at the end, share of episodes that ended with some
     but not all of them holding) over the episodes that record ``goal_final``; (None, None) when none does.
 
-    A predicate to achieve is one that did not hold before the first action (``goal_initial``; libero_10 task 3's
-    drawer starts closed, so its ``close`` is not progress); an episode without ``goal_initial`` counts them all;
+    A predicate to achieve is one that did not hold before the first action (``goal_initial``; libero_10 task 8's
+    stove starts on, so its ``turnon`` is not progress); an episode without ``goal_initial`` counts them all;
     one whose every predicate held at the start is left out."""
     shares = []
     for e in episodes:

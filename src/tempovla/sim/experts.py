@@ -381,9 +381,8 @@ class Expert:
         if "bowl" in name or "ramekin" in name or "plate" in name:
             # bowls: grip the rim on the side nearest the robot's default hand position, fingers across the wall
             radius = float(min(half.max(), (hi[0] - lo[0]) / 2.0))
-            z = hi[2] - 0.025
-            rim_dir = self.rim_direction(obj, center, radius - 0.018, z)
-            pt = np.array([center[0] + rim_dir[0] * (radius - 0.018), center[1] + rim_dir[1] * (radius - 0.018), z])
+            rim_dir = np.array([-1.0, 0.0])  # toward the robot base (world -x)
+            pt = np.array([center[0] + rim_dir[0] * (radius - 0.018), center[1], hi[2] - 0.025])
             yaw = _yaw_for_axis(rim_dir)
             return pt, yaw, 0.08
         # boxes and bottles: close across the short horizontal side
@@ -406,12 +405,6 @@ class Expert:
         else:
             z = max(center[2], lo[2] + 0.012, hi[2] - 0.03)
         return np.array([center[0], center[1], z]), yaw, 0.08
-
-    def rim_direction(self, obj: str, centre: np.ndarray, inset: float, grasp_z: float) -> np.ndarray:
-        """The side of a bowl's rim to grip, a horizontal unit vector from its ``centre`` (the grasp point ``inset``
-        from it, at ``grasp_z``): toward the robot base (world -x) here; the skills' expert turns it away from a
-        neighbour the hand would come down on."""
-        return np.array([-1.0, 0.0])
 
     def place_point(self, target: str, obj: str) -> tuple[np.ndarray, float, float, float]:
         """Release point of the gripper for the held ``obj`` over ``target`` (an object body or a region site).

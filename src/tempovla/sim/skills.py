@@ -329,50 +329,6 @@ def rim_side_clear_of_handle(side: np.ndarray, handle: np.ndarray) -> np.ndarray
     return np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
 
 
-#: The rim sides tried for a bowl's grasp, as turns (degrees) away from the side toward the robot, nearest first.
-RIM_SIDE_TURNS = (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0)
-
-
-def hand_hits_box(pt: np.ndarray, axis: np.ndarray, box: tuple[np.ndarray, np.ndarray], margin: float = 0.005) -> bool:
-    """Whether the hand's body, at the grasp point ``pt`` with its finger axis along ``axis`` (a horizontal unit
-    vector), overlaps the box ``(lo, hi)`` by more than nothing (``margin`` added around the hand): the box must
-    reach above the hand's underside and below its top (:data:`HAND_HEIGHT`), and the two footprints must overlap
-    on every separating axis (the box's x and y, the hand's length and width)."""
-    lo, hi = (np.asarray(b, dtype=np.float64) for b in box)
-    if hi[2] < float(pt[2]) + HAND_UNDERSIDE or lo[2] > float(pt[2]) + HAND_HEIGHT:
-        return False
-    u = _unit(np.asarray(axis, dtype=np.float64)[:2])
-    w = np.array([-u[1], u[0]])
-    length, width = HAND_HALF_LENGTH + margin, HAND_HALF_WIDTH + margin
-    d = (lo[:2] + hi[:2]) / 2.0 - np.asarray(pt, dtype=np.float64)[:2]
-    half = (hi[:2] - lo[:2]) / 2.0
-    for k in range(2):  # the box's own axes
-        if abs(d[k]) > half[k] + length * abs(u[k]) + width * abs(w[k]):
-            return False
-    for a, h in ((u, length), (w, width)):  # the hand's axes
-        if abs(float(d @ a)) > h + float(half @ np.abs(a)):
-            return False
-    return True
-
-
-def clear_rim_side(
-    centre: np.ndarray, inset: float, grasp_z: float, boxes: Sequence[tuple[np.ndarray, np.ndarray]]
-) -> np.ndarray:
-    """The side of a bowl's rim to grip (a horizontal unit vector from its centre): the side toward the robot
-    (-x), or the nearest turn of it (:data:`RIM_SIDE_TURNS`) where the hand's body, 21 cm long along the radial
-    finger axis, clears every box in ``boxes`` (its neighbours). Traced on libero_goal task 3: the hand came down on
-    a wine bottle 8 cm beside the toward-the-robot side and never reached the rim. ``inset``: the grasp point's
-    distance from the centre; ``grasp_z``: its height. Hemmed in all round: -x."""
-    default = np.array([-1.0, 0.0])
-    c = np.asarray(centre, dtype=np.float64)[:2]
-    for turn in np.radians(RIM_SIDE_TURNS):
-        u = np.array([-np.cos(turn), -np.sin(turn)])
-        pt = np.array([*(c + u * inset), grasp_z])
-        if not any(hand_hits_box(pt, u, box) for box in boxes):
-            return u
-    return default
-
-
 def corners_xy(lo: np.ndarray, hi: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """The four horizontal corners (4, 2) of the box ``(lo, hi)``, relative to ``origin``'s x and y."""
     return np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - np.asarray(origin)[:2]
@@ -547,8 +503,6 @@ class SkillExpert(Expert):
         #: the side of a rim-held object (a mug) to grip, a horizontal unit vector from its centre (None: the
         #: side toward the robot): the insert skill grips the trailing side, so that the cup leads the hand
         self.rim_side: np.ndarray | None = None
-        #: the rim side each bowl is gripped on in the pick under way (:func:`clear_rim_side`)
-        self._rim_sides: dict[str, np.ndarray] = {}
 
     # --------------------------------------------------------------------------------------------- plumbing
     def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
@@ -1061,7 +1015,6 @@ class SkillExpert(Expert):
         when the target stands higher than the lift (a drawer's walls, the top of a cabinet), since the straight
         line from the lift to above the target would sweep the held object through the fixture's edge."""
         for attempt in range(2):
-            self._rim_sides.clear()  # each pick looks at the neighbours afresh
             try:
                 if self.pick(obj):
                     break
@@ -1111,14 +1064,6 @@ class SkillExpert(Expert):
                 reach = float(np.abs(axes[:2, :].T @ across) @ half)  # how far the object reaches that way
                 pt = pt + hand_clearance_shift(pt, yaw, neighbours, reach)
         return pt, yaw, up
-
-    def rim_direction(self, obj: str, centre: np.ndarray, inset: float, grasp_z: float) -> np.ndarray:
-        """The side of a bowl's rim to grip: toward the robot, or the nearest turn of it where the hand's body clears
-        the neighbours (:func:`clear_rim_side`), chosen once per pick (re-chosen at every step of the approach, a
-        neighbour settling by a millimetre could flip it mid-way)."""
-        if obj not in self._rim_sides:
-            self._rim_sides[obj] = clear_rim_side(centre, inset, grasp_z, self._neighbour_boxes(obj))
-        return self._rim_sides[obj]
 
     def approach_height(self, obj: str, hover: np.ndarray) -> float | None:
         """Come in above a neighbour the straight way down to ``hover`` would sweep the fingers through
