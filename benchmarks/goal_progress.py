@@ -1,0 +1,98 @@
+"""Where a policy's failures stop on the way to a multi-step goal: per task, how many episodes succeed, how many fail
+part-way (some of the goal's predicates to achieve hold at the end, not all) and how many achieve nothing, with the
+predicates that held.
+
+Reads the per-episode records of ``tempovla eval`` (``--json`` files or ``.episodes.jsonl`` logs), which hold
+``goal_final`` per episode (LIBERO's predicate functions at the episode's end). A predicate that held before the
+first action (libero_10 task 8's stove starts on) is not progress: records made before ``goal_initial`` was written
+get it from the simulator (the episode's initial state, then LIBERO's settle steps), one env per task.
+
+Usage:  python benchmarks/goal_progress.py runs/eval.json[:POLICY] [--condition fixed:1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter, defaultdict
+from pathlib import Path
+
+
+def load(spec: str, condition: str) -> list[dict]:
+    """The records of ``FILE[:POLICY]`` at ``condition`` (every policy when none is named)."""
+    path, _, policy = spec.partition(":") if not Path(spec).exists() else (spec, "", "")
+    text = Path(path).read_text()
+    if path.endswith(".jsonl"):
+        records = [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
+    else:
+        records = json.loads(text)["per_episode"]
+    out = [r for r in records if r["condition"] == condition and (not policy or r["policy"] == policy)]
+    if not out:
+        whose = f" of policy {policy!r}" if policy else ""
+        raise SystemExit(f"{spec}: no episodes at condition {condition!r}{whose}")
+    missing = [r for r in out if "goal_final" not in r]
+    if missing:
+        raise SystemExit(f"{spec}: {len(missing)} episodes record no goal_final (made before tempovla recorded it)")
+    return out
+
+
+def fill_initial(records: list[dict]) -> None:
+    """Add ``goal_initial`` where a record lacks it, from the simulator (LIBERO's fixed initial states)."""
+    todo = [r for r in records if r.get("goal_initial") is None]
+    if not todo:
+        return
+    from tempovla.sim.env import SETTLE_STEPS, init_states, make_env
+
+    for suite, task in sorted({(r["suite"], r["task"]) for r in todo}):
+        env = make_env(suite, task)
+        states = init_states(suite, task)
+        try:
+            for r in (r for r in todo if (r["suite"], r["task"]) == (suite, task)):
+                env.reset(states[r["init_state_index"] % len(states)], settle_steps=SETTLE_STEPS)
+                r["goal_initial"] = list(env.goal_progress())
+        finally:
+            env.close()
+
+
+def outcome(record: dict) -> str:
+    """``success``, ``part-way`` or ``nothing``."""
+    if record["success"]:
+        return "success"
+    todo = [f for f, i in zip(record["goal_final"], record["goal_initial"], strict=True) if not i]
+    return "part-way" if any(todo) else "nothing"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("results", help="an eval --json file or .episodes.jsonl log, optionally :POLICY")
+    parser.add_argument("--condition", default="fixed:1")
+    args = parser.parse_args()
+    records = load(args.results, args.condition)
+    fill_initial(records)
+    by_task: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        by_task[(r["policy"], r["suite"], r["task"])].append(r)
+    print("| policy | suite | task | episodes | success | part-way | nothing | predicates held when failed |")
+    print("|---|---|---|---|---|---|---|---|")
+    totals: dict[str, Counter] = defaultdict(Counter)
+    for (policy, suite, task), rs in sorted(by_task.items()):
+        counts = Counter(outcome(r) for r in rs)
+        totals[policy].update(counts)
+        totals[policy]["episodes"] += len(rs)
+        held = Counter("".join("1" if f else "0" for f in r["goal_final"]) for r in rs if not r["success"])
+        held_text = ", ".join(f"{k} x{v}" for k, v in sorted(held.items())) or "-"
+        print(
+            f"| {policy} | {suite} | {task} | {len(rs)} | {counts['success']} | {counts['part-way']} "
+            f"| {counts['nothing']} | {held_text} |"
+        )
+    for policy, c in sorted(totals.items()):
+        n = c["episodes"]
+        print(
+            f"\n{policy}: {n} episodes, success {c['success']} ({100 * c['success'] / n:.0f}%), failed part-way "
+            f"{c['part-way']} ({100 * c['part-way'] / n:.0f}%), achieved nothing {c['nothing']} "
+            f"({100 * c['nothing'] / n:.0f}%)"
+        )
+
+
+if __name__ == "__main__":
+    main()
