@@ -104,3 +104,22 @@ def test_generate_records_the_rule_and_refuses_to_mix_endings(tmp_path: object) 
                 _check_shard(cfg, shard, z)
     with pytest.raises(ValueError, match="success_hold"):
         GenerateConfig("libero_10", 1, str(tmp_path), success_hold=-1)
+
+
+@needs_libero
+@pytest.mark.sim
+def test_a_placement_that_throws_an_object_is_named_as_the_reason_not_the_expert() -> None:
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import THROWN_REASON, run_expert
+    from tempovla.sim.generate import episode_rng, placement_seed
+
+    # libero_spatial task 8, seed 31: LIBERO's sampler puts the bowl into the plate at attempt 5 (the bowl leaves the
+    # table in the settle steps, over a metre); attempt 0 keeps every object where it was put
+    env = make_env("libero_spatial", 8)
+    try:
+        thrown = run_expert(env, env.sample_init_state(placement_seed(31, 8, 5)), episode_rng(31, 8, 5), max_steps=5)
+        calm = run_expert(env, env.sample_init_state(placement_seed(31, 8, 0)), episode_rng(31, 8, 0), max_steps=5)
+    finally:
+        env.close()
+    assert not thrown.success and thrown.reason == THROWN_REASON
+    assert not calm.success and calm.reason == "step budget"

@@ -240,9 +240,10 @@ def test_parse_suites() -> None:
 def test_suite_summary_counts_core_seconds_per_kept_demo() -> None:
     rows = [
         {"task": 0, "kept": 2, "attempts": 2, "seconds": 30.0},
-        {"task": 1, "kept": 1, "attempts": 3, "seconds": 45.0},
+        {"task": 1, "kept": 1, "attempts": 3, "seconds": 45.0, "thrown": 1},
     ]
     s = suite_summary("libero_goal", rows, 2)
+    assert s["thrown"] == 1  # a summary written before the count (task 0) counts none
     got = (s["kept"], s["asked"], s["attempts"], s["core_seconds"], s["core_seconds_per_kept"])
     assert got == (3, 4, 5, 75.0, 25.0)
     assert s["success_rate"] == pytest.approx(0.6) and s["tasks_short"] == [1]

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tempovla.sim.env import SETTLE_STEPS, LiberoEnv
+from tempovla.sim.env import SETTLE_ACTION, SETTLE_STEPS, LiberoEnv
 from tempovla.sim.pace import HUMAN_PACE, EpisodePace, PaceConfig
 
 #: The default top-down gripper orientation (world frame): gripper x-axis (the finger closing axis) along world +y,
@@ -46,6 +46,12 @@ EMPTY_GRIP = 0.003
 #: still held and only just touching its container (LIBERO's ``in`` is contact plus containment): a re-timed copy
 #: that lowered it a few millimetres less never made the contact (libero_10, traced).
 SUCCESS_HOLD = 10
+#: How far (m, sideways) an object may move during the settle steps, before the expert's first action, before the
+#: placement counts as having thrown it: LIBERO's sampler sometimes puts an object into its neighbour (libero_spatial
+#: task 8's bowl into the plate, seed 31: 5 of 50 placements threw the bowl 0.6-1.3 m, off the table).
+THROWN = 0.10
+#: The failure reason of an attempt whose placement threw an object before the first action.
+THROWN_REASON = "placement threw an object"
 
 
 #: Objects taller than this (m) are bottles and cartons, gripped by the neck near the top (they tip easily).
@@ -598,6 +604,11 @@ class ExpertResult:
     reason: str = ""
 
 
+def _object_xy(env: LiberoEnv) -> dict[str, np.ndarray]:
+    """Each movable object's horizontal position now."""
+    return {name: np.array(env.sim.data.body_xpos[env.raw.obj_body_id[name]][:2]) for name in env.raw.objects_dict}
+
+
 def run_expert(
     env: LiberoEnv,
     init_state: np.ndarray,
@@ -622,12 +633,21 @@ def run_expert(
             (:data:`SUCCESS_HOLD`; 0: at the first successful step).
 
     Returns:
-        The recorded episode; ``success`` tells whether the task's goal held at the end.
+        The recorded episode; ``success`` tells whether the task's goal held at the end. A failed attempt whose
+        placement threw an object more than :data:`THROWN` sideways during the settle steps has the reason
+        :data:`THROWN_REASON` (the expert still tried: a bowl thrown onto the table can still be picked).
     """
     # the skills (drawers, doors, knobs, pushes) subclass this module's Expert, so they are imported here
     from tempovla.sim.skills import SkillExpert
 
-    obs = env.reset(init_state, settle_steps=settle_steps)
+    # the settle steps one by one (what ``reset(init_state, settle_steps=n)`` runs, bit for bit), to see whether the
+    # placement itself threw an object before the expert's first action
+    obs = env.reset(init_state)
+    before = _object_xy(env)
+    for _ in range(settle_steps):
+        obs, _, _, _ = env.step(np.asarray(SETTLE_ACTION))
+    moved = {name: float(np.linalg.norm(xy - before[name])) for name, xy in _object_xy(env).items()}
+    thrown = max(moved.values(), default=0.0) > THROWN
     expert = SkillExpert(env, rng, pace=pace, max_steps=max_steps, success_hold=success_hold)
     expert.obs = obs
     reason = ""
@@ -638,6 +658,8 @@ def run_expert(
     except OutOfSteps:
         reason = "step budget"
     success = env.check_success()
+    if thrown and not success:
+        reason = THROWN_REASON  # the attempt never had its scene: not the expert's failure
     rec = expert.rec
     n = len(rec.actions)
     return ExpertResult(

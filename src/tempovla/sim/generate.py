@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from tempovla.common import atomic_path, write_json_atomic
-from tempovla.sim.experts import SUCCESS_HOLD
+from tempovla.sim.experts import SUCCESS_HOLD, THROWN_REASON
 
 FORMAT_VERSION = 1
 #: Where an episode's initial state comes from: fresh placements (default) or LIBERO's fixed evaluation states.
@@ -251,6 +251,8 @@ def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
         "kept": len(kept),
         "attempts": attempts,
         "success_rate": len(kept) / max(attempts, 1),
+        # placements that threw an object before the first action and then failed: the scene, not the expert
+        "thrown": reasons.get(THROWN_REASON, 0),
         "failures": reasons,
         "file": final.name,
         "seconds": round(time.time() - t0, 1),
@@ -454,9 +456,11 @@ def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[st
         bar.close()
     ordered = [summaries[t] for t in tasks]
     for s in ordered:
+        thrown = s.get("thrown", 0)  # summaries written before it was counted have none
+        calm = f", {s['kept']}/{s['attempts'] - thrown} where the placement threw nothing" if thrown else ""
         print(
             f"task {s['task']:2d}  {s['kept']:3d}/{cfg.episodes_per_task} kept  expert success "
-            f"{100 * s['success_rate']:5.1f}% ({s['kept']}/{s['attempts']} attempts)  {s['name']}"
+            f"{100 * s['success_rate']:5.1f}% ({s['kept']}/{s['attempts']} attempts{calm})  {s['name']}"
         )
     kept = sum(s["kept"] for s in ordered)
     att = sum(s["attempts"] for s in ordered)
@@ -497,6 +501,7 @@ def suite_summary(suite: str, summaries: Sequence[dict[str, Any]], episodes_per_
         "asked": episodes_per_task * len(summaries),
         "attempts": attempts,
         "success_rate": kept / max(attempts, 1),
+        "thrown": sum(s.get("thrown", 0) for s in summaries),
         "core_seconds": round(seconds, 1),
         "core_seconds_per_kept": round(seconds / kept, 1) if kept else None,
         "tasks_short": [s["task"] for s in summaries if s["kept"] < episodes_per_task],
