@@ -123,3 +123,20 @@ def test_a_placement_that_throws_an_object_is_named_as_the_reason_not_the_expert
         env.close()
     assert not thrown.success and thrown.reason == THROWN_REASON
     assert not calm.success and calm.reason == "step budget"
+
+
+@needs_libero
+@pytest.mark.sim
+def test_a_bottle_set_onto_the_wine_racks_cradle_is_aimed_as_it_hangs_at_the_release() -> None:
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import run_expert
+    from tempovla.sim.generate import episode_rng, placement_seed
+
+    # libero_goal task 9, seed 31, attempt 1: the bottle shifts 1.8 cm in the fingers during the carry; aimed with the
+    # offset read before it, it was let go off the 2.4-cm cradle and fell (the attempt then ran out of steps)
+    env = make_env("libero_goal", 9)
+    try:
+        result = run_expert(env, env.sample_init_state(placement_seed(31, 9, 1)), episode_rng(31, 9, 1))
+    finally:
+        env.close()
+    assert result.success and len(result.actions) < 300

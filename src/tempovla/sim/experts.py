@@ -535,14 +535,19 @@ class Expert:
         # on libero_goal task 9): it goes down until it nearly touches; anything else (a moka pot onto the stove
         # went over when set down that low, libero_10 task 8) is let go a little higher
         narrow = self._support_half_width(target) < float(np.min(hi[:2] - lo[:2])) / 2.0
-        gap = 0.003 if hi[2] - lo[2] > TALL and narrow else 0.012
+        onto_cradle = hi[2] - lo[2] > TALL and narrow
+        gap = 0.003 if onto_cradle else 0.012
 
         def lower() -> np.ndarray:
             # lower until the object's own bottom is just above the surface: pressing a held object into a thin
             # container bottom can push it through, and a slipped grasp makes the gripper height a poor guide
             p, _ = self.env.eef_pose()
             bottom = self.scene.box(obj)[0][2]
-            return np.array([release[0], release[1], max(p[2] + surface + gap - bottom, clearance)])
+            # onto a cradle narrower than the object, aim it as it hangs now: a bottle held by its neck shifts in
+            # the fingers during the carry (traced on libero_goal task 9, seed 31, attempt 1: 1.8 cm off the
+            # 2.4-cm cradle at the release, and it fell), so the offset read at the start no longer holds
+            xy = self.place_point(target, obj)[0][:2] if onto_cradle else release[:2]
+            return np.array([xy[0], xy[1], max(p[2] + surface + gap - bottom, clearance)])
 
         self.move(lower, tol=0.008, precise=True, max_steps=60)
         self.watch_hand()
