@@ -7,7 +7,8 @@ Reads the per-episode records of ``tempovla eval`` (``--json`` files or ``.episo
 first action (libero_10 task 8's stove starts on) is not progress: records made before ``goal_initial`` was written
 get it from the simulator (the episode's initial state, then LIBERO's settle steps), one env per task.
 
-Usage:  python benchmarks/goal_progress.py runs/eval.json[:POLICY] [--condition fixed:1]
+Usage:  python benchmarks/goal_progress.py runs/eval.json[:POLICY] [more.json ...] [--condition fixed:1]
+            [--plot out.png]
 """
 
 from __future__ import annotations
@@ -62,12 +63,42 @@ def outcome(record: dict) -> str:
     return "part-way" if any(todo) else "nothing"
 
 
+def plot(by_task: dict[tuple, list[dict]], path: str | Path) -> Path:
+    """Stacked bars per (policy, task): the share of episodes that succeed, fail part-way and achieve nothing."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted(by_task, key=lambda k: (k[1], k[2], k[0]))  # a task's policies side by side
+    labels = [f"{task}\n{p}" if len({k[0] for k in keys}) > 1 else str(task) for p, _, task in keys]
+    fig, ax = plt.subplots(figsize=(max(5.0, 0.45 * len(keys) + 2), 3.6))
+    bottom = [0.0] * len(keys)
+    for kind, color in (("success", "tab:green"), ("part-way", "tab:orange"), ("nothing", "tab:gray")):
+        share = [100 * sum(outcome(r) == kind for r in by_task[k]) / len(by_task[k]) for k in keys]
+        ax.bar(range(len(keys)), share, bottom=bottom, color=color, label=kind)
+        bottom = [b + v for b, v in zip(bottom, share, strict=True)]
+    ax.set_xticks(range(len(keys)), labels, fontsize=7 if len({k[0] for k in keys}) > 1 else 8)
+    suites = ", ".join(sorted({k[1] for k in keys}))
+    ax.set(xlabel=f"task ({suites})", ylabel="episodes (%)", ylim=(0, 100), title="Where the episodes end")
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")  # a figure is written whole or not at all
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("results", help="an eval --json file or .episodes.jsonl log, optionally :POLICY")
+    parser.add_argument("results", nargs="+", help="eval --json files or .episodes.jsonl logs, each optionally :POLICY")
     parser.add_argument("--condition", default="fixed:1")
+    parser.add_argument("--plot", default=None, help="write the stacked-bar figure here (needs the plot extra)")
     args = parser.parse_args()
-    records = load(args.results, args.condition)
+    records = [r for spec in args.results for r in load(spec, args.condition)]
     fill_initial(records)
     by_task: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
@@ -92,6 +123,8 @@ def main() -> None:
             f"{c['part-way']} ({100 * c['part-way'] / n:.0f}%), achieved nothing {c['nothing']} "
             f"({100 * c['nothing'] / n:.0f}%)"
         )
+    if args.plot:
+        print(f"wrote {plot(by_task, args.plot)}")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """benchmarks/goal_progress.py: success, part-way and nothing per task, initial predicates not counted."""
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -30,6 +31,15 @@ def test_failures_are_split_into_part_way_and_nothing_per_task(tmp_path: Path) -
     assert "| a | libero_object | 0 | 3 | 1 | 1 | 1 | 00 x1, 10 x1 |" in out
     assert "| a | libero_object | 8 | 1 | 0 | 0 | 1 | 001 x1 |" in out
     assert "a: 4 episodes, success 1 (25%), failed part-way 1 (25%), achieved nothing 2 (50%)" in out
+    if importlib.util.find_spec("matplotlib") is not None:  # the plot extra
+        png = tmp_path / "figs" / "progress.png"
+        subprocess.run(
+            [sys.executable, str(ROOT / "benchmarks" / "goal_progress.py"), str(path), "--plot", str(png)],
+            check=True,
+            capture_output=True,
+        )
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert [p.name for p in png.parent.iterdir()] == ["progress.png"]  # no temporary file left beside it
     # records made before goal_final was written are refused by name, not counted as failures
     old = tmp_path / "old.json"
     old.write_text(json.dumps({"per_episode": [ep("a", "fixed:1", True, 300)]}))
