@@ -83,13 +83,9 @@ def plot(by_task: dict[tuple, list[dict]], path: str | Path) -> Path:
     ax.set(xlabel=f"task ({suites})", ylabel="episodes (%)", ylim=(0, 100), title="Where the episodes end")
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")  # a figure is written whole or not at all
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    from tempovla.eval.report import save_figure
+
+    return save_figure(fig, path)  # whole or not at all
 
 
 def main() -> None:

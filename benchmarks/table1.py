@@ -102,13 +102,9 @@ def plot(table: dict[str, Any], path: str | Path) -> Path:
     ax.set(xlabel="speed s", ylabel="open-loop replay success (%)", ylim=(0, 102), title="Table 1 for our data")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    from tempovla.eval.report import save_figure
+
+    return save_figure(fig, path)  # whole or not at all
 
 
 def main() -> None:

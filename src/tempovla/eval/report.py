@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tempovla.common import format_speed, write_json_atomic  # noqa: F401 - write_json_atomic re-exported
+from tempovla.common import atomic_path, format_speed, write_json_atomic  # noqa: F401 - write_json_atomic re-exported
 
 
 def _fmt(value, spec: str = ".2f", none: str = "-") -> str:
@@ -105,6 +105,20 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def save_figure(fig, path: str | os.PathLike, *, dpi: int = 120) -> Path:
+    """Write a matplotlib figure whole or not at all (a temporary beside ``path``, then a rename; the format from
+    ``path``'s suffix), close it, and return ``path``."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
+    return path
+
+
 def _time_at_speed_text(shares: dict[str, float] | None) -> str:
     if not shares:
         return ""
@@ -153,11 +167,7 @@ def plot_speed_curves(results: dict, path: str | os.PathLike) -> Path:
     ax_sr.legend(fontsize=8)
     ax_mr.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_dynamic_speeds(per_episode: list[dict], path: str | os.PathLike, max_episodes: int = 6) -> Path | None:
@@ -183,10 +193,7 @@ def plot_dynamic_speeds(per_episode: list[dict], path: str | os.PathLike, max_ep
     ax.set(xlabel="environment step", ylabel="commanded speed", title="Dynamic speed schedule")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_motion_trails(per_episode: list[dict], path: str | os.PathLike, *, task: int | None = None) -> Path | None:
@@ -221,7 +228,4 @@ def plot_motion_trails(per_episode: list[dict], path: str | os.PathLike, *, task
         ax.set_xticks([])
         ax.set_yticks([])
     fig.colorbar(lc, ax=axes[0].tolist(), label="commanded speed", shrink=0.8)
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
