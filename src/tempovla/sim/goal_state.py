@@ -146,16 +146,16 @@ def with_goal_progress(episodes: Sequence[Any]) -> list[Any]:
             if task not in envs:
                 envs[task] = make_env(*task)
             env = envs[task]
+            if len(env.goal_predicates) > GOAL_PREDICATE_SLOTS:
+                raise ValueError(
+                    f"episode {ep.name!r}: its goal has {len(env.goal_predicates)} predicates, "
+                    f"goal_progress has {GOAL_PREDICATE_SLOTS} slots"
+                )
             rows = []
             for state in ep.states:
                 env.sim.set_state_from_flattened(state)
                 env.sim.forward()
                 rows.append(progress_vector(env.goal_progress()))
-            if rows and rows[0] is None:
-                raise ValueError(
-                    f"episode {ep.name!r}: its goal has {len(env.goal_predicates)} predicates, "
-                    f"goal_progress has {GOAL_PREDICATE_SLOTS} slots"
-                )
             progress = np.array(rows).reshape(-1, GOAL_PREDICATE_SLOTS)
             out.append(dataclasses.replace(ep, obs={**ep.obs, GOAL_PROGRESS_KEY: progress}))
     finally:
