@@ -14,7 +14,6 @@ Usage:  python benchmarks/goal_progress.py runs/eval.json[:POLICY] [more.json ..
 from __future__ import annotations
 
 import argparse
-import json
 from collections import Counter, defaultdict
 from pathlib import Path
 
@@ -22,11 +21,9 @@ from pathlib import Path
 def load(spec: str, condition: str) -> list[dict]:
     """The records of ``FILE[:POLICY]`` at ``condition`` (every policy when none is named)."""
     path, _, policy = spec.partition(":") if not Path(spec).exists() else (spec, "", "")
-    text = Path(path).read_text()
-    if path.endswith(".jsonl"):
-        records = [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
-    else:
-        records = json.loads(text)["per_episode"]
+    from tempovla.eval.episodes_log import read_records
+
+    records = read_records(path)
     out = [r for r in records if r["condition"] == condition and (not policy or r["policy"] == policy)]
     if not out:
         whose = f" of policy {policy!r}" if policy else ""

@@ -18,10 +18,9 @@ Usage:  python benchmarks/paired_compare.py A.json[,A2.json]:policy_a B.episodes
 from __future__ import annotations
 
 import argparse
-import json
 import math
-from pathlib import Path
 
+from tempovla.eval.episodes_log import read_records
 from tempovla.eval.metrics import Z95, mcnemar_p, pair_key, wilson_interval
 
 
@@ -39,11 +38,7 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
     paths, policy, condition = split_arm(spec, default_condition)
     out: dict[tuple, dict] = {}
     for path in paths:
-        text = Path(path).read_text()
-        if path.endswith(".jsonl"):
-            records = [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
-        else:
-            records = json.loads(text)["per_episode"]
+        records = read_records(path)
         mine = [r for r in records if r["policy"] == policy]
         if not mine:
             raise SystemExit(f"{path}: no episodes of policy {policy!r}")

@@ -44,6 +44,17 @@ def checkpoint_fingerprint(run: str | os.PathLike) -> str:
     return f"{ckpts[-1].name}:{weights_fingerprint(ckpts[-1] / 'model.safetensors')}"
 
 
+def read_records(path: str | os.PathLike) -> list[dict]:
+    """The per-episode records of a ``tempovla eval --json`` results file (its ``per_episode``) or of an episodes log
+    (a ``.jsonl`` file: every line after the header), whatever configuration wrote them: for scripts that compare
+    finished sweeps."""
+    path = Path(path)
+    text = path.read_text()
+    if path.suffix == ".jsonl":
+        return [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
+    return json.loads(text)["per_episode"]
+
+
 def read_log(path: str | os.PathLike, header: dict[str, Any]) -> dict[tuple, dict]:
     """The finished episodes of a log written under ``header``'s configuration, by :func:`episode_key`.
 
