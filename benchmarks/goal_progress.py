@@ -23,7 +23,10 @@ def load(spec: str, condition: str) -> list[dict]:
     path, _, policy = spec.partition(":") if not Path(spec).exists() else (spec, "", "")
     from tempovla.eval.episodes_log import read_records
 
-    records = read_records(path)
+    try:
+        records = read_records(path)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
     out = [r for r in records if r["condition"] == condition and (not policy or r["policy"] == policy)]
     if not out:
         whose = f" of policy {policy!r}" if policy else ""

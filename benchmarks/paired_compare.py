@@ -38,7 +38,10 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
     paths, policy, condition = split_arm(spec, default_condition)
     out: dict[tuple, dict] = {}
     for path in paths:
-        records = read_records(path)
+        try:
+            records = read_records(path)
+        except ValueError as exc:
+            raise SystemExit(str(exc)) from None
         mine = [r for r in records if r["policy"] == policy]
         if not mine:
             raise SystemExit(f"{path}: no episodes of policy {policy!r}")

@@ -47,3 +47,11 @@ def test_failures_are_split_into_part_way_and_nothing_per_task(tmp_path: Path) -
         [sys.executable, str(ROOT / "benchmarks" / "goal_progress.py"), str(old)], capture_output=True, text=True
     )
     assert bad.returncode != 0 and "1 episodes record no goal_final" in bad.stderr
+    # a missing file and one that is not JSON: one line naming the file, no traceback
+    for bad_path, text in ((tmp_path / "none.json", None), (tmp_path / "torn.json", '{"per_episode": [')):
+        if text is not None:
+            bad_path.write_text(text)
+        cmd = [sys.executable, str(ROOT / "benchmarks" / "goal_progress.py"), str(bad_path)]
+        bad = subprocess.run(cmd, capture_output=True, text=True)
+        assert bad.returncode != 0 and "Traceback" not in bad.stderr
+        assert bad.stderr.strip().count("\n") == 0 and str(bad_path) in bad.stderr

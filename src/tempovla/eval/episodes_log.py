@@ -47,12 +47,20 @@ def checkpoint_fingerprint(run: str | os.PathLike) -> str:
 def read_records(path: str | os.PathLike) -> list[dict]:
     """The per-episode records of a ``tempovla eval --json`` results file (its ``per_episode``) or of an episodes log
     (a ``.jsonl`` file: every line after the header), whatever configuration wrote them: for scripts that compare
-    finished sweeps."""
+    finished sweeps. An unreadable or malformed file is a one-line ``ValueError`` naming it."""
     path = Path(path)
-    text = path.read_text()
-    if path.suffix == ".jsonl":
-        return [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
-    return json.loads(text)["per_episode"]
+    try:
+        text = path.read_text()
+        if path.suffix == ".jsonl":
+            return [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
+        results = json.loads(text)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not JSON ({exc})") from None
+    if not isinstance(results, dict) or not isinstance(results.get("per_episode"), list):
+        raise ValueError(f"{path}: no 'per_episode' list in it; give tempovla eval's --json file or its episodes log")
+    return results["per_episode"]
 
 
 def read_log(path: str | os.PathLike, header: dict[str, Any]) -> dict[tuple, dict]:
