@@ -551,3 +551,32 @@ def test_the_moka_pot_after_the_stove_knob_is_gripped_by_its_lid_knob_with_the_h
     assert knob is not None and np.allclose(pt[:2], knob[0]) and pt[2] > knob[1]
     assert result.success and len(result.actions) < 600
     assert len(errors) == 1 and errors[0] < 0.25  # one pick, begun lined up to within 14 degrees
+
+
+@needs_libero
+@pytest.mark.sim
+def test_aligning_a_hand_asked_to_lean_turns_it_to_the_lean() -> None:
+    """``_align`` under a tilt (the microwave insert leans the fingers into the doorway) turns the hand to the tilted
+    orientation its commands aim at; it used to check the untilted one, count a top-down hand as aligned, and return
+    without a step."""
+    import numpy as np
+
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import rotvec_of
+    from tempovla.sim.generate import episode_rng, placement_seed
+    from tempovla.sim.skills import SkillExpert
+
+    env = make_env("libero_10", 9, images=False)
+    try:
+        env.reset(env.sample_init_state(placement_seed(31, 9, 0)), settle_steps=10)
+        expert = SkillExpert(env, episode_rng(31, 9, 0))
+        expert.tilt = expert._tilt_toward(expert.scene.site_pos("microwave_1_heating_region"), 0.6)
+        want = expert.tilt @ expert._down()
+        _, r0 = env.eef_pose()
+        assert np.linalg.norm(rotvec_of(want @ r0.T)) > 0.5  # the lean is a real turn from where the hand starts
+        expert._align(max_steps=80, tol=0.1)
+        _, r = env.eef_pose()
+    finally:
+        env.close()
+    assert len(expert.rec.actions) > 0
+    assert np.linalg.norm(rotvec_of(want @ r.T)) < 0.1

@@ -638,6 +638,10 @@ class SkillExpert(Expert):
         for _ in range(max_steps):
             pos, r = self.env.eef_pose()
             want = self.orient if self.orient is not None else self._down()
+            if self.orient is None and self.tilt is not None:
+                # the orientation the commands turn to (``_rot_cmd``): checked against the untilted one, a top-down
+                # hand asked to lean counted as aligned and returned without a step
+                want = self.tilt @ want
             if float(np.linalg.norm(rotvec_of(want @ r.T))) < tol:
                 return
             rot = self._rot_cmd(self._down())
@@ -960,9 +964,10 @@ class SkillExpert(Expert):
         # the fingers lean into the doorway: the hand trails them and stays out from under the fixture's top
         lean = self._tilt_toward(p + inward, INSERT_LEAN)
         self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], max(z, pos[2])]), tol=0.012, scale=0.7)
+        # the lean comes on during the moves that follow, not turned in place here: leaning the hand at the mouth
+        # before going down kept 18 of 50 placements against 24 (docs/testbed.md, thirteenth round)
         self.tilt = lean
         try:
-            self._align(max_steps=30, tol=0.15)
             self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], z]), tol=0.01, precise=True)
             self.pause()
             deep = p - inward * 0.01
