@@ -580,3 +580,36 @@ def test_aligning_a_hand_asked_to_lean_turns_it_to_the_lean() -> None:
         env.close()
     assert len(expert.rec.actions) > 0
     assert np.linalg.norm(rotvec_of(want @ r.T)) < 0.1
+
+
+@needs_libero
+@pytest.mark.sim
+def test_lining_up_a_hand_asked_to_lean_ends_once_it_leans() -> None:
+    """``line_up`` (the pick's turn at the hover point) under a lean (a pick retried beyond an upright hand's reach)
+    turns the hand to the leaned orientation its commands aim at and ends there. It used to compare the hand with
+    the untilted one: a top-down hand ended at once without leaning, and a leaned one (as the pick's moves before it
+    leave the hand) was held for all of ``max_steps``."""
+    import numpy as np
+
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import rotvec_of
+    from tempovla.sim.generate import episode_rng, placement_seed
+    from tempovla.sim.skills import SkillExpert
+
+    env = make_env("libero_goal", 3, images=False)
+    try:
+        env.reset(env.sample_init_state(placement_seed(31, 3, 0)), settle_steps=10)
+        expert = SkillExpert(env, episode_rng(31, 3, 0))
+        pos, _ = env.eef_pose()
+        expert.tilt = expert._tilt_toward(pos + np.array([0.3, 0.0, 0.0]), 0.5)
+        want = expert.tilt @ expert._down()
+        expert.line_up(lambda: pos, max_steps=100)  # from top-down: turns to the lean
+        _, r = env.eef_pose()
+        first = len(expert.rec.actions)
+        expert.line_up(lambda: pos, max_steps=100)  # already leaned: ends at once
+        again = len(expert.rec.actions) - first
+    finally:
+        env.close()
+    assert 0 < first < 100
+    assert np.linalg.norm(rotvec_of(want @ r.T)) < 0.2
+    assert again < 5

@@ -270,9 +270,14 @@ class Expert:
         if self.success_run > self.success_hold:
             raise TaskDone
 
+    def commanded_orientation(self, target_r: np.ndarray) -> np.ndarray:
+        """The orientation the rotation commands turn to when asked for ``target_r``: itself here (the skills' expert
+        holds a lean or a horizontal grasp instead)."""
+        return target_r
+
     def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
         _, r = self.env.eef_pose()
-        return self.pace.rotation(rotvec_of(target_r @ r.T))
+        return self.pace.rotation(rotvec_of(self.commanded_orientation(target_r) @ r.T))
 
     def move(
         self,
@@ -326,9 +331,12 @@ class Expert:
         ``tol``: a move ends on its position alone, and a hand that still has a large turn to make comes down with
         its fingers across the object (or one finger lower than the other)."""
         target_r = rot_z(self.yaw) @ R_DOWN
+        # checked against what the commands turn to: under a lean, the untilted target is never reached and the hand
+        # held still for all of max_steps
+        want = self.commanded_orientation(target_r)
         for k in range(max_steps):
             pos, r = self.env.eef_pose()
-            if float(np.linalg.norm(rotvec_of(target_r @ r.T))) < tol:
+            if float(np.linalg.norm(rotvec_of(want @ r.T))) < tol:
                 break
             err = target() - pos
             dist = float(np.linalg.norm(err))

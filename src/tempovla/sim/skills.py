@@ -505,12 +505,12 @@ class SkillExpert(Expert):
         self.rim_side: np.ndarray | None = None
 
     # --------------------------------------------------------------------------------------------- plumbing
-    def _rot_cmd(self, target_r: np.ndarray) -> np.ndarray:
+    def commanded_orientation(self, target_r: np.ndarray) -> np.ndarray:
         if self.orient is not None:
-            target_r = self.orient
-        elif self.tilt is not None:
-            target_r = self.tilt @ target_r
-        return super()._rot_cmd(target_r)
+            return self.orient
+        if self.tilt is not None:
+            return self.tilt @ target_r
+        return target_r
 
     def _tilt_toward(self, point: np.ndarray, angle: float) -> np.ndarray:
         """A world rotation that pitches the fingers ``angle`` rad away from the robot's base, toward ``point``: the
@@ -637,11 +637,9 @@ class SkillExpert(Expert):
         hold_at, _ = self.env.eef_pose()
         for _ in range(max_steps):
             pos, r = self.env.eef_pose()
-            want = self.orient if self.orient is not None else self._down()
-            if self.orient is None and self.tilt is not None:
-                # the orientation the commands turn to (``_rot_cmd``): checked against the untilted one, a top-down
-                # hand asked to lean counted as aligned and returned without a step
-                want = self.tilt @ want
+            # what the commands turn to: checked against the untilted orientation, a top-down hand asked to lean
+            # counted as aligned and returned without a step
+            want = self.commanded_orientation(self._down())
             if float(np.linalg.norm(rotvec_of(want @ r.T))) < tol:
                 return
             rot = self._rot_cmd(self._down())
