@@ -29,20 +29,15 @@ AFTER_OPEN = 6  # steps after the fingers are told to open: the fingers are apar
 def parse_attempts(text: str) -> list[int]:
     """``"0-11"`` or ``"0,3,5"`` (or both, comma-separated) -> sorted attempt indices."""
     out: set[int] = set()
-    for part in text.split(","):
-        part = part.strip()
-        try:
-            if "-" in part:
-                lo, hi = (int(x) for x in part.split("-", 1))
-                if hi < lo:
-                    raise ValueError
-                out.update(range(lo, hi + 1))
-            else:
-                out.add(int(part))
-        except ValueError:
-            raise SystemExit(f"--attempts: not an attempt list: {text!r} (say 0-11 or 0,3,5)") from None
-    if not out or min(out) < 0:
-        raise SystemExit(f"--attempts: not an attempt list: {text!r} (say 0-11 or 0,3,5)")
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            first, last = int(lo), int(hi or lo)
+            if first < 0 or last < first:
+                raise ValueError
+            out.update(range(first, last + 1))
+    except ValueError:
+        raise SystemExit(f"--attempts: not an attempt list: {text!r} (say 0-11 or 0,3,5)") from None
     return sorted(out)
 
 
