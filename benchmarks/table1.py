@@ -1,12 +1,13 @@
 """The paper's Table 1 for our data: several ``tempovla replay --json`` results side by side, pooled, against the paper.
 
-    python benchmarks/table1.py REPLAY.json [REPLAY.json ...] [--plot table1.png] [--json OUT]
+    python benchmarks/table1.py REPLAY.json [REPLAY.json ...] [--plot table1.png] [--json OUT] [--per-task]
 
 Each file is one suite's replay (``tempovla replay DATA --speeds 0.5,0.75,1,1.25,1.5,2 --json > REPLAY.json``); its
 row is named by the suite its demos come from. Printed: a markdown table of success (%) with Wilson 95% intervals per
 suite and speed, the pooled row (the suites' successes summed, as the paper pools its four suites), the pooled row
 minus the paper's human-demo figures, and the paper's row. ``--plot``: success against the speed, a line per suite,
-the pooled line and the paper's. Every file must hold the same speeds and the same re-timing mode and seed: a
+the pooled line and the paper's. ``--per-task``: each file's successes per task file and speed (it needs the
+replay's ``--per-episode`` rows). Every file must hold the same speeds and the same re-timing mode and seed: a
 pooled row over different settings would mean nothing.
 """
 
@@ -80,6 +81,25 @@ def format_table(table: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def per_task(result: dict[str, Any]) -> str:
+    """A markdown table of one replay's successes per task file and speed (from its ``--per-episode`` rows)."""
+    rows = result.get("per_episode") or []
+    if not rows:
+        raise ValueError("no per-episode rows: run tempovla replay with --json --per-episode")
+    speeds = [float(s["speed"]) for s in result["speeds"]]
+    counts: dict[str, dict[float, list[int]]] = {}
+    for r in rows:
+        cell = counts.setdefault(r["file"], {}).setdefault(float(r["speed"]), [0, 0])
+        cell[0] += bool(r["success"])
+        cell[1] += 1
+    head = "| task file | " + " | ".join(f"{s:g}x" for s in speeds) + " |"
+    lines = [head, "|---" * (len(speeds) + 1) + "|"]
+    for name in sorted(counts):
+        cells = [counts[name].get(s) for s in speeds]
+        lines.append(f"| {name} | " + " | ".join("-" if c is None else f"{c[0]}/{c[1]}" for c in cells) + " |")
+    return "\n".join(lines)
+
+
 def plot(table: dict[str, Any], path: str | Path) -> Path:
     import matplotlib
 
@@ -112,6 +132,7 @@ def main() -> None:
     ap.add_argument("replays", nargs="+", help="tempovla replay --json outputs, one per suite")
     ap.add_argument("--plot", default=None, help="write the success-vs-speed figure here (needs the plot extra)")
     ap.add_argument("--json", default=None, help="write the table as JSON here")
+    ap.add_argument("--per-task", action="store_true", help="also each file's successes per task and speed")
     args = ap.parse_args()
     results = []
     for p in args.replays:
@@ -131,6 +152,12 @@ def main() -> None:
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
     print(format_table(table))
+    if args.per_task:
+        for (name, r), path in zip(results, args.replays, strict=True):
+            try:
+                print(f"\n{name} ({path}), successes per task:\n{per_task(r)}")
+            except ValueError as exc:
+                raise SystemExit(f"{path}: {exc}") from None
     if args.plot:
         print(f"plot -> {plot(table, args.plot)}")
     if args.json:

@@ -50,3 +50,25 @@ def test_a_speed_the_paper_lacks_gets_a_dash(t1):
     text = t1.format_table(t1.pool([("libero_object", a)]))
     assert text.splitlines()[2] == "| paper, Table 1 | 97.6 | - |"
     assert text.splitlines()[-1] == "| pooled minus paper (points) | -7.6 | - |"
+
+
+def test_per_task_counts_each_files_successes_per_speed(t1):
+    r = result("libero_10", [1, 2, 0], n=2)
+    r["per_episode"] = [
+        {"file": "libero_10_task1_b_demo.hdf5", "speed": 0.5, "success": True},
+        {"file": "libero_10_task1_b_demo.hdf5", "speed": 1.0, "success": True},
+        {"file": "libero_10_task0_a_demo.hdf5", "speed": 1.0, "success": True},
+        {"file": "libero_10_task0_a_demo.hdf5", "speed": 0.5, "success": False},
+        {"file": "libero_10_task0_a_demo.hdf5", "speed": 2.0, "success": False},
+    ]
+    lines = t1.per_task(r).splitlines()
+    assert lines[0] == "| task file | 0.5x | 1x | 2x |"
+    assert lines[2] == "| libero_10_task0_a_demo.hdf5 | 0/1 | 1/1 | 0/1 |"
+    assert lines[3] == "| libero_10_task1_b_demo.hdf5 | 1/1 | 1/1 | - |"
+
+
+def test_per_task_without_per_episode_rows_is_refused(t1):
+    r = result("libero_10", [1, 2, 0])
+    r["per_episode"] = []
+    with pytest.raises(ValueError, match="--per-episode"):
+        t1.per_task(r)
