@@ -105,6 +105,8 @@ def main() -> None:
     ap.add_argument("--attempts", default="0-11")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = ap.parse_args()
+    if args.seed < 0:
+        raise SystemExit(f"--seed must be >= 0 (numpy seeds are), got {args.seed}")
     attempts = parse_attempts(args.attempts)
 
     from tempovla.sim.env import make_env
