@@ -44,6 +44,27 @@ class DownPolicy:
         return np.tile([0.0, 0.0, -0.3 * speed, 0.0, 0.0, 0.0, -1.0], (10, 1))
 
 
+class WatchingPolicy(DownPolicy):
+    """A DownPolicy that is also told when an episode begins and shown every observation (as a policy with
+    observation history is)."""
+
+    def __init__(self):
+        super().__init__()
+        self.events = []
+
+    def reset(self):
+        self.events.append("reset")
+
+    def observe(self, obs):
+        self.events.append(np.array(obs["robot0_eef_pos"]))
+
+    def __call__(self, obs, instruction, speed):
+        # the observation a chunk is asked for is the last one the policy was shown
+        assert np.array_equal(self.events[-1], obs["robot0_eef_pos"])
+        self.events.append("call")
+        return super().__call__(obs, instruction, speed)
+
+
 class BrokenScheduler(FixedScheduler):
     def speed(self, ctx):
         raise RuntimeError("planner down")
@@ -62,6 +83,20 @@ def test_rollout_executes_k_steps_per_chunk_and_measures_the_gap(libero_object_e
     assert 0 <= out["controller_gap_pos"] < 0.015
     # the soup is never in the basket: its one goal predicate never held
     assert out["goal_final"] == [False] and out["goal_first_step"] == [None] and out["goal_initial"] == [False]
+
+
+@pytest.mark.sim
+def test_a_policy_that_watches_is_reset_once_and_shown_every_observation(libero_object_env):
+    e, init = libero_object_env
+    policy = WatchingPolicy()
+    out = rollout(e, policy, init, scheduler=FixedScheduler(1.0), config=RolloutConfig(execute_steps=4, max_steps=12))
+    assert out["error"] is None and out["steps"] == 12
+    kinds = [x if isinstance(x, str) else "obs" for x in policy.events]
+    # reset, the first observation, then per chunk: the call and its 4 steps' observations
+    assert kinds == ["reset", "obs"] + (["call"] + ["obs"] * 4) * 3
+    path = np.array(out["path"])
+    shown = np.array([x for x in policy.events if not isinstance(x, str)])
+    np.testing.assert_array_equal(shown, path)  # one observation per recorded pose, the first included
 
 
 @pytest.mark.sim

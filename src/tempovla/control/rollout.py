@@ -36,7 +36,9 @@ BUDGET_RULE = "fixed s < 1: ceil(B / s); fixed s >= 1 and dynamic schedules: B"
 
 
 class ChunkPolicy(Protocol):
-    """Anything that maps (observation, instruction, speed) to an ``(H, D)`` chunk of actions."""
+    """Anything that maps (observation, instruction, speed) to an ``(H, D)`` chunk of actions. One that also has
+    ``reset()`` and ``observe(obs)`` is told when an episode begins and shown every observation of it (a policy
+    with observation history, :class:`tempovla.policy.adapter.TorchChunkPolicy`)."""
 
     def __call__(self, obs: Mapping[str, np.ndarray], instruction: str, speed: float) -> np.ndarray: ...
 
@@ -139,6 +141,9 @@ class _Episode:
     def run(self, init_state: np.ndarray) -> None:
         settle = self.config.settle_steps
         obs = self.env.reset(init_state, settle_steps=settle) if settle else self.env.reset(init_state)
+        if hasattr(self.policy, "reset"):
+            self.policy.reset()
+        self.observe(obs)
         self.record_pose(obs)
         if hasattr(self.env, "goal_progress"):
             # what already holds before the first action (libero_10 task 8's stove starts on): not progress
@@ -190,6 +195,7 @@ class _Episode:
             pos0, quat0 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
             obs, _, _, _ = env.step(action)
             self.step += 1
+            self.observe(obs)
             pos1, quat1 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
             g_pos, g_rot = quat_gap(action, pos0, quat0, pos1, quat1, action_range=limit)
             self.gaps_pos.append(g_pos)
@@ -202,6 +208,10 @@ class _Episode:
             if self.step >= self.max_steps:
                 break
         return obs
+
+    def observe(self, obs: Mapping[str, Any]) -> None:
+        if hasattr(self.policy, "observe"):
+            self.policy.observe(obs)
 
     def record_pose(self, obs: Mapping[str, Any]) -> None:
         if self.config.record_path:

@@ -12,6 +12,7 @@ free.
 from __future__ import annotations
 
 import os
+from collections import deque
 from collections.abc import Mapping
 from typing import Any
 
@@ -37,6 +38,11 @@ class TorchChunkPolicy:
         seed: seeds the noise generator (:meth:`reseed` once per episode; chunk k takes the k-th ``(1, H, D)`` draw).
         out_of_range: ``"clamp"`` or ``"error"`` instead of the run's own speed-range rule; None keeps the run's
             (:func:`tempovla.policy.config.resolve_speed`).
+
+    A policy with observation history (``config.history_lag`` > 0) keeps the states it is shown: the loop calls
+    :meth:`reset` at each episode's start and :meth:`observe` with every observation, the first one included
+    (:func:`tempovla.control.rollout.rollout` does), and the chunk call adds the state of ``history_lag`` steps ago
+    (the episode's first state while there are fewer), as training did.
     """
 
     def __init__(
@@ -50,9 +56,21 @@ class TorchChunkPolicy:
         self.generator = torch.Generator().manual_seed(seed)
         self.image_keys = tuple(model.config.image_keys)
         self.state_keys = tuple(getattr(model.config, "state_keys", ()))
+        self.history_lag = int(getattr(model.config, "history_lag", 0))
+        # the states shown since the episode began, the newest last; full, its first is history_lag steps back
+        self.history: deque[np.ndarray] = deque(maxlen=self.history_lag + 1)
 
     def reseed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
+
+    def reset(self) -> None:
+        """A new episode: forget the states of the last one."""
+        self.history.clear()
+
+    def observe(self, obs: Mapping[str, Any]) -> None:
+        """Show the policy an observation of the episode (each one, after every step): its observation history."""
+        if self.history_lag:
+            self.history.append(observation_inputs((), "", self.state_keys)(obs)["state"])
 
     def __call__(self, obs: Mapping[str, Any], instruction: str, speed: float) -> np.ndarray:
         import torch
@@ -60,6 +78,13 @@ class TorchChunkPolicy:
         c = self.model.config
         noise = torch.randn(1, c.horizon, c.action_dim, generator=self.generator)
         inputs = observation_inputs(self.image_keys, instruction, self.state_keys)(obs)
+        if self.history_lag:
+            if not self.history:
+                raise ValueError(
+                    f"this policy sees the state of {self.history_lag} steps ago: show it every observation with "
+                    "observe(obs), the episode's first one included (tempovla's rollout does)"
+                )
+            inputs["state"] = np.concatenate([inputs["state"], self.history[0]])
         return self.model.sample_actions(
             inputs, speed=speed, num_steps=self.num_steps, noise=noise, out_of_range=self.out_of_range
         )[0].numpy()

@@ -62,6 +62,13 @@ _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
     ("--d-model", "model", "d_model", int, "token width"),
     ("--horizon", "model", "horizon", int, "actions per chunk (default 10)"),
     ("--time-sampling", "model", "time_sampling", str, "flow time distribution: beta (default) or uniform"),
+    (
+        "--history-lag",
+        "model",
+        "history_lag",
+        int,
+        "observation history: the policy also sees the state of this many executed steps ago (default 0: none)",
+    ),
 )
 #: Options that may change when a run is resumed; any other explicit option must match the saved run.
 _RESUMABLE = {"steps"}

@@ -85,6 +85,10 @@ class ModelConfig:
         mod_hidden: hidden width of phi_mod.
         time_sampling: flow time distribution in training, ``"beta"`` (pi0's, emphasising noisy times) or ``"uniform"``.
         num_inference_steps: default Euler steps of :meth:`sample_actions`.
+        history_lag: observation history, in executed steps: the policy also sees the state of ``history_lag``
+            steps ago, concatenated after the current one (:attr:`state_input_dim`); in training, the re-timed
+            demonstration's state that many re-timed steps back, so that at speed s it lies about ``lag * s``
+            source frames back, as it does when the policy runs at s. 0 = none (the current state only).
     """
 
     state_dim: int = 0
@@ -109,6 +113,7 @@ class ModelConfig:
     mod_hidden: int = 128
     time_sampling: str = "beta"
     num_inference_steps: int = 10
+    history_lag: int = 0
 
     def __post_init__(self) -> None:
         if self.conditioning not in CONDITIONINGS:
@@ -132,7 +137,7 @@ class ModelConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("state_dim", "image_size", "prefix_layers", "expert_layers"):
+        for name in ("state_dim", "image_size", "prefix_layers", "expert_layers", "history_lag"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.d_model % self.num_heads:
@@ -143,6 +148,11 @@ class ModelConfig:
         from tempovla.data.obs_names import check_obs_names  # numpy: not at import time (a fast --help)
 
         check_obs_names(self.obs_names)
+
+    @property
+    def state_input_dim(self) -> int:
+        """Width of the state input: the state, and with :attr:`history_lag` the past state after it."""
+        return self.state_dim * (2 if self.history_lag else 1)
 
     @property
     def speed_range(self) -> tuple[float, float]:

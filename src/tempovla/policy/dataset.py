@@ -37,9 +37,11 @@ class Demo:
     state_keys: tuple[str, ...] = ()  # the obs keys the state was composed of; () = obs/state or the sim states
     obs_names: str = "tempovla"  # the naming of the episode's observations (tempovla.data.obs_names)
 
-    def inputs(self, frame: int) -> dict[str, Any]:
-        """The policy input of one frame: its state, cameras and instruction (:mod:`tempovla.policy.transforms`)."""
-        obs = {STATE: self.states[frame], **{key: frames[frame] for key, frames in self.images.items()}}
+    def inputs(self, frame: int, past: int | None = None) -> dict[str, Any]:
+        """The policy input of one frame: its state, cameras and instruction (:mod:`tempovla.policy.transforms`);
+        with ``past``, that frame's state follows the current one (the observation history)."""
+        state = self.states[frame] if past is None else np.concatenate([self.states[frame], self.states[past]])
+        obs = {STATE: state, **{key: frames[frame] for key, frames in self.images.items()}}
         return observation_inputs(tuple(self.images), self.instruction)(obs)
 
 
@@ -141,6 +143,20 @@ def compute_stats(demos: Sequence[Demo]) -> dict[str, np.ndarray]:
     }
 
 
+def history_stats(stats: dict[str, np.ndarray], history_lag: int) -> dict[str, np.ndarray]:
+    """The statistics of a state input that carries the past state after the current one: the state's statistics
+    twice (the past state is a state like any other)."""
+    if not history_lag:
+        return stats
+    return {**stats, **{k: np.concatenate([stats[k], stats[k]]) for k in ("state.mean", "state.std")}}
+
+
+def past_frame(time: np.ndarray, step: int, lag: int, length: int) -> int:
+    """The source frame a re-timed step ``lag`` steps before ``step`` began on or after: the last real observation
+    at that time (``time``: :attr:`tempovla.retime.Retimed.time`; before the first step, frame 0)."""
+    return min(int(np.floor(time[max(step - lag, 0)] + 1e-9)), length - 1)
+
+
 def sample_time_np(rng: np.random.Generator, distribution: str) -> float:
     """One training flow time with the distribution of :func:`tempovla.policy.flow.sample_time` (0 = noise)."""
     u = rng.random() if distribution == "uniform" else 1.0 - rng.beta(1.5, 1.0)
@@ -158,6 +174,8 @@ class VSTADataset(torch.utils.data.Dataset):
         seed: with ``i``, seeds every random choice of sample ``i``.
         retime_mode: ``"exact"`` or ``"paper"``.
         time_sampling: flow time distribution (``"beta"`` or ``"uniform"``).
+        history_lag: with ``> 0``, the state carries the source state of ``history_lag`` re-timed steps back after
+            the current one (:func:`past_frame`), so ``state`` is ``(2 S,)``.
 
     Each item: ``state (S,) float32``, ``actions (H, D) float32``, ``action_mask (H,) bool``, ``speed () float32``,
     ``instruction str``, ``noise (H, D) float32``, ``time () float32``, ``images/<key> (H, W, 3) uint8``, and
@@ -174,6 +192,7 @@ class VSTADataset(torch.utils.data.Dataset):
         seed: int = 0,
         retime_mode: str = "exact",
         time_sampling: str = "beta",
+        history_lag: int = 0,
     ) -> None:
         if not demos:
             raise ValueError("no demonstrations to sample from")
@@ -184,6 +203,7 @@ class VSTADataset(torch.utils.data.Dataset):
         self.seed = seed
         self.retime_mode = retime_mode
         self.time_sampling = time_sampling
+        self.history_lag = int(history_lag)
         lengths = np.array([len(d.actions) for d in self.demos], dtype=np.float64)
         self._weights = lengths / lengths.sum()
 
@@ -209,8 +229,9 @@ class VSTADataset(torch.utils.data.Dataset):
         mask = np.zeros(self.horizon, dtype=bool)
         mask[:n] = True
         src = int(r.source[j])
+        past = past_frame(r.time, j, self.history_lag, len(demo.actions)) if self.history_lag else None
         return {
-            **demo.inputs(src),
+            **demo.inputs(src, past),
             "actions": target,
             "action_mask": mask,
             "speed": np.float32(speed),

@@ -88,11 +88,18 @@ def speed_magnitudes(
     frames = [(i, t) for i, d in enumerate(demos) for t in range(len(d.actions))]
     pick = rng.choice(len(frames), size=min(num_obs, len(frames)), replace=False)
     obs_idx = [frames[k] for k in pick]
-    inputs = stack_inputs([demos[i].inputs(t) for i, t in obs_idx])
     c = policy.config
+    lag = int(getattr(c, "history_lag", 0))
+
+    def inputs_at(s: float) -> dict[str, Any]:
+        # a policy with observation history at speed s: the 1x frame lag * s frames back, as a re-timed copy has it
+        return stack_inputs([demos[i].inputs(t, max(int(t - lag * s), 0) if lag else None) for i, t in obs_idx])
+
+    shared = None if lag else inputs_at(1.0)
     noise = torch.from_numpy(rng.standard_normal((len(obs_idx), c.horizon, c.action_dim)).astype(np.float32))
     mags = {}
     for s in speeds:
+        inputs = shared if shared is not None else inputs_at(s)
         out = []
         for lo in range(0, len(obs_idx), batch):
             sl = slice(lo, lo + batch)

@@ -437,12 +437,12 @@ def _create_run(
 
 def _build_model(model_cfg: ModelConfig, train_cfg: TrainConfig, demos: Sequence[Any], device: str):
     """The policy, seeded and with the data's normalization statistics, and its AdamW."""
-    from tempovla.policy.dataset import compute_stats
+    from tempovla.policy.dataset import compute_stats, history_stats
     from tempovla.policy.model import TempoPolicy
 
     torch.manual_seed(train_cfg.seed)
     model = TempoPolicy(model_cfg).to(device)
-    model.normalizer.set_stats(compute_stats(demos))
+    model.normalizer.set_stats(history_stats(compute_stats(demos), model_cfg.history_lag))
     optimizer = torch.optim.AdamW(
         param_groups(model, train_cfg.weight_decay), lr=train_cfg.lr, betas=(0.9, 0.95), eps=1e-8
     )
@@ -470,6 +470,7 @@ def _loader(
         seed=train_cfg.seed,
         retime_mode=train_cfg.retime_mode,
         time_sampling=model_cfg.time_sampling,
+        history_lag=model_cfg.history_lag,
     )
     sampler = StepBatchSampler(train_cfg.batch_size, end, start_step=start_step, rank=rank, world_size=world)
     return torch.utils.data.DataLoader(

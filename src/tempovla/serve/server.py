@@ -550,7 +550,13 @@ def load_server(run: str | Path, *, step: int | None = None, device: str = "cpu"
     run = Path(run)
     if not run.is_dir():
         raise ValueError(f"run directory {str(run)!r} does not exist")
-    _, train_cfg = run_config(run)
+    model_cfg, train_cfg = run_config(run)
+    if model_cfg.history_lag:
+        # the wire carries one observation per chunk; the past state would have to travel with it
+        raise ValueError(
+            f"run {str(run)!r} sees the state of {model_cfg.history_lag} steps ago (history_lag), which tempovla "
+            "serve does not carry yet: evaluate it locally (tempovla eval --run NAME=RUN)"
+        )
     model = load_policy(run, step=step, device=device)
     ckpts = checkpoints(run)
     chosen = [c for c in ckpts if step is None or c.name == f"step_{step:06d}"]
