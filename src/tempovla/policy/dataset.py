@@ -152,8 +152,8 @@ def history_stats(stats: dict[str, np.ndarray], history_lag: int) -> dict[str, n
 
 
 def past_frame(time: np.ndarray, step: int, lag: int, length: int) -> int:
-    """The source frame a re-timed step ``lag`` steps before ``step`` began on or after: the last real observation
-    at that time (``time``: :attr:`tempovla.retime.Retimed.time`; before the first step, frame 0)."""
+    """The last source frame at or before the time the re-timed step ``lag`` steps before ``step`` began (a merged
+    step can begin between frames; ``time``: :attr:`tempovla.retime.Retimed.time`; before the first step, frame 0)."""
     return min(int(np.floor(time[max(step - lag, 0)] + 1e-9)), length - 1)
 
 
