@@ -8,11 +8,13 @@ prints each arm's success with its Wilson interval, the paired difference with i
 discordant pairs), the discordant pairs and the exact two-sided McNemar p-value, and the paired speed ratio (A's
 mean steps over B's, on the pairs both succeed: B's realised speed relative to A), at the budget the episodes ran
 under and, optionally, within shorter budgets (``--within 280``): episodes are deterministic up to any step, so
-success within b steps is what a run under budget b would have given.
+success within b steps is what a run under budget b would have given. Replicates (training seeds, each evaluated on the
+same episodes) pool as ``ARM+ARM``: the i-th part of A is paired with the i-th part of B, episode by episode.
 
 Usage:  python benchmarks/paired_compare.py A.json[,A2.json]:policy_a B.episodes.jsonl:policy_b
             [--condition fixed:1] [--within 280,350]
         python benchmarks/paired_compare.py R.json:tempo@fixed:1 R.json:tempo@phase
+        python benchmarks/paired_compare.py S0.json:a0+S1.json:a1 S0.json:b0+S1.json:b1     (two training seeds)
 """
 
 from __future__ import annotations
@@ -34,7 +36,11 @@ def split_arm(spec: str, default_condition: str) -> tuple[list[str], str, str]:
 
 
 def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]:
-    """``{(suite, task, episode): record}`` of one arm (a policy at one condition), from its spec."""
+    """``{(suite, task, episode): record}`` of one arm (a policy at one condition), from its spec; replicates
+    (``ARM+ARM``) are keyed ``(i, suite, task, episode)``, i the replicate's place."""
+    if "+" in spec:
+        parts = enumerate(spec.split("+"))
+        return {(i, *key): r for i, part in parts for key, r in episodes(part, default_condition).items()}
     paths, policy, condition = split_arm(spec, default_condition)
     out: dict[tuple, dict] = {}
     for path in paths:

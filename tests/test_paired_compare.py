@@ -68,3 +68,20 @@ def test_two_policies_and_the_printed_line(pc, tmp_path):
     ).stdout
     assert "5 paired episodes" in out and "B's speed vs A 1.33 (3 pairs)" in out
     assert "within 250 steps: A 80%" in out and "B 60%" in out
+
+
+def test_replicates_pool_pair_by_pair_and_keep_their_own_episodes(pc, tmp_path):
+    # seed 0's file: tempo 4 of 5, base 2 of 5 (results); seed 1's: tempo0 fails episode 0, base0 wins it
+    first = results(tmp_path)
+    eps = [ep("tempo", "fixed:1", i != 0, 200, episode=i) for i in range(5)]
+    eps += [ep("base", "fixed:1", i == 0, 250, episode=i) for i in range(5)]
+    second = tmp_path / "s1.json"
+    second.write_text(json.dumps({"per_episode": eps}))
+    a = pc.episodes(f"{first}:tempo+{second}:tempo")
+    b = pc.episodes(f"{first}:base+{second}:base")
+    assert len(a) == len(b) == 10 and (1, "libero_object", 0, 0) in a  # the same episode twice, once per replicate
+    r = pc.compare(a, b)
+    # seed 0: only tempo 2 (episodes 2, 3), seed 1: only tempo 4 (1-4), only base 1 (0)
+    assert (r["pairs"], r["success_a"], r["success_b"], r["only_a"], r["only_b"]) == (10, 8, 3, 6, 1)
+    with pytest.raises(SystemExit, match="no episodes of policy 'tempo' at condition 'fixed:2'"):
+        pc.episodes(f"{first}:tempo+{second}:tempo", "fixed:2")  # the default condition reaches every part
