@@ -327,3 +327,18 @@ def test_eval_cli_takes_served_policies_and_names_a_bad_spec() -> None:
         _policies([], None)
     with pytest.raises(ValueError, match=r"cannot reach the served policy at ws://127\.0\.0\.1:9"):
         evaluate({"x": "ws://127.0.0.1:9"}, CONFIG, progress=False)
+
+
+def test_the_sampler_steps_reach_the_policy_and_are_recorded(run: Path, process_results: dict) -> None:
+    import dataclasses
+
+    cfg = dataclasses.replace(CONFIG, speeds=(1.0,), schedulers=(), episodes_per_task=1, num_inference_steps=3)
+    res = evaluate({"tempo": str(run)}, cfg, progress=False)
+    assert res["protocol"]["num_inference_steps"] == 3 and process_results["protocol"]["num_inference_steps"] == 10
+    (three,) = res["per_episode"]
+    (ten,) = [r for r in process_results["per_episode"] if r["condition"] == "fixed:1" and r["episode"] == 3]
+    # the same state and starting noise, integrated in 3 Euler steps instead of 10: other actions, another gap
+    assert three["init_state_index"] == ten["init_state_index"] and three["steps"] == ten["steps"] == 15
+    assert three["controller_gap_pos"] != ten["controller_gap_pos"]
+    with pytest.raises(ValueError, match="num_inference_steps must be >= 1, got 0"):
+        dataclasses.replace(CONFIG, num_inference_steps=0)

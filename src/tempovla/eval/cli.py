@@ -48,6 +48,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         first_episode=args.first_episode,
         tasks=tasks,
         execute_steps=args.execute_steps,
+        num_inference_steps=args.inference_steps,
         max_steps=args.max_steps,
         workers=args.workers,
         seed=args.seed,
@@ -122,6 +123,7 @@ def record_videos(results: dict, config, folder: Path) -> list[dict]:
             out=folder / name,
             seed=config.seed,
             execute_steps=config.execute_steps,
+            num_inference_steps=config.num_inference_steps,
             max_steps=config.max_steps,
             controller=config.controller,
             settle_steps=config.settle_steps,
@@ -231,6 +233,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--tasks", help="comma-separated task indices (default: all)")
     p.add_argument("--execute-steps", type=int, default=5, help="actions executed per chunk, k (default %(default)s)")
+    p.add_argument(
+        "--inference-steps",
+        type=int,
+        default=10,
+        help="Euler steps of the flow-matching sampler per chunk (default %(default)s)",
+    )
     p.add_argument("--max-steps", type=int, help="step budget B at 1x (default: the suite's LIBERO budget)")
     p.add_argument("--settle-steps", type=int, default=10, help="LIBERO's no-op settle steps (default %(default)s)")
     p.add_argument("--workers", type=int, default=1, help="worker processes, or local Ray CPUs (default %(default)s)")

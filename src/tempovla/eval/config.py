@@ -77,7 +77,9 @@ class EvalConfig:
         for s in self.speeds:
             if not (s > 0 and math.isfinite(s)):
                 raise ValueError(f"commanded speeds must be positive and finite, got {s!r}")
-        check_at_least(self, episodes_per_task=1, first_episode=0, workers=1, max_steps=1, settle_steps=0)
+        check_at_least(
+            self, episodes_per_task=1, first_episode=0, workers=1, max_steps=1, settle_steps=0, num_inference_steps=1
+        )
         if self.backend not in BACKENDS:
             raise ValueError(f"unknown backend {self.backend!r}; backends: {', '.join(BACKENDS)}")
         if self.ray_address and self.backend != "ray":
@@ -160,6 +162,7 @@ def protocol(config: EvalConfig) -> dict[str, Any]:
         "budget_rule": BUDGET_RULE,
         "budgets": {cond: config.budget(cond) for cond in config.conditions},
         "execute_steps": config.execute_steps,
+        "num_inference_steps": config.num_inference_steps,
         "noise_seed": "hash((seed, task, episode)) % 2**31",
         "seed": config.seed,
         "env_seed": ENV_SEED,

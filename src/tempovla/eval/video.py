@@ -83,6 +83,7 @@ def record_episode(
     object_keys: Sequence[str] = (),
     settle_steps: int = 10,
     obs_names: str | None = None,
+    num_inference_steps: int = 10,
 ) -> dict:
     """Re-run one evaluation episode with the camera on and write it as an mp4; returns the episode's record."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -97,7 +98,9 @@ def record_episode(
     model = load_policy(run)
     lo, hi = model.config.speed_range
     # a single-speed baseline filmed at another speed (--single-speed-everywhere) runs at its own, as in the eval
-    policy = TorchChunkPolicy(model, out_of_range="clamp" if lo == hi else None)
+    policy = TorchChunkPolicy(
+        model, num_inference_steps=num_inference_steps, out_of_range="clamp" if lo == hi else None
+    )
     policy.reseed(episode_seed(seed, task, episode))
     naming = obs_names or model.config.obs_names
     env = make_controlled_env(suite, task, controller, images=True, camera_size=camera_size, obs_names=naming)
