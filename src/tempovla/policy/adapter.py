@@ -59,6 +59,8 @@ class TorchChunkPolicy:
         self.history_lag = int(getattr(model.config, "history_lag", 0))
         # the states shown since the episode began, the newest last; full, its first is history_lag steps back
         self.history: deque[np.ndarray] = deque(maxlen=self.history_lag + 1)
+        # built once: observe runs at every environment step
+        self._state_of = observation_inputs((), "", self.state_keys)
 
     def reseed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
@@ -70,7 +72,7 @@ class TorchChunkPolicy:
     def observe(self, obs: Mapping[str, Any]) -> None:
         """Show the policy an observation of the episode (each one, after every step): its observation history."""
         if self.history_lag:
-            self.history.append(observation_inputs((), "", self.state_keys)(obs)["state"])
+            self.history.append(self._state_of(obs)["state"])
 
     def __call__(self, obs: Mapping[str, Any], instruction: str, speed: float) -> np.ndarray:
         import torch
