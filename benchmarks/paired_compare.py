@@ -43,6 +43,7 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
         return {(i, *key): r for i, part in parts for key, r in episodes(part, default_condition).items()}
     paths, policy, condition = split_arm(spec, default_condition)
     out: dict[tuple, dict] = {}
+    source: dict[tuple, str] = {}
     for path in paths:
         try:
             records = read_records(path)
@@ -51,7 +52,18 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
         mine = [r for r in records if r["policy"] == policy]
         if not mine:
             raise SystemExit(f"{path}: no episodes of policy {policy!r}")
-        out.update({pair_key(r): r for r in mine if r["condition"] == condition})
+        for r in mine:
+            if r["condition"] != condition:
+                continue
+            key = pair_key(r)
+            if key in source:
+                # two runs of one episode in one arm (two training seeds, or a results JSON beside its own
+                # episodes log) would silently keep the last: replicates pool as ARM+ARM
+                raise SystemExit(
+                    f"{spec}: episode {key} is in both {source[key]} and {path}; an arm's files must hold "
+                    "different episodes (pool replicates as ARM+ARM)"
+                )
+            out[key], source[key] = r, path
     if not out:
         raise SystemExit(f"{spec}: no episodes of policy {policy!r} at condition {condition!r}")
     return out

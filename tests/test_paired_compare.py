@@ -85,3 +85,14 @@ def test_replicates_pool_pair_by_pair_and_keep_their_own_episodes(pc, tmp_path):
     assert (r["pairs"], r["success_a"], r["success_b"], r["only_a"], r["only_b"]) == (10, 8, 3, 6, 1)
     with pytest.raises(SystemExit, match="no episodes of policy 'tempo' at condition 'fixed:2'"):
         pc.episodes(f"{first}:tempo+{second}:tempo", "fixed:2")  # the default condition reaches every part
+
+
+def test_one_episode_in_two_files_of_one_arm_is_refused_by_name(pc, tmp_path):
+    first = results(tmp_path)
+    second = tmp_path / "again.json"
+    second.write_text(first.read_text())
+    with pytest.raises(SystemExit, match=r"episode \('libero_object', 0, 0\) is in both .*r.json and .*again.json"):
+        pc.episodes(f"{first},{second}:tempo")
+    third = tmp_path / "more.json"  # other episodes of the same policy pool as before
+    third.write_text(json.dumps({"per_episode": [ep("tempo", "fixed:1", True, 200, episode=i) for i in (5, 6)]}))
+    assert len(pc.episodes(f"{first},{third}:tempo")) == 7
