@@ -111,3 +111,11 @@ def test_expert_step_cap_follows_the_suite() -> None:
     assert GenerateConfig("libero_10", 1, "D").resolved()["max_steps"] == EXPERT_MAX_STEPS["libero_10"]
     with pytest.raises(ValueError, match="max_steps must be >= 1, got 0"):
         GenerateConfig("libero_goal", 1, "D", max_steps=0)
+
+
+def test_the_expert_step_cap_is_a_generate_flag(capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["generate", "--suite", "libero_goal", "--episodes-per-task", "1", "--out", "D"]
+    assert _parser().parse_args(base).max_steps is None  # the suite's cap
+    assert _parser().parse_args([*base, "--max-steps", "900"]).max_steps == 900
+    assert cli.main([*base, "--max-steps", "0"]) == 2  # refused before any simulator is built
+    assert "error: max_steps must be >= 1, got 0" in capsys.readouterr().err

@@ -45,6 +45,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--max-attempts", type=int, default=None, help="attempts per task (default 3 * episodes + 10)")
     g.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="step cap of one expert episode (default 600, 1200 for libero_10). A longer cap keeps demos that a "
+        "slow retry finishes late, and the longest demo sets the pace-matched budget tempovla eval derives",
+    )
+    g.add_argument(
         "--init-states",
         default="sampled",
         choices=("sampled", "fixed"),
@@ -90,6 +97,7 @@ def run_generate(args: argparse.Namespace) -> int:
         workers=args.workers,
         seed=args.seed,
         max_attempts=args.max_attempts,
+        max_steps=args.max_steps,
         init_states=args.init_states,
     )
     if len(suites) == 1:
