@@ -124,13 +124,14 @@ def main() -> None:
         if suite not in SUITES:
             raise SystemExit(f"unknown suite {suite!r}; expected one of {', '.join(SUITES)} or all")
     if len(suites) == 1:
-        run_suite(args, suites[0], blocks, Path(args.out))
+        timings = run_suite(args, suites[0], blocks, Path(args.out))
+        (Path(args.out) / "study_timings.json").write_text(json.dumps({suites[0]: timings}, indent=1))
         return
     timings = {}
     for suite in suites:
         print(f"== {suite}", flush=True)
         timings[suite] = run_suite(args, suite, blocks, Path(args.out) / suite)
-    write_suites_tables(Path(args.out), suites, blocks, timings, " ".join(sys.argv))
+    write_suites_tables(Path(args.out), suites, blocks, timings, " ".join(sys.argv), args.parallel)
 
 
 def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path) -> dict[str, float]:
@@ -222,7 +223,7 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
         lines += [f"## {block}", ""]
         for name in selected[block]:
             lines += [f"### {name}{suffix}", "", (out / block / f"{name}{suffix}.md").read_text().strip(), ""]
-    lines.append(f"Wall time {time.perf_counter() - t0:.0f} s.")
+    lines.append(stage_times(timings, args.parallel))
     (out / f"STUDY{suffix}.md").write_text("\n".join(lines) + "\n")
     summary = {
         block: {
@@ -280,17 +281,31 @@ def suites_table(out: Path, suites: list[str], block: str, suffix: str = "") -> 
     return "\n".join(lines)
 
 
-def write_suites_tables(out: Path, suites: list[str], blocks: list[str], timings: dict, command: str) -> None:
+def stage_times(timings: dict[str, float], parallel: int) -> str:
+    """A suite's wall time by stage and the core-hours it can have held (``parallel`` one-thread processes)."""
+    wall = sum(timings.values())
+    stages = ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in timings.items())
+    return (
+        f"Wall time {wall:.0f} s ({stages}); at most {wall * parallel / 3600:.2f} core-hours with --parallel "
+        f"{parallel}. A resumed run counts only the stages it ran."
+    )
+
+
+def write_suites_tables(
+    out: Path, suites: list[str], blocks: list[str], timings: dict, command: str, parallel: int
+) -> None:
     """``OUT/STUDY.md``: every block across the suites, then the wall time and core-hours of each suite's stages."""
     lines = [f"# tempovla study across {', '.join(suites)}", "", f"Command: `{command}`", ""]
     for block in blocks:
         lines += [f"## {block}", "", suites_table(out, suites, block), ""]
-    lines += ["| suite | generate (s) | train (s) | eval (s) | wall (min) |", "|---|---:|---:|---:|---:|"]
+    lines += ["| suite | generate (s) | train (s) | eval (s) | wall (min) | core-hours (at most) |"]
+    lines.append("|---|---:|---:|---:|---:|---:|")
     for suite in suites:
         t = timings[suite]
-        wall = sum(t.values()) / 60
-        lines.append(f"| {suite} | {t['generate_s']:.0f} | {t['train_s']:.0f} | {t['eval_s']:.0f} | {wall:.1f} |")
-    lines += ["", "Core-hours: each stage runs `--parallel` one-thread processes, so at most wall x parallel.", ""]
+        wall = sum(t.values())
+        cells = f"{t['generate_s']:.0f} | {t['train_s']:.0f} | {t['eval_s']:.0f} | {wall / 60:.1f}"
+        lines.append(f"| {suite} | {cells} | {wall * parallel / 3600:.2f} |")
+    lines += ["", f"Each stage runs --parallel {parallel} one-thread processes: core-hours <= wall x {parallel}.", ""]
     (out / "STUDY.md").write_text("\n".join(lines))
     (out / "study_timings.json").write_text(json.dumps(timings, indent=1))
     print(f"wrote {out / 'STUDY.md'}")

@@ -66,3 +66,23 @@ def test_a_policy_folder_trained_on_another_state_is_refused_before_anything_run
     with pytest.raises(SystemExit, match="trained on state keys flat, not goal"):
         study.run_suite(args, "libero_10", ["table2"], out)
     assert not (out / "logs").exists()  # refused before generating
+
+
+def test_a_suites_wall_time_is_given_by_stage_with_its_core_hours(study):
+    line = study.stage_times({"generate_s": 600.0, "train_s": 1200.0, "eval_s": 1800.0}, parallel=2)
+    # 3600 s of wall time on two one-thread processes: at most 2 core-hours
+    assert line.startswith("Wall time 3600 s (generate 600 s, train 1200 s, eval 1800 s); at most 2.00 core-hours")
+
+
+def test_the_suites_timing_table_has_a_core_hours_column(study, tmp_path):
+    write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
+    write(tmp_path, "libero_object", "text", wins_1x=2, steps_1x=250, steps_fast=200, ratio=1.50)
+    timings = {
+        "libero_spatial": {"generate_s": 60.0, "train_s": 120.0, "eval_s": 180.0},
+        "libero_object": {"generate_s": 0.0, "train_s": 0.0, "eval_s": 1800.0},
+    }
+    study.write_suites_tables(tmp_path, ["libero_spatial", "libero_object"], ["table2"], timings, "study.py", 3)
+    text = (tmp_path / "STUDY.md").read_text().splitlines()
+    assert "| libero_spatial | 60 | 120 | 180 | 6.0 | 0.30 |" in text
+    assert "| libero_object | 0 | 0 | 1800 | 30.0 | 1.50 |" in text
+    assert json.loads((tmp_path / "study_timings.json").read_text()) == timings
