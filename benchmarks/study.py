@@ -16,7 +16,8 @@ Usage (the figures in docs/RESULTS.md come from this command line, written besid
 Several suites (``--suite libero_spatial,libero_object,libero_goal,libero_10``, or ``all``): each suite is a study of
 its own under ``OUT/<suite>/`` (its data, one policy per suite and block entry, its evals), run one suite after the
 other, and ``OUT/STUDY.md`` lays each block out as the paper does: a success column per suite with its interval, the
-average over suites, Steps, the paired Model Ratio and the Data Ratio, then the wall time and core-hours per suite.
+average over suites, Steps, the paired Model Ratio and the Data Ratio, then the wall time and core-hours per suite
+(``OUT/study_timings.json``; a one-suite study ends its STUDY.md with its own, by stage).
 Policies train on the goal state (``--state-keys auto``: libero_10's tasks span eight scenes whose flat states
 differ in width, and on the other suites it ties or wins against the flat state). ``--budget data`` evaluates under
 LIBERO's budget rule applied to the generated demos (``tempovla.eval.config.pace_matched_budget``; the results then
