@@ -17,7 +17,8 @@ Several suites (``--suite libero_spatial,libero_object,libero_goal,libero_10``, 
 its own under ``OUT/<suite>/`` (its data, one policy per suite and block entry, its evals), run one suite after the
 other, and ``OUT/STUDY.md`` lays each block out as the paper does: a success column per suite with its interval, the
 average over suites, Steps, the paired Model Ratio and the Data Ratio, then the wall time and core-hours per suite
-(``OUT/study_timings.json``; a one-suite study ends its STUDY.md with its own, by stage).
+(``OUT/study_timings.json``; each suite's STUDY.md ends with its own, by stage, from ``stage_times.json``,
+which every run of the study adds to).
 Policies train on the goal state (``--state-keys auto``: libero_10's tasks span eight scenes whose flat states
 differ in width, and on the other suites it ties or wins against the flat state). ``--budget data`` evaluates under
 LIBERO's budget rule applied to the generated demos (``tempovla.eval.config.pace_matched_budget``; the results then
@@ -33,6 +34,7 @@ import sys
 import time
 from pathlib import Path
 
+from tempovla.common import write_json_atomic
 from tempovla.eval.demo import run_cli, wait_all
 from tempovla.eval.metrics import wilson_interval
 from tempovla.sim.goal_state import expand_state_keys
@@ -125,14 +127,13 @@ def main() -> None:
         if suite not in SUITES:
             raise SystemExit(f"unknown suite {suite!r}; expected one of {', '.join(SUITES)} or all")
     if len(suites) == 1:
-        timings = run_suite(args, suites[0], blocks, Path(args.out))
-        (Path(args.out) / "study_timings.json").write_text(json.dumps({suites[0]: timings}, indent=1))
+        run_suite(args, suites[0], blocks, Path(args.out))
         return
     timings = {}
     for suite in suites:
         print(f"== {suite}", flush=True)
         timings[suite] = run_suite(args, suite, blocks, Path(args.out) / suite)
-    write_suites_tables(Path(args.out), suites, blocks, timings, " ".join(sys.argv), args.parallel)
+    write_suites_tables(Path(args.out), suites, blocks, timings, " ".join(sys.argv))
 
 
 def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path) -> dict[str, float]:
@@ -224,7 +225,8 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
         lines += [f"## {block}", ""]
         for name in selected[block]:
             lines += [f"### {name}{suffix}", "", (out / block / f"{name}{suffix}.md").read_text().strip(), ""]
-    lines.append(stage_times(timings, args.parallel))
+    timings = add_stage_times(out / "stage_times.json", timings, args.parallel)
+    lines.append(stage_times(timings))
     (out / f"STUDY{suffix}.md").write_text("\n".join(lines) + "\n")
     summary = {
         block: {
@@ -282,19 +284,30 @@ def suites_table(out: Path, suites: list[str], block: str, suffix: str = "") -> 
     return "\n".join(lines)
 
 
-def stage_times(timings: dict[str, float], parallel: int) -> str:
-    """A suite's wall time by stage and the core-hours it can have held (``parallel`` one-thread processes)."""
-    wall = sum(timings.values())
-    stages = ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in timings.items())
+def add_stage_times(path: Path, run: dict[str, float], parallel: int) -> dict[str, float]:
+    """Add one run's stage seconds to a suite's totals in ``path`` (a resumed study's stages add up) and return them.
+
+    ``core_s`` sums each run's wall time times its ``--parallel`` (the one-thread processes it ran side by side).
+    """
+    prior = json.loads(path.read_text()) if path.is_file() else {}
+    total = {stage: prior.get(stage, 0.0) + seconds for stage, seconds in run.items()}
+    total["core_s"] = prior.get("core_s", 0.0) + sum(run.values()) * parallel
+    total["runs"] = prior.get("runs", 0) + 1
+    write_json_atomic(path, total)
+    return total
+
+
+def stage_times(totals: dict[str, float]) -> str:
+    """A suite's wall time by stage and the core-hours it can have held, summed over the runs that built it."""
+    stages = {k: v for k, v in totals.items() if k.endswith("_s") and k != "core_s"}
+    listed = ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in stages.items())
     return (
-        f"Wall time {wall:.0f} s ({stages}); at most {wall * parallel / 3600:.2f} core-hours with --parallel "
-        f"{parallel}. A resumed run counts only the stages it ran."
+        f"Wall time {sum(stages.values()):.0f} s ({listed}) over {totals['runs']} run(s) of this study; "
+        f"at most {totals['core_s'] / 3600:.2f} core-hours (each run's wall time x its --parallel)."
     )
 
 
-def write_suites_tables(
-    out: Path, suites: list[str], blocks: list[str], timings: dict, command: str, parallel: int
-) -> None:
+def write_suites_tables(out: Path, suites: list[str], blocks: list[str], timings: dict, command: str) -> None:
     """``OUT/STUDY.md``: every block across the suites, then the wall time and core-hours of each suite's stages."""
     lines = [f"# tempovla study across {', '.join(suites)}", "", f"Command: `{command}`", ""]
     for block in blocks:
@@ -303,10 +316,11 @@ def write_suites_tables(
     lines.append("|---|---:|---:|---:|---:|---:|")
     for suite in suites:
         t = timings[suite]
-        wall = sum(t.values())
+        wall = t["generate_s"] + t["train_s"] + t["eval_s"]
         cells = f"{t['generate_s']:.0f} | {t['train_s']:.0f} | {t['eval_s']:.0f} | {wall / 60:.1f}"
-        lines.append(f"| {suite} | {cells} | {wall * parallel / 3600:.2f} |")
-    lines += ["", f"Each stage runs --parallel {parallel} one-thread processes: core-hours <= wall x {parallel}.", ""]
+        lines.append(f"| {suite} | {cells} | {t['core_s'] / 3600:.2f} |")
+    note = "Summed over the runs that built each suite; core-hours: each run's wall time x its --parallel, at most."
+    lines += ["", note, ""]
     (out / "STUDY.md").write_text("\n".join(lines))
     (out / "study_timings.json").write_text(json.dumps(timings, indent=1))
     print(f"wrote {out / 'STUDY.md'}")

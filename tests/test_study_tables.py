@@ -68,20 +68,28 @@ def test_a_policy_folder_trained_on_another_state_is_refused_before_anything_run
     assert not (out / "logs").exists()  # refused before generating
 
 
-def test_a_suites_wall_time_is_given_by_stage_with_its_core_hours(study):
-    line = study.stage_times({"generate_s": 600.0, "train_s": 1200.0, "eval_s": 1800.0}, parallel=2)
-    # 3600 s of wall time on two one-thread processes: at most 2 core-hours
-    assert line.startswith("Wall time 3600 s (generate 600 s, train 1200 s, eval 1800 s); at most 2.00 core-hours")
+def test_a_resumed_suites_stage_times_add_up_with_each_runs_core_hours(study, tmp_path):
+    path = tmp_path / "stage_times.json"
+    first = study.add_stage_times(path, {"generate_s": 600.0, "train_s": 1200.0, "eval_s": 1800.0}, parallel=2)
+    assert first == {"generate_s": 600.0, "train_s": 1200.0, "eval_s": 1800.0, "core_s": 7200.0, "runs": 1}
+    # resumed with one process: the eval finishes in 900 s, the other stages find their work done
+    total = study.add_stage_times(path, {"generate_s": 2.0, "train_s": 0.0, "eval_s": 900.0}, parallel=1)
+    assert total == {"generate_s": 602.0, "train_s": 1200.0, "eval_s": 2700.0, "core_s": 8102.0, "runs": 2}
+    assert json.loads(path.read_text()) == total
+    assert study.stage_times(total) == (
+        "Wall time 4502 s (generate 602 s, train 1200 s, eval 2700 s) over 2 run(s) of this study; "
+        "at most 2.25 core-hours (each run's wall time x its --parallel)."
+    )
 
 
 def test_the_suites_timing_table_has_a_core_hours_column(study, tmp_path):
     write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
     write(tmp_path, "libero_object", "text", wins_1x=2, steps_1x=250, steps_fast=200, ratio=1.50)
     timings = {
-        "libero_spatial": {"generate_s": 60.0, "train_s": 120.0, "eval_s": 180.0},
-        "libero_object": {"generate_s": 0.0, "train_s": 0.0, "eval_s": 1800.0},
+        "libero_spatial": {"generate_s": 60.0, "train_s": 120.0, "eval_s": 180.0, "core_s": 1080.0, "runs": 1},
+        "libero_object": {"generate_s": 0.0, "train_s": 0.0, "eval_s": 1800.0, "core_s": 5400.0, "runs": 2},
     }
-    study.write_suites_tables(tmp_path, ["libero_spatial", "libero_object"], ["table2"], timings, "study.py", 3)
+    study.write_suites_tables(tmp_path, ["libero_spatial", "libero_object"], ["table2"], timings, "study.py")
     text = (tmp_path / "STUDY.md").read_text().splitlines()
     assert "| libero_spatial | 60 | 120 | 180 | 6.0 | 0.30 |" in text
     assert "| libero_object | 0 | 0 | 1800 | 30.0 | 1.50 |" in text
