@@ -40,6 +40,8 @@ from tempovla.eval.metrics import wilson_interval
 from tempovla.sim.goal_state import expand_state_keys
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+#: the seconds a suite's study spends per stage (``run_suite``'s timings, summed in ``stage_times.json``)
+STAGES = ("generate_s", "train_s", "eval_s")
 
 #: policy name -> (training speeds, conditioning); every block evaluates each policy at its own training speeds.
 BLOCKS: dict[str, dict[str, tuple[str, str]]] = {
@@ -299,10 +301,9 @@ def add_stage_times(path: Path, run: dict[str, float], parallel: int) -> dict[st
 
 def stage_times(totals: dict[str, float]) -> str:
     """A suite's wall time by stage and the core-hours it can have held, summed over the runs that built it."""
-    stages = {k: v for k, v in totals.items() if k.endswith("_s") and k != "core_s"}
-    listed = ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in stages.items())
+    listed = ", ".join(f"{k.removesuffix('_s')} {totals[k]:.0f} s" for k in STAGES)
     return (
-        f"Wall time {sum(stages.values()):.0f} s ({listed}) over {totals['runs']} run(s) of this study; "
+        f"Wall time {sum(totals[k] for k in STAGES):.0f} s ({listed}) over {totals['runs']} run(s) of this study; "
         f"at most {totals['core_s'] / 3600:.2f} core-hours (each run's wall time x its --parallel)."
     )
 
@@ -316,8 +317,7 @@ def write_suites_tables(out: Path, suites: list[str], blocks: list[str], timings
     lines.append("|---|---:|---:|---:|---:|---:|")
     for suite in suites:
         t = timings[suite]
-        wall = t["generate_s"] + t["train_s"] + t["eval_s"]
-        cells = f"{t['generate_s']:.0f} | {t['train_s']:.0f} | {t['eval_s']:.0f} | {wall / 60:.1f}"
+        cells = " | ".join(f"{t[k]:.0f}" for k in STAGES) + f" | {sum(t[k] for k in STAGES) / 60:.1f}"
         lines.append(f"| {suite} | {cells} | {t['core_s'] / 3600:.2f} |")
     note = "Summed over the runs that built each suite; core-hours: each run's wall time x its --parallel, at most."
     lines += ["", note, ""]
