@@ -34,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-from tempovla.common import write_json_atomic
+from tempovla.common import write_json_atomic, write_text_atomic
 from tempovla.eval.demo import run_cli, wait_all
 from tempovla.eval.metrics import wilson_interval
 from tempovla.sim.goal_state import expand_state_keys
@@ -229,7 +229,7 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
             lines += [f"### {name}{suffix}", "", (out / block / f"{name}{suffix}.md").read_text().strip(), ""]
     timings = add_stage_times(out / "stage_times.json", timings, args.parallel)
     lines.append(stage_times(timings))
-    (out / f"STUDY{suffix}.md").write_text("\n".join(lines) + "\n")
+    write_text_atomic(out / f"STUDY{suffix}.md", "\n".join(lines) + "\n")
     summary = {
         block: {
             name + suffix: json.loads((out / block / f"{name}{suffix}.json").read_text())["results"]
@@ -237,7 +237,7 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
         }
         for block in blocks
     }
-    (out / f"study{suffix}.json").write_text(json.dumps(summary, indent=1))
+    write_json_atomic(out / f"study{suffix}.json", summary)
     print(f"wrote {out / f'STUDY{suffix}.md'} and {out / f'study{suffix}.json'}")
     return timings
 
@@ -321,8 +321,8 @@ def write_suites_tables(out: Path, suites: list[str], blocks: list[str], timings
         lines.append(f"| {suite} | {cells} | {t['core_s'] / 3600:.2f} |")
     note = "Summed over the runs that built each suite; core-hours: each run's wall time x its --parallel, at most."
     lines += ["", note, ""]
-    (out / "STUDY.md").write_text("\n".join(lines))
-    (out / "study_timings.json").write_text(json.dumps(timings, indent=1))
+    write_text_atomic(out / "STUDY.md", "\n".join(lines))
+    write_json_atomic(out / "study_timings.json", timings)
     print(f"wrote {out / 'STUDY.md'}")
 
 
