@@ -16,8 +16,9 @@ Usage (the figures in docs/RESULTS.md come from this command line, written besid
 Several suites (``--suite libero_spatial,libero_object,libero_goal,libero_10``, or ``all``): each suite is a study of
 its own under ``OUT/<suite>/`` (its data, one policy per suite and block entry, its evals), run one suite after the
 other, and ``OUT/STUDY.md`` lays each block out as the paper does: a success column per suite with its interval, the
-average over suites, Steps, the paired Model Ratio and the Data Ratio, then the wall time and core-hours per suite
-(``OUT/study_timings.json``; each suite's STUDY.md ends with its own, by stage, from ``stage_times.json``,
+average over suites, Steps, the paired Model Ratio and the Data Ratio, with ``OUT/<block>.png`` (success and the
+paired Model Ratio against the speed, a line per suite; needs the plot extra), then the wall time and core-hours per
+suite (``OUT/study_timings.json``; each suite's STUDY.md ends with its own, by stage, from ``stage_times.json``,
 which every run of the study adds to).
 Policies train on the goal state (``--state-keys auto``: libero_10's tasks span eight scenes whose flat states
 differ in width, and on the other suites it ties or wins against the flat state). ``--budget data`` evaluates under
@@ -286,6 +287,75 @@ def suites_table(out: Path, suites: list[str], block: str, suffix: str = "") -> 
     return "\n".join(lines)
 
 
+#: the paper's Table 6 (its Avg. over the four suites and its Model Ratio by speed), drawn beside ours in table6.png
+PAPER_TABLE6 = {
+    "speed": (0.25, 0.5, 1, 1.5, 2, 2.5, 3, 4),
+    "success": (75.8, 92.8, 96.6, 96.6, 88.3, 72.8, 56.0, 34.3),
+    "model_ratio": (0.28, 0.53, 1.00, 1.36, 1.60, 1.58, 1.54, 1.63),
+}
+
+
+def speed_curves(out: Path, suites: list[str], block: str) -> dict[str, dict[str, list[tuple]]]:
+    """A block's fixed-speed rows for a plot: policy -> suite -> ``(speed, success %, Wilson low %, high %,
+    paired Model Ratio or None)`` by increasing speed; suites without that policy's results are left out."""
+    curves: dict[str, dict[str, list[tuple]]] = {}
+    for name in BLOCKS[block]:
+        for suite in suites:
+            path = out / suite / block / f"{name}.json"
+            if not path.is_file():
+                continue
+            rows = [r for r in json.loads(path.read_text())["results"] if r["condition"].startswith("fixed:")]
+            points = []
+            for r in sorted(rows, key=lambda r: float(r["condition"].split(":", 1)[1])):
+                lo, hi = wilson_interval(r["successes"], r["episodes"])
+                speed = float(r["condition"].split(":", 1)[1])
+                points.append((speed, 100 * r["success_rate"], 100 * lo, 100 * hi, r["model_ratio_paired"]))
+            curves.setdefault(name, {})[suite] = points
+    return curves
+
+
+def plot_suites(out: Path, suites: list[str], block: str) -> Path | None:
+    """``OUT/<block>.png``: per policy of the block, success (with its 95% interval) and the paired Model Ratio
+    against the commanded speed, a line per suite; None without the plot extra or without results."""
+    curves = speed_curves(out, suites, block)
+    try:
+        import matplotlib
+    except ImportError:
+        print(f"no {block}.png: matplotlib is not installed (pip install -e '.[plot]')")
+        return None
+    if not curves:
+        return None
+    from tempovla.eval.report import save_figure
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(curves), figsize=(4.5 * len(curves), 7), squeeze=False)
+    for col, (name, per_suite) in enumerate(curves.items()):
+        ax_sr, ax_mr = axes[0][col], axes[1][col]
+        top = max(p[0] for points in per_suite.values() for p in points)
+        for suite, points in per_suite.items():
+            speeds = [p[0] for p in points]
+            sr = [p[1] for p in points]
+            err = [[p[1] - p[2] for p in points], [p[3] - p[1] for p in points]]
+            ax_sr.errorbar(speeds, sr, yerr=err, fmt="o-", capsize=3, label=suite)
+            paired = [(p[0], p[4]) for p in points if p[4] is not None]
+            if paired:
+                ax_mr.plot(*zip(*paired, strict=True), "o-", label=suite)
+        if block == "table6":
+            paper = PAPER_TABLE6
+            ax_sr.plot(paper["speed"], paper["success"], "x:", color="gray", label="paper (Avg. of four suites)")
+            ax_mr.plot(paper["speed"], paper["model_ratio"], "x:", color="gray", label="paper (Model Ratio)")
+        ax_mr.plot([0, top * 1.05], [0, top * 1.05], "k--", lw=1, label="ideal (ratio = speed)")
+        ax_sr.set(title=f"{block} / {name}", xlabel="commanded speed", ylabel="success (%), 95% interval")
+        ax_sr.set_ylim(0, 102)
+        ax_mr.set(xlabel="commanded speed", ylabel="paired Model Ratio")
+        ax_sr.legend(fontsize=8)
+        ax_mr.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, out / f"{block}.png")
+
+
 def add_stage_times(path: Path, run: dict[str, float], parallel: int) -> dict[str, float]:
     """Add one run's stage seconds to a suite's totals in ``path`` (a resumed study's stages add up) and return them.
 
@@ -313,6 +383,8 @@ def write_suites_tables(out: Path, suites: list[str], blocks: list[str], timings
     lines = [f"# tempovla study across {', '.join(suites)}", "", f"Command: `{command}`", ""]
     for block in blocks:
         lines += [f"## {block}", "", suites_table(out, suites, block), ""]
+        figure = plot_suites(out, suites, block)
+        lines += [f"![{block}: success and paired Model Ratio per suite]({figure.name})", ""] if figure else []
     lines += ["| suite | generate (s) | train (s) | eval (s) | wall (min) | core-hours (at most) |"]
     lines.append("|---|---:|---:|---:|---:|---:|")
     for suite in suites:

@@ -94,3 +94,28 @@ def test_the_suites_timing_table_has_a_core_hours_column(study, tmp_path):
     assert "| libero_spatial | 60 | 120 | 180 | 6.0 | 0.30 |" in text
     assert "| libero_object | 0 | 0 | 1800 | 30.0 | 1.50 |" in text
     assert json.loads((tmp_path / "study_timings.json").read_text()) == timings
+
+
+def test_the_speed_curves_per_suite_hold_each_rows_interval_and_paired_ratio(study, tmp_path):
+    write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
+    write(tmp_path, "libero_object", "text", wins_1x=2, steps_1x=250, steps_fast=200, ratio=1.50)
+    curves = study.speed_curves(tmp_path, ["libero_spatial", "libero_object", "libero_goal"], "table2")
+    assert list(curves) == ["text"]  # the block's other policies have no results
+    assert list(curves["text"]) == ["libero_spatial", "libero_object"]  # libero_goal has none either
+    (s1, sr1, lo1, hi1, mr1), (s15, sr15, *_, mr15) = curves["text"]["libero_object"]
+    assert (s1, sr1, mr1) == (1.0, 50.0, 1.0)
+    assert (round(lo1), round(hi1)) == (15, 85)  # Wilson, 2 of 4
+    assert (s15, sr15) == (1.5, 100.0)
+    assert mr15 == pytest.approx(250 / 200)  # paired: 1x steps over 1.5x steps on the states that succeed at both
+
+
+def test_the_suites_study_draws_a_figure_per_block_and_links_it(study, tmp_path):
+    pytest.importorskip("matplotlib")
+    write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
+    timings = {"libero_spatial": {"generate_s": 1.0, "train_s": 1.0, "eval_s": 1.0, "core_s": 3.0, "runs": 1}}
+    study.write_suites_tables(tmp_path, ["libero_spatial"], ["table2", "table6"], timings, "study.py")
+    assert (tmp_path / "table2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (tmp_path / "table6.png").exists()  # no results for it: no empty figure
+    text = (tmp_path / "STUDY.md").read_text()
+    assert "![table2: success and paired Model Ratio per suite](table2.png)" in text
+    assert "table6.png" not in text
