@@ -10,11 +10,14 @@ mean steps over B's, on the pairs both succeed: B's realised speed relative to A
 under and, optionally, within shorter budgets (``--within 280``): episodes are deterministic up to any step, so
 success within b steps is what a run under budget b would have given. Replicates (training seeds, each evaluated on the
 same episodes) pool as ``ARM+ARM``: the i-th part of A is paired with the i-th part of B, episode by episode.
+The condition ``*`` takes every condition of the arm, paired condition by condition (two schemes over all the speeds
+both were evaluated at, as the paper's Table 2 averages them).
 
 Usage:  python benchmarks/paired_compare.py A.json[,A2.json]:policy_a B.episodes.jsonl:policy_b
             [--condition fixed:1] [--within 280,350]
         python benchmarks/paired_compare.py R.json:tempo@fixed:1 R.json:tempo@phase
         python benchmarks/paired_compare.py S0.json:a0+S1.json:a1 S0.json:b0+S1.json:b1     (two training seeds)
+        python benchmarks/paired_compare.py SP.json,OB.json:text@* SP2.json,OB2.json:modulation@*   (all speeds)
 """
 
 from __future__ import annotations
@@ -24,6 +27,9 @@ import math
 
 from tempovla.eval.episodes_log import read_records
 from tempovla.eval.metrics import Z95, mcnemar_p, pair_key, wilson_interval
+
+#: the condition that takes every condition of an arm (``FILE:POLICY@*``)
+ALL_CONDITIONS = "*"
 
 
 def split_arm(spec: str, default_condition: str) -> tuple[list[str], str, str]:
@@ -37,7 +43,8 @@ def split_arm(spec: str, default_condition: str) -> tuple[list[str], str, str]:
 
 def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]:
     """``{(suite, task, episode): record}`` of one arm (a policy at one condition), from its spec; replicates
-    (``ARM+ARM``) are keyed ``(i, suite, task, episode)``, i the replicate's place."""
+    (``ARM+ARM``) are keyed ``(i, suite, task, episode)``, i the replicate's place; the condition ``*`` (every
+    condition) keys ``(condition, suite, task, episode)``, so two such arms pair at each condition they share."""
     if "+" in spec:
         parts = enumerate(spec.split("+"))
         return {(i, *key): r for i, part in parts for key, r in episodes(part, default_condition).items()}
@@ -53,9 +60,9 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
         if not mine:
             raise SystemExit(f"{path}: no episodes of policy {policy!r}")
         for r in mine:
-            if r["condition"] != condition:
+            if condition != ALL_CONDITIONS and r["condition"] != condition:
                 continue
-            key = pair_key(r)
+            key = pair_key(r) if condition != ALL_CONDITIONS else (r["condition"], *pair_key(r))
             if key in source:
                 # two runs of one episode in one arm (two training seeds, or a results JSON beside its own
                 # episodes log) would silently keep the last: replicates pool as ARM+ARM
@@ -109,7 +116,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("a", help="FILE[,FILE...]:POLICY (several files: their episodes together)")
     ap.add_argument("b", help="FILE[,FILE...]:POLICY")
-    ap.add_argument("--condition", default="fixed:1")
+    ap.add_argument("--condition", default="fixed:1", help="the arms' condition where they name none (* for all)")
     ap.add_argument("--within", default="", help="also compare within these budgets (comma-separated steps)")
     args = ap.parse_args()
     a, b = episodes(args.a, args.condition), episodes(args.b, args.condition)

@@ -96,3 +96,20 @@ def test_one_episode_in_two_files_of_one_arm_is_refused_by_name(pc, tmp_path):
     third = tmp_path / "more.json"  # other episodes of the same policy pool as before
     third.write_text(json.dumps({"per_episode": [ep("tempo", "fixed:1", True, 200, episode=i) for i in (5, 6)]}))
     assert len(pc.episodes(f"{first},{third}:tempo")) == 7
+
+
+def test_every_condition_pairs_condition_by_condition(pc, tmp_path):
+    path = results(tmp_path)
+    every = pc.episodes(f"{path}:tempo@*")
+    assert len(every) == 10 and ("phase", "libero_object", 0, 3) in every
+    # base has only fixed:1: its five episodes pair with tempo's fixed:1 ones, tempo's phase episodes have no partner
+    r = pc.compare(every, pc.episodes(f"{path}:base@*"))
+    assert (r["pairs"], r["only_a"], r["only_b"]) == (5, 2, 0)
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), f"{path}:tempo", f"{path}:tempo", "--condition", "*"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    # an arm against itself over both conditions: ten pairs, 8 successes each, no discordant pair
+    assert "10 paired episodes" in out and "A 80%" in out and "only A 0, only B 0" in out
