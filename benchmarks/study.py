@@ -295,9 +295,15 @@ PAPER_TABLE6 = {
 }
 
 
+#: the fewest pairs (states that succeed at 1x and at the speed) a plotted paired Model Ratio stands on: one or two
+#: pairs (libero_10's 2.4 at 1.25x on one) draw a line the table's ``(pairs)`` column would have flagged
+MIN_PLOT_PAIRS = 3
+
+
 def speed_curves(out: Path, suites: list[str], block: str) -> dict[str, dict[str, list[tuple]]]:
     """A block's fixed-speed rows for a plot: policy -> suite -> ``(speed, success %, Wilson low %, high %,
-    paired Model Ratio or None)`` by increasing speed; suites without that policy's results are left out."""
+    paired Model Ratio or None)`` by increasing speed (None also under ``MIN_PLOT_PAIRS`` pairs); suites without
+    that policy's results are left out."""
     curves: dict[str, dict[str, list[tuple]]] = {}
     for name in BLOCKS[block]:
         for suite in suites:
@@ -309,7 +315,8 @@ def speed_curves(out: Path, suites: list[str], block: str) -> dict[str, dict[str
             for r in sorted(rows, key=lambda r: float(r["condition"].split(":", 1)[1])):
                 lo, hi = wilson_interval(r["successes"], r["episodes"])
                 speed = float(r["condition"].split(":", 1)[1])
-                points.append((speed, 100 * r["success_rate"], 100 * lo, 100 * hi, r["model_ratio_paired"]))
+                paired = r["model_ratio_paired"] if (r["n_pairs"] or 0) >= MIN_PLOT_PAIRS else None
+                points.append((speed, 100 * r["success_rate"], 100 * lo, 100 * hi, paired))
             curves.setdefault(name, {})[suite] = points
     return curves
 
@@ -349,7 +356,7 @@ def plot_suites(out: Path, suites: list[str], block: str) -> Path | None:
         ax_mr.plot([0, top * 1.05], [0, top * 1.05], "k--", lw=1, label="ideal (ratio = speed)")
         ax_sr.set(title=f"{block} / {name}", xlabel="commanded speed", ylabel="success (%), 95% interval")
         ax_sr.set_ylim(0, 102)
-        ax_mr.set(xlabel="commanded speed", ylabel="paired Model Ratio")
+        ax_mr.set(xlabel="commanded speed", ylabel=f"paired Model Ratio (>= {MIN_PLOT_PAIRS} pairs)")
         ax_sr.legend(fontsize=8)
         ax_mr.legend(fontsize=8)
     fig.tight_layout()

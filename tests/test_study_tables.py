@@ -103,10 +103,13 @@ def test_the_speed_curves_per_suite_hold_each_rows_interval_and_paired_ratio(stu
     assert list(curves) == ["text"]  # the block's other policies have no results
     assert list(curves["text"]) == ["libero_spatial", "libero_object"]  # libero_goal has none either
     (s1, sr1, lo1, hi1, mr1), (s15, sr15, *_, mr15) = curves["text"]["libero_object"]
-    assert (s1, sr1, mr1) == (1.0, 50.0, 1.0)
+    assert (s1, sr1, mr1) == (1.0, 50.0, None)  # 1x: its 2 successes are its 2 pairs, under MIN_PLOT_PAIRS
     assert (round(lo1), round(hi1)) == (15, 85)  # Wilson, 2 of 4
     assert (s15, sr15) == (1.5, 100.0)
-    assert mr15 == pytest.approx(250 / 200)  # paired: 1x steps over 1.5x steps on the states that succeed at both
+    assert mr15 is None  # 2 pairs (the states that succeed at both), under MIN_PLOT_PAIRS: not drawn
+    (_, _, _, _, mr1), (_, _, _, _, mr15) = curves["text"]["libero_spatial"]
+    assert (mr1, study.MIN_PLOT_PAIRS) == (1.0, 3)
+    assert mr15 == pytest.approx(150 / 100)  # 4 pairs: 1x steps over 1.5x steps on the states that succeed at both
 
 
 def test_the_suites_study_draws_a_figure_per_block_and_links_it(study, tmp_path):
