@@ -20,6 +20,11 @@ def pc():
     return load_script("benchmarks/paired_compare.py")
 
 
+def run_script(*args: str) -> str:
+    """The script's printed lines, run as a user would."""
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, check=True).stdout
+
+
 def results(tmp_path: Path) -> Path:
     """tempo at 1x: episodes 0-3 succeed in 200 steps, 4 fails; phase: 0-2 in 150 steps, 3 fails, 4 in 300."""
     eps = [ep("tempo", "fixed:1", i < 4, 200 if i < 4 else 455, episode=i) for i in range(5)]
@@ -60,12 +65,7 @@ def test_two_policies_and_the_printed_line(pc, tmp_path):
     assert (r["only_a"], r["only_b"]) == (2, 0)
     d, lo, _ = r["difference"]
     assert d == pytest.approx(0.4) and lo == pytest.approx(0.4 - 1.959963984540054 * math.sqrt(2 - 4 / 5) / 5)
-    out = subprocess.run(
-        [sys.executable, str(SCRIPT), f"{path}:tempo@fixed:1", f"{path}:tempo@phase", "--within", "250"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
+    out = run_script(f"{path}:tempo@fixed:1", f"{path}:tempo@phase", "--within", "250")
     assert "5 paired episodes" in out and "B's speed vs A 1.33 (3 pairs)" in out
     assert "within 250 steps: A 80%" in out and "B 60%" in out
 
@@ -105,11 +105,6 @@ def test_every_condition_pairs_condition_by_condition(pc, tmp_path):
     # base has only fixed:1: its five episodes pair with tempo's fixed:1 ones, tempo's phase episodes have no partner
     r = pc.compare(every, pc.episodes(f"{path}:base@*"))
     assert (r["pairs"], r["only_a"], r["only_b"]) == (5, 2, 0)
-    out = subprocess.run(
-        [sys.executable, str(SCRIPT), f"{path}:tempo", f"{path}:tempo", "--condition", "*"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
+    out = run_script(f"{path}:tempo", f"{path}:tempo", "--condition", "*")
     # an arm against itself over both conditions: ten pairs, 8 successes each, no discordant pair
     assert "10 paired episodes" in out and "A 80%" in out and "only A 0, only B 0" in out
