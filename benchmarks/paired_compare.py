@@ -49,6 +49,7 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
         parts = enumerate(spec.split("+"))
         return {(i, *key): r for i, part in parts for key, r in episodes(part, default_condition).items()}
     paths, policy, condition = split_arm(spec, default_condition)
+    every = condition == ALL_CONDITIONS
     out: dict[tuple, dict] = {}
     source: dict[tuple, str] = {}
     for path in paths:
@@ -60,9 +61,9 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
         if not mine:
             raise SystemExit(f"{path}: no episodes of policy {policy!r}")
         for r in mine:
-            if condition != ALL_CONDITIONS and r["condition"] != condition:
+            if not every and r["condition"] != condition:
                 continue
-            key = pair_key(r) if condition != ALL_CONDITIONS else (r["condition"], *pair_key(r))
+            key = (r["condition"], *pair_key(r)) if every else pair_key(r)
             if key in source:
                 # two runs of one episode in one arm (two training seeds, or a results JSON beside its own
                 # episodes log) would silently keep the last: replicates pool as ARM+ARM

@@ -243,6 +243,13 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
     return timings
 
 
+def suite_results(out: Path, suite: str, block: str, name: str) -> list[dict] | None:
+    """The result rows of one suite's eval of a block's policy (``OUT/<suite>/<block>/<name>.json``); None before
+    that eval has run."""
+    path = out / suite / block / f"{name}.json"
+    return json.loads(path.read_text())["results"] if path.is_file() else None
+
+
 def suites_table(out: Path, suites: list[str], block: str, suffix: str = "") -> str:
     """One block laid out as the paper's tables: per (policy, condition) a success column per suite with its
     Wilson 95% interval, the average over the suites, Steps (mean over suites), the paired Model Ratio (mean over
@@ -256,9 +263,9 @@ def suites_table(out: Path, suites: list[str], block: str, suffix: str = "") -> 
     for name in names:
         per_suite = {}
         for suite in suites:
-            path = out / suite / block / f"{name}{suffix}.json"
-            if path.is_file():
-                per_suite[suite] = {r["condition"]: r for r in json.loads(path.read_text())["results"]}
+            rows = suite_results(out, suite, block, name + suffix)
+            if rows is not None:
+                per_suite[suite] = {r["condition"]: r for r in rows}
         conditions = list(dict.fromkeys(c for rows in per_suite.values() for c in rows))
         for i, cond in enumerate(conditions):
             cells, rates, steps, ratios, pairs, data = [], [], [], [], 0, []
@@ -307,16 +314,15 @@ def speed_curves(out: Path, suites: list[str], block: str) -> dict[str, dict[str
     curves: dict[str, dict[str, list[tuple]]] = {}
     for name in BLOCKS[block]:
         for suite in suites:
-            path = out / suite / block / f"{name}.json"
-            if not path.is_file():
+            rows = suite_results(out, suite, block, name)
+            if rows is None:
                 continue
-            rows = [r for r in json.loads(path.read_text())["results"] if r["condition"].startswith("fixed:")]
             points = []
-            for r in sorted(rows, key=lambda r: float(r["condition"].split(":", 1)[1])):
-                lo, hi = wilson_interval(r["successes"], r["episodes"])
-                speed = float(r["condition"].split(":", 1)[1])
+            # fixed-speed rows only: a scheduler's row has no commanded speed to put on the axis
+            for r in sorted((r for r in rows if r["condition"].startswith("fixed:")), key=lambda r: r["speed"]):
+                lo, hi = r["success_ci"]
                 paired = r["model_ratio_paired"] if (r["n_pairs"] or 0) >= MIN_PLOT_PAIRS else None
-                points.append((speed, 100 * r["success_rate"], 100 * lo, 100 * hi, paired))
+                points.append((r["speed"], 100 * r["success_rate"], 100 * lo, 100 * hi, paired))
             curves.setdefault(name, {})[suite] = points
     return curves
 
@@ -324,12 +330,12 @@ def speed_curves(out: Path, suites: list[str], block: str) -> dict[str, dict[str
 def plot_suites(out: Path, suites: list[str], block: str) -> Path | None:
     """``OUT/<block>.png``: per policy of the block, success (with its 95% interval) and the paired Model Ratio
     against the commanded speed, a line per suite; None without the plot extra or without results."""
-    curves = speed_curves(out, suites, block)
     try:
         import matplotlib
     except ImportError:
         print(f"no {block}.png: matplotlib is not installed (pip install -e '.[plot]')")
         return None
+    curves = speed_curves(out, suites, block)
     if not curves:
         return None
     from tempovla.eval.report import save_figure
