@@ -19,7 +19,11 @@ other, and ``OUT/STUDY.md`` lays each block out as the paper does: a success col
 average over suites, Steps, the paired Model Ratio and the Data Ratio, with ``OUT/<block>.png`` (success and the
 paired Model Ratio against the speed, a line per suite; needs the plot extra), then the wall time and core-hours per
 suite (``OUT/study_timings.json``; each suite's STUDY.md ends with its own, by stage, from ``stage_times.json``,
-which every run of the study adds to).
+which every run of the study adds to) and the core-hours per block (each training's and each eval's own process time
+in ``OUT/<suite>/job_times.json``).
+A second training seed on the same demos: ``--seed 1 --data-seed 0 --out OTHER``, with each
+``OTHER/<suite>/data_<suite>`` a link to the first study's (generation finds its files done) or made again (every demo
+is a pure function of its seed); pair the two seeds' evals with ``benchmarks/paired_compare.py A.json:P+B.json:P``.
 Policies train on the goal state (``--state-keys auto``: libero_10's tasks span eight scenes whose flat states
 differ in width, and on the other suites it ties or wins against the flat state). ``--budget data`` evaluates under
 LIBERO's budget rule applied to the generated demos (``tempovla.eval.config.pace_matched_budget``; the results then
@@ -118,7 +122,13 @@ def main() -> None:
         help="where the evals' episodes run (tempovla eval --backend); with ray, --ray-address joins a cluster",
     )
     ap.add_argument("--ray-address", help="an existing Ray cluster for the evals (with --backend ray)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="training and evaluation seed")
+    ap.add_argument(
+        "--data-seed",
+        type=int,
+        help="generation seed (default: --seed); keep it at the first study's value to train a second seed on the "
+        "same demos (its data folders linked into the new --out)",
+    )
     ap.add_argument("--out", default="runs/study")
     args = ap.parse_args()
     blocks = [b.strip() for b in args.blocks.split(",") if b.strip()]
@@ -136,16 +146,22 @@ def main() -> None:
     for suite in suites:
         print(f"== {suite}", flush=True)
         timings[suite] = run_suite(args, suite, blocks, Path(args.out) / suite)
-    write_suites_tables(Path(args.out), suites, blocks, timings, " ".join(sys.argv))
+    write_suites_tables(Path(args.out), suites, blocks, timings, " ".join(sys.argv), args.parallel)
+
+
+def generate_command(args: argparse.Namespace, suite: str, data: Path) -> list[str]:
+    """The ``tempovla generate`` arguments of a suite's demos: ``--data-seed`` when given, else ``--seed``."""
+    data_seed = args.seed if args.data_seed is None else args.data_seed
+    gen = ["generate", "--suite", suite, "--episodes-per-task", str(args.demos), "--tasks", args.tasks]
+    gen += ["--out", str(data), "--workers", str(args.parallel), "--seed", str(data_seed)]
+    return gen + (["--max-attempts", str(args.max_attempts)] if args.max_attempts else [])
 
 
 def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path) -> dict[str, float]:
     """One suite's study in ``out`` (generate, train, evaluate, its STUDY.md); its stages' wall seconds."""
     t0 = time.perf_counter()
     data = out / f"data_{suite}"
-    gen = ["generate", "--suite", suite, "--episodes-per-task", str(args.demos), "--tasks", args.tasks]
-    gen += ["--out", str(data), "--workers", str(args.parallel), "--seed", str(args.seed)]
-    gen += ["--max-attempts", str(args.max_attempts)] if args.max_attempts else []
+    gen = generate_command(args, suite, data)
     state_keys = state_keys_for(suite, args.state_keys)
     chosen = [name for b in blocks for name in BLOCKS[b]]
     wanted = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else chosen
@@ -180,6 +196,9 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
     t1 = time.perf_counter()
 
     suffix = "" if args.controller == "default" else f"_{args.controller}"
+    # each process's own wall seconds and the cores it held, for the per-block core-hours (job_times.json)
+    job_s: dict[str, tuple[float, int]] = {}
+    started: dict[str, float] = {}
     for i in range(0, len(jobs), args.parallel):
         procs = {}
         for block, name, speeds, cond in jobs[i : i + args.parallel]:
@@ -196,8 +215,9 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
             cmd += ["--resume", str(run)] if saved else ["--out", str(run)]
             log = out / "logs" / f"train_{block}_{name}.log"
             print(f"training {block}/{name} on speeds {speeds} ({cond})", flush=True)
+            started[f"train {block}/{name}"] = time.perf_counter()
             procs[f"train {block}/{name}"] = (run_cli(cmd, log), log)
-        wait_all(procs)
+        job_s |= {key: (end - started[key], 1) for key, end in wait_all(procs).items()}
     timings["train_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
@@ -214,13 +234,16 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
             # an eval killed mid-sweep continues from its episodes log (<json stem>.episodes.jsonl)
             cmd += ["--resume", "--backend", args.backend]
             cmd += ["--ray-address", args.ray_address] if args.ray_address else []
-            cmd += ["--workers", str(max(1, args.parallel // len(batch)))]  # a lone eval gets every core
+            workers = max(1, args.parallel // len(batch))  # a lone eval gets every core
+            cmd += ["--workers", str(workers)]
             cmd += ["--scheduler", "phase"] if args.phase else []
             cmd += ["--max-steps", str(max_steps)] if max_steps else []
             log = out / "logs" / f"eval_{block}_{name}{suffix}.log"
             print(f"evaluating {block}/{name} at {speeds}", flush=True)
-            procs[f"eval {block}/{name}"] = (run_cli(cmd, log), log)
-        wait_all(procs)
+            started[f"eval {block}/{name}{suffix}"] = time.perf_counter()
+            procs[f"eval {block}/{name}{suffix}"] = (run_cli(cmd, log), log, workers)
+        ended = wait_all({key: (proc, log) for key, (proc, log, _) in procs.items()})
+        job_s |= {key: (end - started[key], procs[key][2]) for key, end in ended.items()}
     timings["eval_s"] = time.perf_counter() - t2
 
     lines = [f"# tempovla study ({suite}, tasks {args.tasks})", "", f"Command: `{' '.join(sys.argv)}`", ""]
@@ -230,6 +253,8 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
             lines += [f"### {name}{suffix}", "", (out / block / f"{name}{suffix}.md").read_text().strip(), ""]
     timings = add_stage_times(out / "stage_times.json", timings, args.parallel)
     lines.append(stage_times(timings))
+    per_job = add_job_times(out / "job_times.json", job_s)
+    lines += ["", block_times_line(per_job, blocks)]
     write_text_atomic(out / f"STUDY{suffix}.md", "\n".join(lines) + "\n")
     summary = {
         block: {
@@ -382,6 +407,42 @@ def add_stage_times(path: Path, run: dict[str, float], parallel: int) -> dict[st
     return total
 
 
+def add_job_times(path: Path, run: dict[str, tuple[float, int]]) -> dict[str, dict[str, float]]:
+    """Add one run's per-process seconds (``{"train <block>/<name>": (seconds, cores)}``, likewise ``eval``) to a
+    suite's totals in ``path``; returns ``{job: {"s": seconds, "core_s": seconds x cores}}`` over every run.
+
+    A job resumed in a later run adds its second part; a job a run found done adds nothing.
+    """
+    prior = json.loads(path.read_text()) if path.is_file() else {}
+    total = {job: dict(t) for job, t in prior.items()}
+    for job, (seconds, cores) in run.items():
+        t = total.setdefault(job, {"s": 0.0, "core_s": 0.0})
+        t["s"] += seconds
+        t["core_s"] += seconds * cores
+    write_json_atomic(path, total)
+    return total
+
+
+def block_core_s(per_job: dict[str, dict[str, float]], block: str) -> dict[str, float]:
+    """A block's core-seconds by stage, from a suite's ``job_times.json`` (its trainings and its evals, every
+    controller preset)."""
+    spent = {"train": 0.0, "eval": 0.0}
+    for job, t in per_job.items():
+        stage, _, rest = job.partition(" ")
+        if rest.split("/", 1)[0] == block and stage in spent:
+            spent[stage] += t["core_s"]
+    return spent
+
+
+def block_times_line(per_job: dict[str, dict[str, float]], blocks: list[str]) -> str:
+    """One sentence: each block's training and evaluation core-hours (generation is shared by the blocks)."""
+    parts = []
+    for block in blocks:
+        spent = block_core_s(per_job, block)
+        parts.append(f"{block} {spent['train'] / 3600:.2f} (train) + {spent['eval'] / 3600:.2f} (eval)")
+    return "Core-hours per block, from each process's own wall time x its cores: " + "; ".join(parts) + "."
+
+
 def stage_times(totals: dict[str, float]) -> str:
     """A suite's wall time by stage and the core-hours it can have held, summed over the runs that built it."""
     listed = ", ".join(f"{k.removesuffix('_s')} {totals[k]:.0f} s" for k in STAGES)
@@ -391,8 +452,11 @@ def stage_times(totals: dict[str, float]) -> str:
     )
 
 
-def write_suites_tables(out: Path, suites: list[str], blocks: list[str], timings: dict, command: str) -> None:
-    """``OUT/STUDY.md``: every block across the suites, then the wall time and core-hours of each suite's stages."""
+def write_suites_tables(
+    out: Path, suites: list[str], blocks: list[str], timings: dict, command: str, parallel: int = 2
+) -> None:
+    """``OUT/STUDY.md``: every block across the suites, then the wall time and core-hours of each suite's stages
+    and of each block (``block_table``)."""
     lines = [f"# tempovla study across {', '.join(suites)}", "", f"Command: `{command}`", ""]
     for block in blocks:
         lines += [f"## {block}", "", suites_table(out, suites, block), ""]
@@ -405,10 +469,38 @@ def write_suites_tables(out: Path, suites: list[str], blocks: list[str], timings
         cells = " | ".join(f"{t[k]:.0f}" for k in STAGES) + f" | {sum(t[k] for k in STAGES) / 60:.1f}"
         lines.append(f"| {suite} | {cells} | {t['core_s'] / 3600:.2f} |")
     note = "Summed over the runs that built each suite; core-hours: each run's wall time x its --parallel, at most."
-    lines += ["", note, ""]
+    lines += ["", note, "", block_table(out, suites, blocks, parallel), ""]
     write_text_atomic(out / "STUDY.md", "\n".join(lines))
     write_json_atomic(out / "study_timings.json", timings)
     print(f"wrote {out / 'STUDY.md'}")
+
+
+def block_table(out: Path, suites: list[str], blocks: list[str], parallel: int) -> str:
+    """Per block, its core-hours over the suites (trainings, evals; from each suite's ``job_times.json``) and the
+    minutes they come to on ``parallel`` busy cores; generation, shared by every block, is in the suite table."""
+    per_suite = {}
+    for suite in suites:
+        path = out / suite / "job_times.json"
+        per_suite[suite] = json.loads(path.read_text()) if path.is_file() else {}
+    lines = [
+        f"| block | train (core-h) | eval (core-h) | core-hours | minutes on {parallel} cores |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for block in blocks:
+        train = sum(block_core_s(jobs, block)["train"] for jobs in per_suite.values())
+        evals = sum(block_core_s(jobs, block)["eval"] for jobs in per_suite.values())
+        total = train + evals
+        lines.append(
+            f"| {block} | {train / 3600:.2f} | {evals / 3600:.2f} | {total / 3600:.2f} | {total / parallel / 60:.1f} |"
+        )
+    missing = [s for s, jobs in per_suite.items() if not jobs]
+    lines.append("")
+    lines.append(
+        "Each process's own wall time x the cores it held (one per training, its workers per eval), summed over the "
+        "suites and the runs that built them; the minutes assume the cores kept busy."
+        + (f" No per-process times for {', '.join(missing)} (run before they were kept)." if missing else "")
+    )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,10 @@
-from tempovla.eval.demo import DemoConfig, summary_markdown, target_checks
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tempovla.eval.demo import DemoConfig, summary_markdown, target_checks, wait_all
 from tempovla.eval.metrics import aggregate
 from test_eval_aggregate import ep
 
@@ -82,3 +88,20 @@ def test_the_budget_of_a_dataset_comes_from_its_longest_demo(tmp_path):
     eps = [Episode(f"demo_{i}", np.zeros((n, 7), np.float32)) for i, n in enumerate((100, 412, 250))]
     write_episodes(tmp_path / "d.hdf5", eps, compression=None)
     assert data_budget("libero_object", tmp_path / "d.hdf5") == (455, 412)
+
+
+def test_wait_all_dates_each_process_by_its_own_end_and_names_a_failure(tmp_path):
+    def start(code: str, name: str):
+        log = tmp_path / f"{name}.log"
+        return subprocess.Popen([sys.executable, "-c", code], stdout=log.open("w"), stderr=subprocess.STDOUT), log
+
+    t0 = time.perf_counter()
+    # the slow one first: waiting on them in turn would date the quick one by the slow one's end
+    ended = wait_all({"slow": start("import time; time.sleep(1.5)", "slow"), "quick": start("pass", "quick")}, 0.05)
+    assert set(ended) == {"slow", "quick"}
+    assert ended["quick"] < ended["slow"]
+    assert ended["slow"] - t0 >= 1.5
+    failing = start("import sys; print('bad value 7'); sys.exit(3)", "bad")
+    with pytest.raises(RuntimeError, match="stage 'bad' failed") as err:
+        wait_all({"bad": failing}, 0.05)
+    assert "bad value 7" in str(err.value)

@@ -61,7 +61,15 @@ def test_a_policy_folder_trained_on_another_state_is_refused_before_anything_run
     run.mkdir(parents=True)
     (run / "config.json").write_text(json.dumps({"train": {"data": str(out / "data_libero_10"), "state_keys": []}}))
     args = argparse.Namespace(
-        demos=2, tasks="0", parallel=1, seed=0, max_attempts=None, state_keys="auto", policies="text", blocks="table2"
+        demos=2,
+        tasks="0",
+        parallel=1,
+        seed=0,
+        data_seed=None,
+        max_attempts=None,
+        state_keys="auto",
+        policies="text",
+        blocks="table2",
     )
     with pytest.raises(SystemExit, match="trained on state keys flat, not goal"):
         study.run_suite(args, "libero_10", ["table2"], out)
@@ -122,3 +130,45 @@ def test_the_suites_study_draws_a_figure_per_block_and_links_it(study, tmp_path)
     text = (tmp_path / "STUDY.md").read_text()
     assert "![table2: success and paired Model Ratio per suite](table2.png)" in text
     assert "table6.png" not in text
+
+
+def test_a_second_training_seed_keeps_the_first_studys_demos(study, tmp_path):
+    import argparse
+
+    args = argparse.Namespace(demos=20, tasks="0,1", parallel=2, seed=1, data_seed=0, max_attempts=None)
+    gen = study.generate_command(args, "libero_goal", tmp_path / "data_libero_goal")
+    assert gen[gen.index("--seed") + 1] == "0"  # the data of seed 0, so generate resumes the linked files
+    args.data_seed = None
+    gen = study.generate_command(args, "libero_goal", tmp_path / "data_libero_goal")
+    assert gen[gen.index("--seed") + 1] == "1"
+    assert "--max-attempts" not in gen
+    args.max_attempts = 40
+    assert study.generate_command(args, "libero_goal", tmp_path)[-2:] == ["--max-attempts", "40"]
+
+
+def test_per_process_times_add_up_per_block_over_resumed_runs_and_suites(study, tmp_path):
+    path = tmp_path / "libero_spatial" / "job_times.json"
+    path.parent.mkdir()
+    first = {"train table2/text": (600.0, 1), "train table6/wide": (900.0, 1), "eval table2/text": (300.0, 2)}
+    study.add_job_times(path, first)
+    # resumed: the eval's second part ran alone on 2 workers, a cotune eval under another controller preset
+    total = study.add_job_times(path, {"eval table2/text": (150.0, 2), "eval cotune/to_3x_wide": (360.0, 2)})
+    assert total["eval table2/text"] == {"s": 450.0, "core_s": 900.0}
+    assert total["train table6/wide"] == {"s": 900.0, "core_s": 900.0}
+    assert json.loads(path.read_text()) == total
+    assert study.block_core_s(total, "table2") == {"train": 600.0, "eval": 900.0}
+    assert study.block_core_s(total, "cotune") == {"train": 0.0, "eval": 720.0}
+    assert study.block_times_line(total, ["table2", "table6"]) == (
+        "Core-hours per block, from each process's own wall time x its cores: table2 0.17 (train) + 0.25 (eval); "
+        "table6 0.25 (train) + 0.00 (eval)."
+    )
+    # a second suite with the same block; a third without per-process times (a study from before they were kept)
+    other = tmp_path / "libero_object" / "job_times.json"
+    other.parent.mkdir()
+    study.add_job_times(other, {"train table2/text": (1200.0, 1), "eval table2/text": (600.0, 2)})
+    table = study.block_table(tmp_path, ["libero_spatial", "libero_object", "libero_goal"], ["table2"], 2)
+    lines = table.splitlines()
+    assert lines[0] == "| block | train (core-h) | eval (core-h) | core-hours | minutes on 2 cores |"
+    # train 600 + 1200 s, eval 900 + 1200 core-s: 3900 core-s, 1.08 core-hours, 32.5 minutes on 2 cores
+    assert lines[2] == "| table2 | 0.50 | 0.58 | 1.08 | 32.5 |"
+    assert "No per-process times for libero_goal" in lines[-1]

@@ -65,12 +65,24 @@ def run_cli(args: list[str], log: Path) -> subprocess.Popen:
     )
 
 
-def wait_all(procs: dict[str, tuple[subprocess.Popen, Path]]) -> None:
-    """Wait for every ``{name: (process, log)}``; the first failure raises with the tail of its log."""
-    for name, (proc, log) in procs.items():
-        if proc.wait() != 0:
-            tail = log.read_text().strip().splitlines()[-5:]
-            raise RuntimeError(f"stage {name!r} failed (log {log}):\n" + "\n".join(tail))
+def wait_all(procs: dict[str, tuple[subprocess.Popen, Path]], poll_s: float = 0.5) -> dict[str, float]:
+    """Wait for every ``{name: (process, log)}``; the first failure raises with the tail of its log.
+
+    Returns when each process ended (``time.perf_counter()``, to within ``poll_s``): processes run side by side,
+    so waiting on them in turn would date a quick one by the slow one before it.
+    """
+    ended: dict[str, float] = {}
+    while True:
+        for name, (proc, log) in procs.items():
+            if name in ended or proc.poll() is None:
+                continue
+            if proc.returncode != 0:
+                tail = log.read_text().strip().splitlines()[-5:]
+                raise RuntimeError(f"stage {name!r} failed (log {log}):\n" + "\n".join(tail))
+            ended[name] = time.perf_counter()
+        if len(ended) == len(procs):
+            return ended
+        time.sleep(poll_s)
 
 
 def run_demo(cfg: DemoConfig) -> dict:
