@@ -41,7 +41,6 @@ from pathlib import Path
 
 from tempovla.common import write_json_atomic, write_text_atomic
 from tempovla.eval.demo import run_cli, wait_all
-from tempovla.eval.metrics import wilson_interval
 from tempovla.sim.goal_state import expand_state_keys
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -299,7 +298,7 @@ def suites_table(out: Path, suites: list[str], block: str, suffix: str = "") -> 
                 if r is None:
                     cells.append("-")
                     continue
-                lo, hi = wilson_interval(r["successes"], r["episodes"])
+                lo, hi = r["success_ci"]  # Wilson 95%, as eval wrote it
                 cells.append(f"{100 * r['success_rate']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]")
                 rates.append(r["success_rate"])
                 steps += [r["steps"]] if r["steps"] is not None else []
