@@ -11,24 +11,27 @@ under and, optionally, within shorter budgets (``--within 280``): episodes are d
 success within b steps is what a run under budget b would have given. Replicates (training seeds, each evaluated on the
 same episodes) pool as ``ARM+ARM``: the i-th part of A is paired with the i-th part of B, episode by episode.
 The condition ``*`` takes every condition of the arm, paired condition by condition (two schemes over all the speeds
-both were evaluated at, as the paper's Table 2 averages them).
+both were evaluated at, as the paper's Table 2 averages them); a pattern such as ``fixed:*`` takes the conditions it
+matches (every fixed speed, not a scheduler's row).
 
 Usage:  python benchmarks/paired_compare.py A.json[,A2.json]:policy_a B.episodes.jsonl:policy_b
             [--condition fixed:1] [--within 280,350]
         python benchmarks/paired_compare.py R.json:tempo@fixed:1 R.json:tempo@phase
         python benchmarks/paired_compare.py S0.json:a0+S1.json:a1 S0.json:b0+S1.json:b1     (two training seeds)
         python benchmarks/paired_compare.py SP.json,OB.json:text@* SP2.json,OB2.json:modulation@*   (all speeds)
+        python benchmarks/paired_compare.py R.json:text@fixed:* R.json:modulation@fixed:*   (fixed speeds only)
 """
 
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import math
 
 from tempovla.eval.episodes_log import read_records
 from tempovla.eval.metrics import Z95, mcnemar_p, pair_key, wilson_interval
 
-#: the condition that takes every condition of an arm (``FILE:POLICY@*``)
+#: the condition that takes every condition of an arm (``FILE:POLICY@*``); a condition with it is a pattern
 ALL_CONDITIONS = "*"
 
 
@@ -43,13 +46,14 @@ def split_arm(spec: str, default_condition: str) -> tuple[list[str], str, str]:
 
 def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]:
     """``{(suite, task, episode): record}`` of one arm (a policy at one condition), from its spec; replicates
-    (``ARM+ARM``) are keyed ``(i, suite, task, episode)``, i the replicate's place; the condition ``*`` (every
-    condition) keys ``(condition, suite, task, episode)``, so two such arms pair at each condition they share."""
+    (``ARM+ARM``) are keyed ``(i, suite, task, episode)``, i the replicate's place; a condition pattern (``*``,
+    every condition, or ``fixed:*``, every fixed speed) keys ``(condition, suite, task, episode)``, so two such
+    arms pair at each condition they share."""
     if "+" in spec:
         parts = enumerate(spec.split("+"))
         return {(i, *key): r for i, part in parts for key, r in episodes(part, default_condition).items()}
     paths, policy, condition = split_arm(spec, default_condition)
-    every = condition == ALL_CONDITIONS
+    every = ALL_CONDITIONS in condition  # a pattern: every condition it matches, paired condition by condition
     out: dict[tuple, dict] = {}
     source: dict[tuple, str] = {}
     for path in paths:
@@ -61,7 +65,7 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
         if not mine:
             raise SystemExit(f"{path}: no episodes of policy {policy!r}")
         for r in mine:
-            if not every and r["condition"] != condition:
+            if not (fnmatch.fnmatchcase(r["condition"], condition) if every else r["condition"] == condition):
                 continue
             key = (r["condition"], *pair_key(r)) if every else pair_key(r)
             if key in source:

@@ -108,3 +108,13 @@ def test_every_condition_pairs_condition_by_condition(pc, tmp_path):
     out = run_script(f"{path}:tempo", f"{path}:tempo", "--condition", "*")
     # an arm against itself over both conditions: ten pairs, 8 successes each, no discordant pair
     assert "10 paired episodes" in out and "A 80%" in out and "only A 0, only B 0" in out
+
+
+def test_a_condition_pattern_takes_the_conditions_it_matches(pc, tmp_path):
+    path = results(tmp_path)
+    fixed = pc.episodes(f"{path}:tempo@fixed:*")
+    # tempo's five fixed:1 episodes, not its phase row
+    assert sorted(fixed) == [("fixed:1", "libero_object", 0, i) for i in range(5)]
+    assert len(pc.episodes(f"{path}:tempo@*")) == 10
+    with pytest.raises(SystemExit, match="at condition 'fixed:2\\*'"):
+        pc.episodes(f"{path}:tempo@fixed:2*")
