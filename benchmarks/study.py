@@ -23,7 +23,9 @@ which every run of the study adds to) and the core-hours per block (each trainin
 in ``OUT/<suite>/job_times.json``).
 A second training seed on the same demos: ``--seed 1 --data-seed 0 --out OTHER``, with each
 ``OTHER/<suite>/data_<suite>`` a link to the first study's (generation finds its files done) or made again (every demo
-is a pure function of its seed); pair the two seeds' evals with ``benchmarks/paired_compare.py A.json:P+B.json:P``.
+is a pure function of its seed); ``--pool FIRST`` (run again once both are done: nothing is re-run) lays the blocks out
+over both seeds' episodes in ``OUT/STUDY_pooled.md`` (each cell over 2 x its episodes, a paired Model Ratio over the
+pairs within each training), and ``benchmarks/paired_compare.py A.json:P+B.json:P`` pairs the two seeds' evals.
 Policies train on the goal state (``--state-keys auto``: libero_10's tasks span eight scenes whose flat states
 differ in width, and on the other suites it ties or wins against the flat state). ``--budget data`` evaluates under
 LIBERO's budget rule applied to the generated demos (``tempovla.eval.config.pace_matched_budget``; the results then
@@ -37,6 +39,7 @@ import json
 import shutil
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from tempovla.common import write_json_atomic, write_text_atomic
@@ -129,6 +132,11 @@ def main() -> None:
         "same demos (its data folders linked into the new --out)",
     )
     ap.add_argument("--out", default="runs/study")
+    ap.add_argument(
+        "--pool",
+        help="comma-separated other studies of the same blocks (other training seeds, evaluated on the same "
+        "episodes): also lay each block out over --out's and their episodes together, in OUT/STUDY_pooled.md",
+    )
     args = ap.parse_args()
     blocks = [b.strip() for b in args.blocks.split(",") if b.strip()]
     for b in blocks:
@@ -138,7 +146,11 @@ def main() -> None:
     for suite in suites:
         if suite not in SUITES:
             raise SystemExit(f"unknown suite {suite!r}; expected one of {', '.join(SUITES)} or all")
-    if len(suites) == 1:
+    pooled = [Path(args.out)] + [Path(x.strip()) for x in (args.pool or "").split(",") if x.strip()]
+    for other in pooled[1:]:
+        if not other.is_dir():
+            raise SystemExit(f"--pool {other}: no such study folder")
+    if len(suites) == 1 and not args.pool:
         run_suite(args, suites[0], blocks, Path(args.out))
         return
     timings = {}
@@ -146,6 +158,8 @@ def main() -> None:
         print(f"== {suite}", flush=True)
         timings[suite] = run_suite(args, suite, blocks, Path(args.out) / suite)
     write_suites_tables(Path(args.out), suites, blocks, timings, " ".join(sys.argv), args.parallel)
+    if args.pool:
+        write_pooled_tables(pooled, suites, blocks, " ".join(sys.argv))
 
 
 def generate_command(args: argparse.Namespace, suite: str, data: Path) -> list[str]:
@@ -267,14 +281,39 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
     return timings
 
 
-def suite_results(out: Path, suite: str, block: str, name: str) -> list[dict] | None:
+def suite_results(out: Path | Sequence[Path], suite: str, block: str, name: str) -> list[dict] | None:
     """The result rows of one suite's eval of a block's policy (``OUT/<suite>/<block>/<name>.json``); None before
-    that eval has run."""
-    path = out / suite / block / f"{name}.json"
-    return json.loads(path.read_text())["results"] if path.is_file() else None
+    that eval has run. Several studies (training seeds of the same blocks): the rows of their episodes pooled
+    (``pooled_results``), None until every one of them has that eval."""
+    outs = [out] if isinstance(out, Path) else list(out)
+    paths = [o / suite / block / f"{name}.json" for o in outs]
+    if not all(path.is_file() for path in paths):
+        return None
+    docs = [json.loads(path.read_text()) for path in paths]
+    return docs[0]["results"] if len(docs) == 1 else pooled_results(docs, name)
 
 
-def suites_table(out: Path, suites: list[str], block: str, suffix: str = "") -> str:
+def pooled_results(docs: Sequence[dict], name: str) -> list[dict]:
+    """One policy's result rows over several results JSONs of the same evaluation (training seeds): every
+    episode aggregated again, at the first one's speeds, schedulers and Data Ratios. An episode pairs only with its
+    own study's (the study's place joins its episode number in the pair key), so a paired Model Ratio is over the
+    states that succeed at both conditions within one training."""
+    from tempovla.eval.metrics import aggregate
+
+    first = docs[0]["results"]
+    fixed = [r for r in first if r["condition"].startswith("fixed:")]
+    schedulers = [r["condition"] for r in first if not r["condition"].startswith("fixed:")]
+    data_ratios = {name: {r["speed"]: r["data_ratio"] for r in fixed}}
+    episodes = [
+        {**e, "episode": (i, e["episode"])}
+        for i, doc in enumerate(docs)
+        for e in doc["per_episode"]
+        if e["policy"] == name
+    ]
+    return aggregate(episodes, [name], [r["speed"] for r in fixed], schedulers, data_ratios)
+
+
+def suites_table(out: Path | Sequence[Path], suites: list[str], block: str, suffix: str = "") -> str:
     """One block laid out as the paper's tables: per (policy, condition) a success column per suite with its
     Wilson 95% interval, the average over the suites, Steps (mean over suites), the paired Model Ratio (mean over
     suites, with the pairs summed) and the Data Ratio (mean over suites)."""
@@ -331,7 +370,7 @@ PAPER_TABLE6 = {
 MIN_PLOT_PAIRS = 3
 
 
-def speed_curves(out: Path, suites: list[str], block: str) -> dict[str, dict[str, list[tuple]]]:
+def speed_curves(out: Path | Sequence[Path], suites: list[str], block: str) -> dict[str, dict[str, list[tuple]]]:
     """A block's fixed-speed rows for a plot: policy -> suite -> ``(speed, success %, Wilson low %, high %,
     paired Model Ratio or None)`` by increasing speed (None also under ``MIN_PLOT_PAIRS`` pairs); suites without
     that policy's results are left out."""
@@ -351,9 +390,10 @@ def speed_curves(out: Path, suites: list[str], block: str) -> dict[str, dict[str
     return curves
 
 
-def plot_suites(out: Path, suites: list[str], block: str) -> Path | None:
+def plot_suites(out: Path | Sequence[Path], suites: list[str], block: str) -> Path | None:
     """``OUT/<block>.png``: per policy of the block, success (with its 95% interval) and the paired Model Ratio
-    against the commanded speed, a line per suite; None without the plot extra or without results."""
+    against the commanded speed, a line per suite; None without the plot extra or without results. Several
+    studies: their pooled rows, in the first one's ``<block>_pooled.png``."""
     try:
         import matplotlib
     except ImportError:
@@ -390,7 +430,7 @@ def plot_suites(out: Path, suites: list[str], block: str) -> Path | None:
         ax_sr.legend(fontsize=8)
         ax_mr.legend(fontsize=8)
     fig.tight_layout()
-    return save_figure(fig, out / f"{block}.png")
+    return save_figure(fig, out / f"{block}.png" if isinstance(out, Path) else out[0] / f"{block}_pooled.png")
 
 
 def add_stage_times(path: Path, run: dict[str, float], parallel: int) -> dict[str, float]:
@@ -472,6 +512,19 @@ def write_suites_tables(
     write_text_atomic(out / "STUDY.md", "\n".join(lines))
     write_json_atomic(out / "study_timings.json", timings)
     print(f"wrote {out / 'STUDY.md'}")
+
+
+def write_pooled_tables(outs: list[Path], suites: list[str], blocks: list[str], command: str) -> None:
+    """``OUT/STUDY_pooled.md``: every block across the suites over several studies' episodes together (training
+    seeds of the same blocks), each cell's interval over all of them; figures ``OUT/<block>_pooled.png``."""
+    lines = [f"# tempovla study across {', '.join(suites)}, pooled over {', '.join(map(str, outs))}", ""]
+    lines += [f"Command: `{command}`", ""]
+    for block in blocks:
+        lines += [f"## {block}", "", suites_table(outs, suites, block), ""]
+        figure = plot_suites(outs, suites, block)
+        lines += [f"![{block}, pooled: success and paired Model Ratio per suite]({figure.name})", ""] if figure else []
+    write_text_atomic(outs[0] / "STUDY_pooled.md", "\n".join(lines))
+    print(f"wrote {outs[0] / 'STUDY_pooled.md'}")
 
 
 def block_table(out: Path, suites: list[str], blocks: list[str], parallel: int) -> str:

@@ -172,3 +172,35 @@ def test_per_process_times_add_up_per_block_over_resumed_runs_and_suites(study, 
     # train 600 + 1200 s, eval 900 + 1200 core-s: 3900 core-s, 1.08 core-hours, 32.5 minutes on 2 cores
     assert lines[2] == "| table2 | 0.50 | 0.58 | 1.08 | 32.5 |"
     assert "No per-process times for libero_goal" in lines[-1]
+
+
+def write_episodes(out: Path, suite: str, name: str, wins_1x: int, steps_fast: int) -> None:
+    """A study's eval of one policy with its episodes: 4 states at 1x (the first wins_1x succeed in 200 steps) and
+    at 1.5x (all succeed in steps_fast)."""
+    eps = [ep(name, "fixed:1", i < wins_1x, 200, episode=i, budget=280) for i in range(4)]
+    eps += [ep(name, "fixed:1.5", True, steps_fast, episode=i, budget=280) for i in range(4)]
+    for e in eps:
+        e["suite"] = suite
+    rows = aggregate(eps, [name], [1.0, 1.5], [], {name: {1.0: 1.0, 1.5: 1.5}})
+    path = out / suite / "table2" / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"results": rows, "per_episode": eps}))
+
+
+def test_two_training_seeds_pool_their_episodes_and_pair_only_within_a_seed(study, tmp_path):
+    seed0, seed1 = tmp_path / "s0", tmp_path / "s1"
+    write_episodes(seed0, "libero_spatial", "text", wins_1x=4, steps_fast=100)
+    write_episodes(seed1, "libero_spatial", "text", wins_1x=2, steps_fast=160)
+    rows = {r["condition"]: r for r in study.suite_results([seed0, seed1], "libero_spatial", "table2", "text")}
+    assert (rows["fixed:1"]["successes"], rows["fixed:1"]["episodes"]) == (6, 8)
+    # pairs within a seed: 4 of seed 0 (200 vs 100 steps) and 2 of seed 1 (200 vs 160): 2400 / 720 steps
+    assert rows["fixed:1.5"]["n_pairs"] == 6
+    assert rows["fixed:1.5"]["model_ratio_paired"] == pytest.approx((6 * 200) / (4 * 100 + 2 * 160))
+    assert rows["fixed:1.5"]["data_ratio"] == 1.5
+    table = study.suites_table([seed0, seed1], ["libero_spatial"], "table2").splitlines()
+    assert table[2] == "| text | 1x | 75 [41, 93] | 75.0 | 200 | 1.00 (6) | 1.00 |"  # 6 of 8, Wilson
+    # a study without that eval yet: nothing pooled, the cell shows "-" rather than one seed's figure as both
+    assert study.suite_results([seed0, tmp_path / "s2"], "libero_spatial", "table2", "text") is None
+    study.write_pooled_tables([seed0, seed1], ["libero_spatial"], ["table2"], "study.py --pool s1")
+    text = (seed0 / "STUDY_pooled.md").read_text()
+    assert "| text | 1x | 75 [41, 93] |" in text and "pooled over" in text
