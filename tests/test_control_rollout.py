@@ -122,4 +122,5 @@ def test_a_failing_scheduler_never_stops_the_loop(libero_object_env):
     e, init = libero_object_env
     out = rollout(e, DownPolicy(), init, scheduler=BrokenScheduler(0.75), config=RolloutConfig(max_steps=10))
     assert out["scheduler_errors"] == 3 and out["error"] is None
+    assert out["scheduler_first_error"] == "RuntimeError: planner down"  # why, not only how often
     assert out["chunk_speeds"] == [0.75, 0.75, 0.75] and out["steps"] == 14  # budget ceil(10 / 0.75)

@@ -342,3 +342,33 @@ def test_the_sampler_steps_reach_the_policy_and_are_recorded(run: Path, process_
     assert three["controller_gap_pos"] != ten["controller_gap_pos"]
     with pytest.raises(ValueError, match="num_inference_steps must be >= 1, got 0"):
         dataclasses.replace(CONFIG, num_inference_steps=0)
+
+
+def test_the_phase_scheduler_watches_only_positions_the_observation_has():
+    from tempovla.eval.jobs import observed_object_keys
+
+    # libero_goal "put the bowl in the top drawer": the drawer region is a fixture's, with no position key
+    keys = observed_object_keys(
+        ["akita_black_bowl_1", "wooden_cabinet_1_top_region"], {"akita_black_bowl_1", "plate_1"}
+    )
+    assert keys == ["akita_black_bowl_1_pos"]
+    # a region of a movable object is its owner's position, named once
+    movable = {"alphabet_soup_1", "basket_1"}
+    assert observed_object_keys(["alphabet_soup_1", "basket_1_contain_region", "basket_1"], movable) == [
+        "alphabet_soup_1_pos",
+        "basket_1_pos",
+    ]
+    # "open the middle drawer": nothing movable, so the scheduler's default (every object) applies
+    assert observed_object_keys(["wooden_cabinet_1_middle_region"], {"akita_black_bowl_1"}) == []
+
+
+@pytest.mark.sim
+def test_every_phase_key_of_a_drawer_task_is_in_its_observation():
+    from tempovla.eval.jobs import object_keys_of
+    from tempovla.sim.env import make_env
+
+    keys = object_keys_of("libero_goal", 3)  # the bowl into the top drawer
+    assert keys == ["akita_black_bowl_1_pos"]
+    with make_env("libero_goal", 3) as env:
+        obs = env.reset(env.sample_init_state(0))
+    assert all(k in obs for k in keys)

@@ -127,6 +127,9 @@ class _Episode:
         self.gaps_pos: list[float] = []
         self.gaps_rot: list[float] = []
         self.clipped = self.scheduler_errors = self.step = 0
+        #: the first scheduler failure as one line (type and message): the loop carries on at the fallback speed,
+        #: and a count alone would not say why
+        self.scheduler_first_error: str | None = None
         self.success = False
         self.error: str | None = None
         self.error_trace: str | None = None
@@ -178,8 +181,10 @@ class _Episode:
             speed = float(self.scheduler.speed(context))
             if not (speed > 0 and math.isfinite(speed)):
                 raise ValueError(f"scheduler returned speed {speed!r}")
-        except Exception:  # noqa: BLE001 - a failing scheduler must never stop the robot loop
+        except Exception as exc:  # noqa: BLE001 - a failing scheduler must never stop the robot loop
             self.scheduler_errors += 1
+            if self.scheduler_first_error is None:
+                self.scheduler_first_error = f"{type(exc).__name__}: {exc}"
             speed = float(self.scheduler.fallback)
         self.t_sched += time.perf_counter() - ts
         return speed
@@ -233,6 +238,7 @@ class _Episode:
             "policy_s": self.t_policy,
             "scheduler_s": self.t_sched,
             "scheduler_errors": self.scheduler_errors,
+            "scheduler_first_error": self.scheduler_first_error,
             "scheduler": self.scheduler.stats(),
             "error": self.error,
         }

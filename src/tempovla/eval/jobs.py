@@ -7,13 +7,14 @@ can travel to another process or machine as it is.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
 from tempovla.common import format_speed
 from tempovla.eval.config import EvalConfig
 from tempovla.policy.adapter import is_served
+from tempovla.sim.goal_state import owner
 
 
 def episode_seed(seed: int, task: int, episode: int) -> int:
@@ -33,12 +34,27 @@ def needs_camera(image_keys: Sequence[str], condition: str) -> bool:
 
 
 def object_keys_of(suite: str, task: int) -> list[str]:
-    """Position keys of the task's objects of interest (for the phase scheduler)."""
+    """Position keys of the task's objects of interest (for the phase scheduler), as the observation has them."""
     from tempovla.sim.env import make_env
 
     with make_env(suite, task) as env:
         names = list(getattr(env.raw, "obj_of_interest", []) or [])
-    return [f"{n}_pos" for n in names]
+        movable = set(env.raw.objects_dict)
+    return observed_object_keys(names, movable)
+
+
+def observed_object_keys(names: Sequence[str], movable: Collection[str]) -> list[str]:
+    """The ``<object>_pos`` keys the simulator emits for a task's objects of interest: a movable object's own, a
+    region's owner's when the owner is movable (``basket_1_contain_region``: ``basket_1_pos``). A fixture's region
+    (a drawer, a stove) has no position key; it is left out, and a task with none left watches every object (the
+    phase scheduler's default): asking for a key the observation lacks failed every chunk of libero_goal's drawer
+    and stove tasks, which then ran at the fallback speed throughout."""
+    keys: list[str] = []
+    for name in names:
+        base = name if name in movable else owner(name)
+        if base in movable and f"{base}_pos" not in keys:
+            keys.append(f"{base}_pos")
+    return keys
 
 
 def policy_facts(run: str | os.PathLike) -> dict[str, Any]:

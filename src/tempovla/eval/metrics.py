@@ -226,6 +226,9 @@ def aggregate(
                 faults = [e["scheduler"].get("fault_count", 0) for e in eps]
                 row["realised_speedup"] = paired
                 row["scheduler_faults"] = int(sum(faults)) + sum(e["scheduler_errors"] for e in eps)
+                row["scheduler_first_error"] = next(
+                    (e["scheduler_first_error"] for e in eps if e.get("scheduler_first_error")), None
+                )
                 row["scheduler_blocked_s"] = float(sum(e["scheduler"].get("blocked_s", 0.0) for e in eps))
                 row["time_at_speed"] = time_at_speed(eps)
             rows.append(row)

@@ -77,7 +77,12 @@ def markdown_table(results: dict) -> str:
         lines.append(
             f"{r['policy']} with {r['condition']}: realised speed-up {_fmt(r.get('realised_speedup'))}x over "
             f"its 1x row (paired, {r.get('n_pairs', 0)} initial states), mean commanded speed "
-            f"{_fmt(r['mean_commanded_speed'])}, scheduler faults {r.get('scheduler_faults', 0)}."
+            f"{_fmt(r['mean_commanded_speed'])}, scheduler faults {r.get('scheduler_faults', 0)}"
+            + (
+                f" (the first: {r['scheduler_first_error']}; each chunk that failed ran at the fallback speed)."
+                if r.get("scheduler_first_error")
+                else "."
+            )
             + _time_at_speed_text(r.get("time_at_speed"))
         )
     if raised:
