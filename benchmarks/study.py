@@ -44,6 +44,7 @@ from pathlib import Path
 
 from tempovla.common import write_json_atomic, write_text_atomic
 from tempovla.eval.demo import run_cli, wait_all
+from tempovla.eval.metrics import aggregate
 from tempovla.sim.goal_state import expand_state_keys
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -212,6 +213,11 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
     # each process's own wall seconds and the cores it held, for the per-block core-hours (job_times.json)
     job_s: dict[str, tuple[float, int]] = {}
     started: dict[str, float] = {}
+    cores: dict[str, int] = {}
+
+    def record(ended: dict[str, float]) -> None:
+        job_s.update({key: (end - started[key], cores[key]) for key, end in ended.items()})
+
     for i in range(0, len(jobs), args.parallel):
         procs = {}
         for block, name, speeds, cond in jobs[i : i + args.parallel]:
@@ -228,9 +234,10 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
             cmd += ["--resume", str(run)] if saved else ["--out", str(run)]
             log = out / "logs" / f"train_{block}_{name}.log"
             print(f"training {block}/{name} on speeds {speeds} ({cond})", flush=True)
-            started[f"train {block}/{name}"] = time.perf_counter()
-            procs[f"train {block}/{name}"] = (run_cli(cmd, log), log)
-        job_s |= {key: (end - started[key], 1) for key, end in wait_all(procs).items()}
+            key = f"train {block}/{name}"
+            started[key], cores[key] = time.perf_counter(), 1
+            procs[key] = (run_cli(cmd, log), log)
+        record(wait_all(procs))
     timings["train_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
@@ -253,10 +260,10 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
             cmd += ["--max-steps", str(max_steps)] if max_steps else []
             log = out / "logs" / f"eval_{block}_{name}{suffix}.log"
             print(f"evaluating {block}/{name} at {speeds}", flush=True)
-            started[f"eval {block}/{name}{suffix}"] = time.perf_counter()
-            procs[f"eval {block}/{name}{suffix}"] = (run_cli(cmd, log), log, workers)
-        ended = wait_all({key: (proc, log) for key, (proc, log, _) in procs.items()})
-        job_s |= {key: (end - started[key], procs[key][2]) for key, end in ended.items()}
+            key = f"eval {block}/{name}{suffix}"
+            started[key], cores[key] = time.perf_counter(), workers
+            procs[key] = (run_cli(cmd, log), log)
+        record(wait_all(procs))
     timings["eval_s"] = time.perf_counter() - t2
 
     lines = [f"# tempovla study ({suite}, tasks {args.tasks})", "", f"Command: `{' '.join(sys.argv)}`", ""]
@@ -298,8 +305,6 @@ def pooled_results(docs: Sequence[dict], name: str) -> list[dict]:
     episode aggregated again, at the first one's speeds, schedulers and Data Ratios. An episode pairs only with its
     own study's (the study's place joins its episode number in the pair key), so a paired Model Ratio is over the
     states that succeed at both conditions within one training."""
-    from tempovla.eval.metrics import aggregate
-
     first = docs[0]["results"]
     fixed = [r for r in first if r["condition"].startswith("fixed:")]
     schedulers = [r["condition"] for r in first if not r["condition"].startswith("fixed:")]
@@ -539,8 +544,8 @@ def block_table(out: Path, suites: list[str], blocks: list[str], parallel: int) 
         "|---|---:|---:|---:|---:|",
     ]
     for block in blocks:
-        train = sum(block_core_s(jobs, block)["train"] for jobs in per_suite.values())
-        evals = sum(block_core_s(jobs, block)["eval"] for jobs in per_suite.values())
+        spent = [block_core_s(jobs, block) for jobs in per_suite.values()]
+        train, evals = sum(x["train"] for x in spent), sum(x["eval"] for x in spent)
         total = train + evals
         lines.append(
             f"| {block} | {train / 3600:.2f} | {evals / 3600:.2f} | {total / 3600:.2f} | {total / parallel / 60:.1f} |"
