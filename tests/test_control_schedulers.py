@@ -54,6 +54,31 @@ def test_phase_carrying_a_held_object_is_transit_until_the_target_is_near():
     assert ph.speed(at(eef=(0.1, 0, 0.1), grip=0.08, obj=(0.1, 0, 0.08), basket=(0.4, 0, 0))) == ph.slow
 
 
+def test_phase_carry_sets_the_speed_of_a_held_object_in_transit_only():
+    ph = make_scheduler("phase:fast=2,carry=1.25")
+    assert (ph.fast, ph.carry, ph.min_speed()) == (2.0, 1.25, 0.75)
+    ph.speed(at(eef=(0, 0, 0.02), grip=0.03, obj=(0, 0, 0), basket=(0.4, 0, 0)))
+    assert ph.speed(at(eef=(0.1, 0, 0.1), grip=0.03, obj=(0.1, 0, 0.08), basket=(0.4, 0, 0))) == 1.25  # carrying
+    assert ph.speed(at(eef=(0.3, 0, 0.1), grip=0.03, obj=(0.3, 0, 0.08), basket=(0.4, 0, 0))) == ph.medium  # nearing
+    assert ph.speed(at(eef=(0.1, 0, 0.1), grip=0.03, obj=(0.1, 0, 0.08))) == 1.25  # nothing else to watch
+    # empty-handed in free space is the fast tier, not the carry one
+    assert ph.speed(at(eef=(0.1, 0, 0.5), grip=0.03, obj=(0.1, 0, 0.0), basket=(0.4, 0, 0))) == 2.0
+    assert make_scheduler("phase:fast=2").carry == 2.0  # unset: carrying is as fast as transit
+
+
+def test_phase_pinched_slows_the_carry_of_an_object_held_thin_only():
+    ph = make_scheduler("phase:fast=2,pinched=1")
+    assert (ph.carry, ph.pinched, ph.pinched_width) == (2.0, 1.0, 0.02)
+    for grip, want in ((0.004, 1.0), (0.05, 2.0)):  # a bowl's rim pinched; a can held across
+        ph.reset()
+        ph.speed(at(eef=(0, 0, 0.02), grip=grip, obj=(0, 0, 0), basket=(0.4, 0, 0)))
+        assert ph.speed(at(eef=(0.1, 0, 0.1), grip=grip, obj=(0.1, 0, 0.08), basket=(0.4, 0, 0))) == want
+    # pinched thin or not, an empty hand in free space is the fast tier and the target near is medium
+    assert ph.speed(at(eef=(0.1, 0, 0.5), grip=0.004, obj=(0.1, 0, 0.0), basket=(0.4, 0, 0))) == 2.0
+    assert ph.speed(at(eef=(0.3, 0, 0.1), grip=0.004, obj=(0.3, 0, 0.08), basket=(0.4, 0, 0))) == ph.medium
+    assert make_scheduler("phase:carry=1.25").pinched == 1.25  # unset: as any carry
+
+
 @pytest.mark.parametrize(
     ("spec", "message"),
     [
@@ -64,7 +89,9 @@ def test_phase_carrying_a_held_object_is_transit_until_the_target_is_near():
         ("piecewise:0-40:1.5,50-:1", "starts at step 50, expected 40"),
         ("piecewise:0-40", "bad piecewise range '0-40'"),
         ("phase:2", "bad phase option '2'"),
-        ("phase:fastt=2", "key one of fast, medium, slow, far, near"),
+        ("phase:fastt=2", "key one of fast, medium, slow, carry, pinched, far, near"),
+        ("phase:carry=0", "phase scheduler carry speed"),
+        ("phase:pinched=-2", "phase scheduler pinched speed"),
         ("phase:fast=quick", "bad number 'quick' for phase option 'fast'"),
         ("phase:fast=-1", "phase scheduler fast speed"),
     ],

@@ -10,7 +10,8 @@ Specs accepted by :func:`make_scheduler` (and ``--scheduler`` on the command lin
 ``fixed:1.25``              one speed for the whole episode
 ``piecewise:0-40:1.5,40-:0.75``  by environment step: ``start-end:speed``, the last range open-ended
 ``phase``                   rule-based phase awareness from the state: fast in free space, slow near contact;
-                            ``phase:fast=2,medium=1.25,slow=0.75`` sets its speeds (and ``far`` / ``near``, m)
+                            ``phase:fast=2,medium=1.25,slow=0.75`` sets its speeds (``carry`` / ``pinched``: a
+                            held object's; ``far`` / ``near``: the distances, m)
 ``vlm``                     a vision-language model over an OpenAI-compatible API (:mod:`tempovla.control.vlm`)
 ==========================  ========================================================================================
 """
@@ -137,7 +138,10 @@ class PhaseScheduler:
     moment of contact. In free space it is not (a policy opens its fingers on the way to the first grasp, and
     slowing the whole transit for it cost about a tenth of the speed-up).
     An object the closed gripper holds (the nearest one, within ``near`` of the hand while the fingers are narrower
-    than ``open_width``) is not an obstacle: it travels with the hand, so carrying it to the target is transit.
+    than ``open_width``) is not an obstacle: it travels with the hand, so carrying it to the target is transit, at
+    ``carry`` (``fast`` unless set), or at ``pinched`` when the fingers are narrower than ``pinched_width``: an object
+    pinched that thin is held by a rim or an edge (a bowl), a grip that a fast carry shakes loose (``carry`` unless
+    set).
 
     Args:
         object_keys: observation keys of the positions to watch (e.g. ``["alphabet_soup_1_pos", "basket_1_pos"]``);
@@ -151,12 +155,19 @@ class PhaseScheduler:
     near: float = 0.07
     grip_eps: float = 0.002
     open_width: float = 0.07
+    carry: float | None = None
+    pinched: float | None = None
+    pinched_width: float = 0.02
     object_keys: tuple[str, ...] = ()
     name: str = "phase"
     _last_grip: float | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        for what in ("fast", "medium", "slow"):
+        if self.carry is None:
+            self.carry = self.fast
+        if self.pinched is None:
+            self.pinched = self.carry
+        for what in ("fast", "medium", "slow", "carry", "pinched"):
             check_speed(getattr(self, what), f"phase scheduler {what} speed")
         if not 0 < self.near < self.far:
             raise ValueError(f"phase scheduler needs 0 < near < far, got near={self.near}, far={self.far}")
@@ -178,15 +189,19 @@ class PhaseScheduler:
             return self.slow
         if grip < self.open_width and min(dists) <= self.near:  # the nearest object is in the hand
             dists.remove(min(dists))
+        held = len(dists) < len(keys)
+        carry = self.pinched if grip < self.pinched_width else self.carry
         if not dists:  # only the held object is near: carrying it
-            return self.fast
+            return carry
         dist = min(dists)
         if dist <= self.near:
             return self.slow
-        return self.fast if dist > self.far else self.medium
+        if dist > self.far:
+            return carry if held else self.fast
+        return self.medium
 
     def min_speed(self) -> float:
-        return min(self.fast, self.medium, self.slow)
+        return min(self.fast, self.medium, self.slow, self.carry, self.pinched)
 
     def reset(self) -> None:
         self._last_grip = None
@@ -211,7 +226,7 @@ def parse_piecewise(text: str) -> PiecewiseScheduler:
 
 
 #: Options of ``phase:key=value,...``.
-PHASE_OPTIONS = ("fast", "medium", "slow", "far", "near")
+PHASE_OPTIONS = ("fast", "medium", "slow", "carry", "pinched", "far", "near")
 
 
 def parse_phase_options(text: str, spec: str) -> dict[str, float]:
