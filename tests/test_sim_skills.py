@@ -368,32 +368,32 @@ def test_a_drawer_task_keeps_a_demo(suite: str, task: int, tmp_path: object) -> 
 @needs_libero
 @pytest.mark.sim
 @pytest.mark.slow
-def test_a_plate_push_blocked_and_lost_on_the_way_still_arrives(monkeypatch: pytest.MonkeyPatch) -> None:
-    """libero_goal 5 (push the plate to the front of the stove), seed 12 attempt 2: the hand cannot get down on the
-    straight line behind the plate (the cabinet), pushes at an angle, loses the plate over its rim once and goes
-    down behind it again. The single straight push of before ran out of its 600 steps on this placement."""
+def test_a_plate_beside_the_cabinet_is_slid_by_fingertips_pressed_on_its_floor(monkeypatch: pytest.MonkeyPatch) -> None:
+    """libero_goal 5 (push the plate to the front of the stove), seed 31 attempt 0: the plate lies against the
+    cabinet, so a hand pushing from behind stopped 1.6 cm short of its start, came down on the rim, tipped the plate
+    up and ran out of its 600 steps. Slid by the fingertips pressed on its floor it arrives, and it stays flat."""
     from tempovla.sim import skills
     from tempovla.sim.env import make_env
     from tempovla.sim.experts import run_expert
     from tempovla.sim.generate import episode_rng, placement_seed
 
-    legs: list[bool] = []
-    push_leg = skills.SkillExpert._push_leg
+    heights: list[float] = []
+    slide = skills.SkillExpert._slide
 
-    def counted(self: skills.SkillExpert, *args: object) -> bool:
-        kept = push_leg(self, *args)  # type: ignore[arg-type]
-        legs.append(kept)
-        return kept
+    def watched(self: skills.SkillExpert, obj: str, goal: object) -> None:
+        lo, hi = self.scene.box(obj)
+        heights.append(float(hi[2] - lo[2]))  # the plate's box as the slide begins: 1.9 cm flat, 5-6 cm tipped up
+        slide(self, obj, goal)
 
-    monkeypatch.setattr(skills.SkillExpert, "_push_leg", counted)
+    monkeypatch.setattr(skills.SkillExpert, "_slide", watched)
     env = make_env("libero_goal", 5, images=False)
     try:
-        start = env.sample_init_state(placement_seed(12, 5, 2))
-        result = run_expert(env, start, episode_rng(12, 5, 2), max_steps=600)
+        start = env.sample_init_state(placement_seed(31, 5, 0))
+        result = run_expert(env, start, episode_rng(31, 5, 0), max_steps=600)
     finally:
         env.close()
-    assert result.success and len(result.actions) < 600
-    assert len(legs) >= 2 and not all(legs)  # more than one leg, and at least one of them lost the plate
+    assert result.success and len(result.actions) < 400
+    assert heights and max(heights) < 0.03
 
 
 @needs_libero

@@ -59,19 +59,15 @@ OVERHANG_LIFT = 0.35
 MAX_SLIDE = 0.12
 #: How far the fingers lean into a doorway (rad) when the insert skill carries an object through it.
 INSERT_LEAN = 0.9
-#: A push: the fingertips' height over the object's bottom (m: on a plate's rim), how far behind its edge the hand
-#: goes down (m), at most how many legs, the angles (rad) tried off the line to the region when the hand cannot get
-#: down on it, and how near the region's centre (m) counts as there.
-PUSH_TIP_CLEARANCE = 0.003
-PUSH_BACKOFF = 0.02
-PUSH_LEGS = 4
-PUSH_ANGLES = (0.0, 0.45, -0.45, 0.87, -0.87)
+#: A push (a slide): how far behind the object's centre (m) the closed fingertips press down on it, how hard (the
+#: downward action while sliding), at most how many slides, how near the region's centre (m) counts as there, and how
+#: far (m) the hand may drift from the object's centre before the slide has lost it.
+PUSH_BEHIND = 0.01
+PUSH_PRESS = 0.15
+PUSH_LEGS = 3
 PUSH_ARRIVED = 0.012
-#: How far inside the object's edge (m) the hand may get before the push counts as having ridden over it.
-PUSH_OVER_RIM = 0.025
-#: The first touch of a push: its speed scale, and how far (m) the object has to go before the push goes on at speed.
-PUSH_TOUCH_SCALE = 0.2
-PUSH_TOUCHED = 0.004
+PUSH_LOST = 0.05
+PUSH_SLIDE_STEPS = 200
 
 
 class UnsupportedGoal(ValueError):
@@ -817,97 +813,49 @@ class SkillExpert(Expert):
         return max(0.0, pos[2] - min(lows)) if lows else 0.0
 
     def push(self, obj: str, target: str) -> None:
-        """Push a flat object across the table onto a region with the closed fingers, from behind it, in legs.
+        """Slide a flat object across the table onto a region, as a person slides a plate: the closed fingertips
+        pressed down on it (on a plate's floor, inside the rim) a centimetre behind its centre, and the hand moved
+        toward the region. Pressed down, the fingertips drag the object by friction and, where they slip, meet the
+        foot of its far rim, which they cannot ride up while they press.
 
-        A leg goes down just behind the object's edge and drives it toward the region. It ends when the object
-        arrives, stops giving, or is lost: the fingertips ride up a plate's sloped rim and over it (the hand is then
-        over the object). A person then lifts the hand and goes down behind the object again. Where the hand cannot
-        get down behind the object (it stops on something: the cabinet beside the plate, the rim itself), the leg
-        pushes at an angle up to 50 degrees off the line to the region, a short way, which frees the line."""
+        Pushed from behind instead, the fingers rode up a plate's sloped rim and over it, wedged under it and tipped
+        it, or could not get down between it and the cabinet beside it (libero_goal task 5: testbed.md, *the plate
+        slid, not pushed*). A slide whose hand drifts off the object ends, and the next goes down on it again."""
         goal = self.scene.site_pos(target)[:2]
-        lo, hi = self.scene.box(obj)
-        # round flat things (a plate) reach their smaller half extent from the centre in any direction
-        reach = 0.5 * float(np.min(hi[:2] - lo[:2]))
         self.hold(4, gripper=GRIP_CLOSE)
-        z = float(lo[2]) + PUSH_TIP_CLEARANCE + self._finger_drop()
-        blocked: set[float] = set()
+        drop = self._finger_drop()
         for _ in range(PUSH_LEGS):
             c = self._centre_xy(obj)
-            want = goal - c
-            if float(np.linalg.norm(want)) < PUSH_ARRIVED:
+            if float(np.linalg.norm(goal - c)) < PUSH_ARRIVED:
                 break
-            u2 = self._push_leg_start(obj, c, _unit(want), reach, z, blocked)
-            if u2 is None:
-                break
-            if self._push_leg(obj, goal, u2, reach, z):
-                blocked.clear()  # the object moved on: every direction is worth a try again
-            self._retreat(-np.array([u2[0], u2[1], 0.0]), 0.03, 0.05)
-        self._retreat(np.zeros(3), 0.0, 0.04)
+            way = _unit(goal - c)
+            self.yaw = _yaw_for_axis(np.array([-way[1], way[0]]))  # both fingertips side by side across the way
+            press = c - way * PUSH_BEHIND
+            lo, hi = self.scene.box(obj)
+            self.move(np.array([press[0], press[1], hi[2] + drop + 0.05]), tol=0.012, overshoot=True)
+            # down to the table's height: the fingertips stop on the object and the move ends there
+            self.move(np.array([press[0], press[1], lo[2] + drop]), tol=0.006, precise=True, max_steps=50)
+            self._slide(obj, goal)
+            self._retreat(np.zeros(3), 0.0, 0.05)
         self.gripper = GRIP_OPEN
+
+    def _slide(self, obj: str, goal: np.ndarray) -> None:
+        """Move the pressing hand toward ``goal`` until the object's centre is there or the hand has drifted off it."""
+        for k in range(PUSH_SLIDE_STEPS):
+            c = self._centre_xy(obj)
+            err = goal - c
+            dist = float(np.linalg.norm(err))
+            pos, _ = self.env.eef_pose()
+            if dist < PUSH_ARRIVED or float(np.linalg.norm(pos[:2] - c)) > PUSH_LOST:
+                return
+            mag = self.pace.speed(k, dist, scale=0.5)
+            move = np.concatenate([err / max(dist, 1e-9) * mag, [-PUSH_PRESS]]) + self.pace.trans_noise(mag) * 0.4
+            rot = self._rot_cmd(self._down()) + self.pace.rot_noise(mag)
+            self._act(np.concatenate([move, rot, [self.gripper]]))
 
     def _centre_xy(self, obj: str) -> np.ndarray:
         lo, hi = self.scene.box(obj)
         return (lo[:2] + hi[:2]) / 2.0
-
-    def _push_leg(self, obj: str, goal: np.ndarray, u2: np.ndarray, reach: float, z: float) -> bool:
-        """One leg of :meth:`push` along ``u2`` from where the hand is; returns False when the object was lost."""
-        leg_from = self._centre_xy(obj)
-        want = goal - leg_from
-        straight = float(np.dot(u2, _unit(want))) > 0.99
-        # an angled leg goes a short way only: its job is to free the straight line
-        leg_length = float(np.linalg.norm(want)) if straight else min(float(np.linalg.norm(want)), 0.06)
-
-        def progress() -> float:
-            return float(np.dot(self._centre_xy(obj) - leg_from, u2))
-
-        def lost() -> bool:
-            pos, _ = self.env.eef_pose()
-            centre = self._centre_xy(obj)
-            behind = float(np.dot(centre - pos[:2], u2))
-            return behind < reach - PUSH_OVER_RIM or float(np.linalg.norm(centre - pos[:2])) > reach + 0.05
-
-        def arrived() -> bool:
-            return float(np.linalg.norm(goal - self._centre_xy(obj))) < PUSH_ARRIVED or progress() >= leg_length
-
-        def target_of_hand() -> np.ndarray:
-            pos, _ = self.env.eef_pose()
-            err = goal - self._centre_xy(obj) if straight else u2 * (leg_length - progress())
-            p = pos[:2] + err
-            return np.array([p[0], p[1], z])
-
-        # a person meets the object slowly and only pushes on once it gives: a hand that arrives at speed on a
-        # plate at rest rides up its rim before the plate moves
-        def touching() -> bool:
-            return float(np.linalg.norm(self._centre_xy(obj) - leg_from)) > PUSH_TOUCHED
-
-        self._drive(target_of_hand, lambda: touching() or lost(), scale=PUSH_TOUCH_SCALE, max_steps=60, stall=12)
-        if not lost():
-            self._drive(target_of_hand, lambda: arrived() or lost(), scale=0.5, stall=12)
-        return not lost()
-
-    def _push_leg_start(
-        self, obj: str, c: np.ndarray, toward: np.ndarray, reach: float, z: float, blocked: set[float]
-    ) -> np.ndarray | None:
-        """Go down behind the object at ``c`` for a push along ``toward`` or, where the hand cannot get down there,
-        along a direction up to 50 degrees off it; returns the direction taken (``None``: every one is blocked).
-        A direction is blocked when the hand stops over 1.5 cm above where it was sent (on the cabinet's top, on
-        the object's rim): ``blocked`` keeps those angles, so that the next leg does not try them first again."""
-        for angle in PUSH_ANGLES:
-            if angle in blocked:
-                continue
-            ca, sa = np.cos(angle), np.sin(angle)
-            u2 = np.array([ca * toward[0] - sa * toward[1], sa * toward[0] + ca * toward[1]])
-            self.yaw = _yaw_for_axis(np.array([-u2[1], u2[0]]))
-            start = np.array([c[0], c[1], z]) - np.array([u2[0], u2[1], 0.0]) * (reach + PUSH_BACKOFF)
-            self.move(start + np.array([0.0, 0.0, 0.08]), tol=0.012, overshoot=True)
-            self.move(start, tol=0.008, precise=True, max_steps=60)
-            pos, _ = self.env.eef_pose()
-            if pos[2] - start[2] < 0.015:
-                self.pause()
-                return u2
-            blocked.add(angle)
-            self._retreat(np.zeros(3), 0.0, 0.06)
-        return None
 
     # ------------------------------------------------------------------------------------------ inserting
     def insert(self, obj: str, target: str) -> None:
