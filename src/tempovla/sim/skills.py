@@ -14,8 +14,8 @@ fixture (a hinge and ``is_open``)
 fixture with ``turn_on`` (a hinge)
 ``in o r`` / ``on o r``                    pick-and-place (:meth:`SkillExpert.pick_place`); a region
                                            of a closed drawer is opened first; a flat object (under 3 cm) onto a
-                                           table region is pushed there instead; objects that share one target get
-                                           distinct spots in it
+                                           table region is slid there, pressed on, instead; objects that share
+                                           one target get distinct spots in it
 ========================================  ==========================================================================
 
 A ``close`` goes after every step that puts something into what it closes (libero_10 lists "close the drawer" before
@@ -64,7 +64,7 @@ INSERT_LEAN = 0.9
 #: far (m) the hand may drift from the object's centre before the slide has lost it.
 PUSH_BEHIND = 0.01
 PUSH_PRESS = 0.15
-PUSH_LEGS = 3
+PUSH_SLIDES = 3
 PUSH_ARRIVED = 0.012
 PUSH_LOST = 0.05
 PUSH_SLIDE_STEPS = 200
@@ -824,7 +824,7 @@ class SkillExpert(Expert):
         goal = self.scene.site_pos(target)[:2]
         self.hold(4, gripper=GRIP_CLOSE)
         drop = self._finger_drop()
-        for _ in range(PUSH_LEGS):
+        for _ in range(PUSH_SLIDES):
             c = self._centre_xy(obj)
             if float(np.linalg.norm(goal - c)) < PUSH_ARRIVED:
                 break
