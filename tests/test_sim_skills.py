@@ -399,6 +399,43 @@ def test_a_plate_beside_the_cabinet_is_slid_by_fingertips_pressed_on_its_floor(m
 @needs_libero
 @pytest.mark.sim
 @pytest.mark.slow
+def test_a_bowl_that_slips_out_on_the_lift_is_not_carried_with_an_empty_hand(monkeypatch: pytest.MonkeyPatch) -> None:
+    """libero_goal 3 (the bowl into the top drawer), seed 31 attempt 11: the bowl, held by its rim, slips out of the
+    fingers on the lift to the carry height (the fingers then read 1.6 mm apart, closed on nothing). The place went
+    on with the empty hand before, aiming from the bowl on the table (its lowering went up, to z 1.67); now no place
+    starts without the bowl in the fingers, and the bowl is picked again."""
+    from tempovla.sim import skills
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import EMPTY_GRIP, run_expert
+    from tempovla.sim.generate import episode_rng, placement_seed
+
+    widths: list[float] = []
+    picks: list[bool] = []
+    place, pick = skills.SkillExpert.place, skills.SkillExpert.pick
+
+    def watched_place(self: skills.SkillExpert, obj: str, target: str) -> None:
+        widths.append(self.scene.gripper_width())
+        place(self, obj, target)
+
+    def counted_pick(self: skills.SkillExpert, obj: str) -> bool:
+        picks.append(pick(self, obj))
+        return picks[-1]
+
+    monkeypatch.setattr(skills.SkillExpert, "place", watched_place)
+    monkeypatch.setattr(skills.SkillExpert, "pick", counted_pick)
+    env = make_env("libero_goal", 3, images=False)
+    try:
+        start = env.sample_init_state(placement_seed(31, 3, 11))
+        run_expert(env, start, episode_rng(31, 3, 11), max_steps=600)
+    finally:
+        env.close()
+    assert picks[:1] == [True] and len(picks) >= 2  # lifted once, slipped, picked again
+    assert all(w > EMPTY_GRIP for w in widths)
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
 def test_the_bowl_into_the_top_drawer_slides_out_from_under_it_and_goes_in(monkeypatch: pytest.MonkeyPatch) -> None:
     """libero_goal 3 (open the top drawer, put the bowl inside), seed 5 attempt 0: the open drawer stands over the
     bowl, so the bowl is slid out from under it before the lift (the lift stopped at the drawer's underside before,

@@ -31,7 +31,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tempovla.sim.experts import FINGERTIP_DROP, GRIP_CLOSE, GRIP_OPEN, Expert, _yaw_for_axis, rotvec_of
+from tempovla.sim.experts import (
+    EMPTY_GRIP,
+    FINGERTIP_DROP,
+    GRIP_CLOSE,
+    GRIP_OPEN,
+    Expert,
+    _yaw_for_axis,
+    rotvec_of,
+)
 
 #: Predicate heads that have a skill, with their arity (arguments after the head).
 SKILL_HEADS = {"in": 2, "on": 2, "open": 1, "close": 1, "turnon": 1, "turnoff": 1}
@@ -987,6 +995,12 @@ class SkillExpert(Expert):
             # pick's own pace; anything held firmly goes up gently
             scale = 0.8 if self.weak_grip else 0.4
             self.move(np.array([pos[0], pos[1], carry]), tol=0.015, scale=scale, max_steps=100)
+            if self.scene.gripper_width() < EMPTY_GRIP:
+                # the object slipped out on the way up (a bowl by its rim, libero_goal task 3): carrying on would
+                # aim the place from where it now lies, with an empty hand; a person opens and starts over, and the
+                # plan's retry of this step picks it again
+                self.hold(6, gripper=GRIP_OPEN)
+                return
         self.place(obj, target)
 
     def grasp_plan(self, obj: str) -> tuple[np.ndarray, float, float]:
