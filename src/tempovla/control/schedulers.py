@@ -140,8 +140,8 @@ class PhaseScheduler:
     An object the closed gripper holds (the nearest one, within ``near`` of the hand while the fingers are narrower
     than ``open_width``) is not an obstacle: it travels with the hand, so carrying it to the target is transit, at
     ``carry`` (``fast`` unless set), or at ``pinched`` when the fingers are narrower than ``pinched_width``: an object
-    pinched that thin is held by a rim or an edge (a bowl), a grip that a fast carry shakes loose (``carry`` unless
-    set).
+    pinched that thin is held by a rim or a neck (a bowl, a bottle), and carried fast it is where a policy loses
+    (libero_spatial's bowls at 2x: docs/RESULTS.md); ``carry`` unless set.
 
     Args:
         object_keys: observation keys of the positions to watch (e.g. ``["alphabet_soup_1_pos", "basket_1_pos"]``);
@@ -169,6 +169,11 @@ class PhaseScheduler:
             self.pinched = self.carry
         for what in ("fast", "medium", "slow", "carry", "pinched"):
             check_speed(getattr(self, what), f"phase scheduler {what} speed")
+        if not 0 < self.pinched_width <= self.open_width:
+            raise ValueError(
+                f"phase scheduler needs 0 < pinched_width <= open_width, got pinched_width={self.pinched_width}, "
+                f"open_width={self.open_width}"
+            )
         if not 0 < self.near < self.far:
             raise ValueError(f"phase scheduler needs 0 < near < far, got near={self.near}, far={self.far}")
         self.fallback = self.medium
