@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -77,7 +79,7 @@ def test_phase_pinched_slows_the_carry_of_an_object_held_thin_only():
     assert ph.speed(at(eef=(0.1, 0, 0.5), grip=0.004, obj=(0.1, 0, 0.0), basket=(0.4, 0, 0))) == 2.0
     assert ph.speed(at(eef=(0.3, 0, 0.1), grip=0.004, obj=(0.3, 0, 0.08), basket=(0.4, 0, 0))) == ph.medium
     assert make_scheduler("phase:carry=1.25").pinched == 1.25  # unset: as any carry
-    with pytest.raises(ValueError, match="pinched_width=0.1, open_width=0.07"):
+    with pytest.raises(ValueError, match=re.escape("pinched_width=0.1, open_width=0.07")):
         PhaseScheduler(pinched_width=0.1)
 
 
