@@ -140,3 +140,16 @@ def test_robosuite_macro_warnings_are_quiet_only_on_request(libero, quiet):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert proc.returncode == 0, proc.stderr
     assert ("No private macro file found" in proc.stderr) == (quiet is None)
+
+
+def test_every_long_running_command_takes_no_progress():
+    from tempovla.cli import build_parser
+
+    parser = build_parser()
+    for argv in (
+        ["eval", "--run", "a=runs/a", "--suite", "libero_object", "--json", "o.json"],
+        ["generate", "--suite", "libero_object", "--episodes-per-task", "1", "--out", "d"],
+        ["replay", "d"],
+    ):
+        assert parser.parse_args(argv).no_progress is False
+        assert parser.parse_args([*argv, "--no-progress"]).no_progress is True

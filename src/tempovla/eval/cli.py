@@ -64,7 +64,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     log = episodes_log_path(out)
     if args.resume and not log.is_file():
         print(f"note: no episodes log at {log}; starting from the first episode")
-    results = evaluate(_policies(args.run or [], args.policy), config, episodes_log=log, resume=args.resume)
+    results = evaluate(
+        _policies(args.run or [], args.policy),
+        config,
+        episodes_log=log,
+        resume=args.resume,
+        progress=not args.no_progress,
+    )
     slim = {
         **results,
         "per_episode": [
@@ -254,6 +260,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="skip the episodes already in <json stem>.episodes.jsonl (same configuration only)",
     )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (logs of background runs)")
     p.add_argument(
         "--obs-names",
         metavar="NAMING",
