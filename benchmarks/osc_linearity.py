@@ -7,6 +7,10 @@ displacement is linear in the command, the hand ends where the 1x replay ended (
 drives the hand from a fresh placement (seed 0, LIBERO's 10 settle steps) with a constant translation along -y, once
 as ``n`` steps of ``a`` and once as ``n / 2`` steps of ``2 a`` (what a 2x re-timing makes of it), with and without a
 concurrent wrist turn about z, then 30 still steps, and prints the realised displacement of each pair.
+
+``--rotation`` measures the wrist alone the same way: a turn about each world axis commanded as 40 steps at 0.2
+(the pace's ``rot_max``) or 24 at 0.35 (``rot_max_reorient``), against the 2x copy (half the steps at twice the
+command), and prints the realised turn of each after the still steps, and the hand's drift.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--suite", default="libero_object")
     ap.add_argument("--task", type=int, default=4)
+    ap.add_argument("--rotation", action="store_true", help="the wrist turn alone, no translation")
     args = ap.parse_args()
     os.environ.setdefault(QUIET_ENV, "1")  # LIBERO's [info] lines would land in the printed table
     from tempovla.sim.env import SETTLE_STEPS, make_env
@@ -38,6 +43,36 @@ def main() -> None:
         for _ in range(30):  # let the controller bring the hand to rest
             env.step(np.array([0.0] * 6 + [-1.0]))
         return (env.eef_pose()[0] - p0) * 100.0
+
+    if args.rotation:
+        from tempovla.sim.experts import rotvec_of
+
+        def turned(axis: int, a: float, steps: int) -> tuple[float, float]:
+            env.reset(start, settle_steps=SETTLE_STEPS)
+            p0, r0 = env.eef_pose()
+            action = np.array([0.0] * 6 + [-1.0])
+            action[3 + axis] = a
+            for _ in range(steps):
+                env.step(action)
+            for _ in range(30):
+                env.step(np.array([0.0] * 6 + [-1.0]))
+            p1, r1 = env.eef_pose()
+            return float(np.linalg.norm(rotvec_of(r1 @ r0.T))), float(np.linalg.norm(p1 - p0)) * 100.0
+
+        print("| axis | command | steps | realised turn (rad) | hand drift (cm) | 2x copy's turn against 1x |")
+        print("|---|---:|---:|---:|---:|---:|")
+        try:
+            for axis in range(3):
+                for a, n in ((0.2, 40), (0.35, 24)):
+                    one, drift1 = turned(axis, a, n)
+                    two, drift2 = turned(axis, 2 * a, n // 2)
+                    name = "xyz"[axis]
+                    print(f"| {name} | {a:.2f} | {n} | {one:.3f} | {drift1:.2f} | |")
+                    half = n // 2
+                    print(f"| {name} | {2 * a:.2f} | {half} | {two:.3f} | {drift2:.2f} | {two / one - 1:+.1%} |")
+        finally:
+            env.close()
+        return
 
     print("| translation y | wrist turn rz | steps | realised dx, dy, dz (cm) | 2x pair: lost along y (cm) |")
     print("|---:|---:|---:|---|---:|")
