@@ -204,7 +204,7 @@ def test_the_way_down_to_a_grasp_comes_in_above_a_carton_it_would_sweep_through_
 def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then() -> None:
     import numpy as np
 
-    from tempovla.sim.skills import HAND_HALF_LENGTH, HAND_HALF_WIDTH, overhang_slide
+    from tempovla.sim.skills import HAND_HALF_LENGTH, HAND_HALF_WIDTH, SLIDE_PAST, overhang_slide
 
     # libero_goal task 3 as traced (seed 5, attempt 0): the bowl gripped by its robot-side rim, fingers along x
     # (yaw pi/2), the open top drawer's box 10 cm over the table reaching back to x -0.083 and out to y 0.023
@@ -218,6 +218,13 @@ def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then()
     # the wine bottle blocks that way: sideways (+y) until the hand's side (3.5 cm) is 1 cm past y 0.023
     side = overhang_slide(pt, yaw, [drawer], bowl, [wine], 0.35)
     assert np.allclose(side, [0.0, 0.023 + HAND_HALF_WIDTH + 0.01 - pt[1], 0.0], atol=1e-9)
+    # the cream cheese lying flat in that way (1.8 cm over the bowl's bottom) is nudged aside, not a wall (seed 61
+    # attempt 2: with it counted, every way was blocked, the lift met the drawer and the bowl slipped out)
+    cheese = (np.array([-0.088, 0.097, 0.9]), np.array([-0.007, 0.14, 0.918]))
+    assert np.allclose(overhang_slide(pt, yaw, [drawer], bowl, [wine, cheese], 0.35), side, atol=1e-9)
+    # a box just over SLIDE_PAST above the bowl's bottom there is a wall: with the bottle behind, no way is left
+    box = (cheese[0], cheese[1] + [0.0, 0.0, 0.9 + SLIDE_PAST + 0.001 - 0.918])
+    assert overhang_slide(pt, yaw, [drawer], bowl, [wine, box], 0.35) is None
     # a drawer beyond the lift, or shut away from the hand's footprint: no slide
     high = (drawer[0] + [0, 0, 0.4], drawer[1] + [0, 0, 0.4])
     shut = (drawer[0] + [0.22, 0, 0], drawer[1] + [0.22, 0, 0])
@@ -403,11 +410,15 @@ def test_a_bowl_that_slips_out_on_the_lift_is_not_carried_with_an_empty_hand(mon
     """libero_goal 3 (the bowl into the top drawer), seed 31 attempt 11: the bowl, held by its rim, slips out of the
     fingers on the lift to the carry height (the fingers then read 1.6 mm apart, closed on nothing). The place went
     on with the empty hand before, aiming from the bowl on the table (its lowering went up, to z 1.67); now no place
-    starts without the bowl in the fingers, and the bowl is picked again."""
+    starts without the bowl in the fingers, and the bowl is picked again. Traced while a slide out from under the
+    open drawer counted the flat cream cheese box as a wall (``SLIDE_PAST`` 1 cm): set back to that, the way out is
+    blocked again and the bowl slips as traced; at 3 cm it is slid out and does not slip (the next test)."""
     from tempovla.sim import skills
     from tempovla.sim.env import make_env
     from tempovla.sim.experts import EMPTY_GRIP, run_expert
     from tempovla.sim.generate import episode_rng, placement_seed
+
+    monkeypatch.setattr(skills, "SLIDE_PAST", 0.01)
 
     widths: list[float] = []
     picks: list[bool] = []
@@ -431,6 +442,43 @@ def test_a_bowl_that_slips_out_on_the_lift_is_not_carried_with_an_empty_hand(mon
         env.close()
     assert picks[:1] == [True] and len(picks) >= 2  # lifted once, slipped, picked again
     assert all(w > EMPTY_GRIP for w in widths)
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_bowl_hemmed_in_by_a_bottle_is_slid_out_past_the_flat_cream_cheese(monkeypatch: pytest.MonkeyPatch) -> None:
+    """libero_goal 3, seed 61 attempt 2: the wine bottle behind the bowl and the cream cheese lying flat beside it
+    blocked every way out from under the open drawer, the lift met the drawer, the bowl slipped out and the retry
+    ran out of the 600 steps (627 with a longer cap). The flat box no longer blocks the slide: the first pick slides
+    the bowl sideways past it, the first carry holds it, the demo ends well inside the cap."""
+    from tempovla.sim import skills
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import run_expert
+    from tempovla.sim.generate import episode_rng, placement_seed
+
+    slides: list[object] = []
+    places: list[str] = []
+    lift_clearance, place = skills.SkillExpert.lift_clearance, skills.SkillExpert.place
+
+    def counted(self: skills.SkillExpert, obj: str, pt: object) -> object:
+        slides.append(lift_clearance(self, obj, pt))  # type: ignore[arg-type]
+        return slides[-1]
+
+    def counted_place(self: skills.SkillExpert, obj: str, target: str) -> None:
+        places.append(target)
+        place(self, obj, target)
+
+    monkeypatch.setattr(skills.SkillExpert, "lift_clearance", counted)
+    monkeypatch.setattr(skills.SkillExpert, "place", counted_place)
+    env = make_env("libero_goal", 3, images=False)
+    try:
+        start = env.sample_init_state(placement_seed(61, 3, 2))
+        result = run_expert(env, start, episode_rng(61, 3, 2), max_steps=600)
+    finally:
+        env.close()
+    assert result.success and len(result.actions) < 520
+    assert len(slides) == 1 and slides[0][1] > 0.03 and len(places) == 1  # type: ignore[index]
 
 
 @needs_libero

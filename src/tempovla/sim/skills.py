@@ -65,6 +65,12 @@ HAND_HEIGHT = 0.15
 OVERHANG_LIFT = 0.35
 #: The longest slide (m) along the table that :func:`overhang_slide` proposes (a person drags a bowl a hand's width).
 MAX_SLIDE = 0.12
+#: A neighbour whose top is less than this (m) over the slid object's bottom does not block its slide: the flat
+#: objects (:data:`FLAT_HEIGHT`: the cream cheese box lying flat, 1.8 cm, a plate) are met low on a bowl's sloped
+#: wall and nudged aside. At 1 cm the cream cheese beside the bowl and the wine bottle behind it blocked every way
+#: out from under the open drawer in 9 of libero_goal task 3's 17 failures on 150 placements (traced), the lift
+#: then met the drawer and the bowl slipped out or the pick failed.
+SLIDE_PAST = FLAT_HEIGHT
 #: How far the fingers lean into a doorway (rad) when the insert skill carries an object through it.
 INSERT_LEAN = 0.9
 #: A push (a slide): how far behind the object's centre (m) the closed fingertips press down on it, how hard (the
@@ -433,8 +439,9 @@ def overhang_slide(
     grasp point ``pt`` at ``yaw``) must clear every ``overhangs`` box ``(lo, hi)`` that it lies under and whose
     underside the hand's underside meets within ``lift`` m. Tried: the four directions of the hand's axes, each the
     shortest travel that clears them all by 1 cm; a direction that needs more than :data:`MAX_SLIDE`, or drags the
-    ``held`` object's box through a ``neighbours`` box standing above the table, is out. Returns the shortest world
-    shift (3,), zeros when nothing overhangs, None when every direction is blocked."""
+    ``held`` object's box through a ``neighbours`` box whose top stands :data:`SLIDE_PAST` or more over its bottom,
+    is out. Returns the shortest world shift (3,), zeros when nothing overhangs, None when every direction is
+    blocked."""
     axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
     across = np.array([-axis[1], axis[0]])
     frame = ((axis, HAND_HALF_LENGTH), (across, HAND_HALF_WIDTH))
@@ -465,7 +472,7 @@ def overhang_slide(
             # the box the held object sweeps on its way (its start and end boxes' hull)
             slo, shi = np.minimum(olo, olo + shift), np.maximum(ohi, ohi + shift)
             dragged_into = any(
-                nhi[2] > olo[2] + 0.01 and overlap(slo, shi, nlo, nhi) and not overlap(olo, ohi, nlo, nhi)
+                nhi[2] > olo[2] + SLIDE_PAST and overlap(slo, shi, nlo, nhi) and not overlap(olo, ohi, nlo, nhi)
                 for nlo, nhi in neighbours
             )
             if not dragged_into and (best is None or travel < float(np.linalg.norm(best))):
