@@ -13,6 +13,21 @@ HAS_LIBERO = importlib.util.find_spec("libero") is not None
 needs_libero = pytest.mark.skipif(not HAS_LIBERO, reason="needs the sim extra: pip install -e '.[sim]'")
 
 
+def _attempt(suite: str, task: int, seed: int, attempt: int, max_steps: int = 600) -> object:
+    """The expert's episode of ``tempovla generate --suite SUITE --tasks TASK --seed SEED``'s attempt ``attempt``
+    (the same fresh placement and pace), in an env of its own."""
+    from tempovla.sim.env import make_env
+    from tempovla.sim.experts import run_expert
+    from tempovla.sim.generate import episode_rng, placement_seed
+
+    env = make_env(suite, task, images=False)
+    try:
+        start = env.sample_init_state(placement_seed(seed, task, attempt))
+        return run_expert(env, start, episode_rng(seed, task, attempt), max_steps=max_steps)
+    finally:
+        env.close()
+
+
 def _things(*items: Thing) -> dict[str, Thing]:
     return {t.name: t for t in items}
 
@@ -380,9 +395,6 @@ def test_a_plate_beside_the_cabinet_is_slid_by_fingertips_pressed_on_its_floor(m
     cabinet, so a hand pushing from behind stopped 1.6 cm short of its start, came down on the rim, tipped the plate
     up and ran out of its 600 steps. Slid by the fingertips pressed on its floor it arrives, and it stays flat."""
     from tempovla.sim import skills
-    from tempovla.sim.env import make_env
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
 
     heights: list[float] = []
     slide = skills.SkillExpert._slide
@@ -393,12 +405,7 @@ def test_a_plate_beside_the_cabinet_is_slid_by_fingertips_pressed_on_its_floor(m
         slide(self, obj, goal)
 
     monkeypatch.setattr(skills.SkillExpert, "_slide", watched)
-    env = make_env("libero_goal", 5, images=False)
-    try:
-        start = env.sample_init_state(placement_seed(31, 5, 0))
-        result = run_expert(env, start, episode_rng(31, 5, 0), max_steps=600)
-    finally:
-        env.close()
+    result = _attempt("libero_goal", 5, 31, 0)
     assert result.success and len(result.actions) < 400
     assert heights and max(heights) < 0.03
 
@@ -414,9 +421,7 @@ def test_a_bowl_that_slips_out_on_the_lift_is_not_carried_with_an_empty_hand(mon
     open drawer counted the flat cream cheese box as a wall (``SLIDE_PAST`` 1 cm): set back to that, the way out is
     blocked again and the bowl slips as traced; at 3 cm it is slid out and does not slip (the next test)."""
     from tempovla.sim import skills
-    from tempovla.sim.env import make_env
-    from tempovla.sim.experts import EMPTY_GRIP, run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
+    from tempovla.sim.experts import EMPTY_GRIP
 
     monkeypatch.setattr(skills, "SLIDE_PAST", 0.01)
 
@@ -434,12 +439,7 @@ def test_a_bowl_that_slips_out_on_the_lift_is_not_carried_with_an_empty_hand(mon
 
     monkeypatch.setattr(skills.SkillExpert, "place", watched_place)
     monkeypatch.setattr(skills.SkillExpert, "pick", counted_pick)
-    env = make_env("libero_goal", 3, images=False)
-    try:
-        start = env.sample_init_state(placement_seed(31, 3, 11))
-        run_expert(env, start, episode_rng(31, 3, 11), max_steps=600)
-    finally:
-        env.close()
+    _attempt("libero_goal", 3, 31, 11)
     assert picks[:1] == [True] and len(picks) >= 2  # lifted once, slipped, picked again
     assert all(w > EMPTY_GRIP for w in widths)
 
@@ -453,9 +453,6 @@ def test_a_bowl_hemmed_in_by_a_bottle_is_slid_out_past_the_flat_cream_cheese(mon
     ran out of the 600 steps (627 with a longer cap). The flat box no longer blocks the slide: the first pick slides
     the bowl sideways past it, the first carry holds it, the demo ends well inside the cap."""
     from tempovla.sim import skills
-    from tempovla.sim.env import make_env
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
 
     slides: list[object] = []
     places: list[str] = []
@@ -471,12 +468,7 @@ def test_a_bowl_hemmed_in_by_a_bottle_is_slid_out_past_the_flat_cream_cheese(mon
 
     monkeypatch.setattr(skills.SkillExpert, "lift_clearance", counted)
     monkeypatch.setattr(skills.SkillExpert, "place", counted_place)
-    env = make_env("libero_goal", 3, images=False)
-    try:
-        start = env.sample_init_state(placement_seed(61, 3, 2))
-        result = run_expert(env, start, episode_rng(61, 3, 2), max_steps=600)
-    finally:
-        env.close()
+    result = _attempt("libero_goal", 3, 61, 2)
     assert result.success and len(result.actions) < 520
     assert len(slides) == 1 and slides[0][1] > 0.03 and len(places) == 1  # type: ignore[index]
 
@@ -489,9 +481,6 @@ def test_the_bowl_into_the_top_drawer_slides_out_from_under_it_and_goes_in(monke
     bowl, so the bowl is slid out from under it before the lift (the lift stopped at the drawer's underside before,
     and the episode ran out of its 600 steps)."""
     from tempovla.sim import skills
-    from tempovla.sim.env import make_env
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
 
     slides: list[bool] = []
     lift_clearance = skills.SkillExpert.lift_clearance
@@ -502,11 +491,7 @@ def test_the_bowl_into_the_top_drawer_slides_out_from_under_it_and_goes_in(monke
         return slide
 
     monkeypatch.setattr(skills.SkillExpert, "lift_clearance", counted)
-    env = make_env("libero_goal", 3, images=False)
-    try:
-        result = run_expert(env, env.sample_init_state(placement_seed(5, 3, 0)), episode_rng(5, 3, 0), max_steps=600)
-    finally:
-        env.close()
+    result = _attempt("libero_goal", 3, 5, 0)
     assert result.success and len(result.actions) < 600
     assert slides and slides[0]  # the first pick slid the bowl
 
@@ -552,9 +537,6 @@ def test_the_cream_cheese_beside_the_milk_is_approached_from_above(monkeypatch: 
     cream cheese swept the fingers through the milk carton, which fell onto it, and the episode ran out of steps; now
     the hand comes in above the carton and both go in."""
     from tempovla.sim import skills
-    from tempovla.sim.env import make_env
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
 
     vias: dict[str, float | None] = {}
     approach_height = skills.SkillExpert.approach_height
@@ -564,11 +546,7 @@ def test_the_cream_cheese_beside_the_milk_is_approached_from_above(monkeypatch: 
         return vias[obj]
 
     monkeypatch.setattr(skills.SkillExpert, "approach_height", recorded)
-    env = make_env("libero_10", 1, images=False)
-    try:
-        result = run_expert(env, env.sample_init_state(placement_seed(1, 1, 1)), episode_rng(1, 1, 1), max_steps=1200)
-    finally:
-        env.close()
+    result = _attempt("libero_10", 1, 1, 1, max_steps=1200)
     assert result.success and len(result.actions) < 700
     assert vias["cream_cheese_1"] is not None and vias["cream_cheese_1"] > 0.568  # above the carton's top
 
