@@ -68,18 +68,25 @@ def main() -> None:
     args = ap.parse_args()
     if args.min_steps < 0:
         raise SystemExit(f"--min-steps must be >= 0, got {args.min_steps}")
+    if min(args.attempts) < 0 or args.seed < 0:
+        raise SystemExit(f"--attempts and --seed must be >= 0, got {args.attempts} and {args.seed}")
     os.environ.setdefault(QUIET_ENV, "1")
-    from tempovla.sim.env import make_env
+    from tempovla.sim.env import check_suite, make_env
     from tempovla.sim.experts import run_expert
     from tempovla.sim.generate import EXPERT_MAX_STEPS, episode_rng, placement_seed
     from tempovla.sim.skills import SkillExpert
 
+    try:
+        check_suite(args.suite)
+        env = make_env(args.suite, args.task)
+    except ValueError as exc:  # an unknown suite or a task index out of range: one line naming it
+        raise SystemExit(str(exc)) from None
     cap = args.max_steps if args.max_steps is not None else EXPERT_MAX_STEPS[args.suite]
     if cap < 1:
+        env.close()
         raise SystemExit(f"--max-steps must be >= 1, got {cap}")
     log: list[tuple[int, str, int, int]] = []
     restore = instrument(SkillExpert, SKILLS + PRIMITIVES, log)
-    env = make_env(args.suite, args.task)
     try:
         for attempt in args.attempts:
             log.clear()
