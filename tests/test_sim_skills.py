@@ -476,6 +476,40 @@ def test_a_bowl_hemmed_in_by_a_bottle_is_slid_out_past_the_flat_cream_cheese(mon
 @needs_libero
 @pytest.mark.sim
 @pytest.mark.slow
+def test_a_pick_stopped_on_the_open_drawer_gives_up_at_once_and_leans(monkeypatch: pytest.MonkeyPatch) -> None:
+    """libero_goal 3, seed 61 attempt 24: the upright hand stops on the open drawer's front 6-7 cm over its hover
+    point. It went on down, closed on nothing and lifted (232 steps) before the leaned retry, whose wrist then
+    straightened on the lift under the drawer and stalled, and the episode ran out of the 600 steps. Now the first
+    pick gives up there, and the leaned retry stays leaned up to the carry height."""
+    from tempovla.sim import skills
+
+    picks: list[tuple[bool, int, bool]] = []  # (leaned, steps, lifted)
+    lifts: list[bool] = []  # leaned on the lift to the carry height
+    pick, move = skills.SkillExpert.pick, skills.SkillExpert.move
+
+    def counted_pick(self: skills.SkillExpert, obj: str) -> bool:
+        leaned, n0 = self.tilt is not None, len(self.rec.actions)
+        lifted = pick(self, obj)
+        picks.append((leaned, len(self.rec.actions) - n0, lifted))
+        return lifted
+
+    def watched_move(self: skills.SkillExpert, target: object, **kwargs: object) -> None:
+        if kwargs.get("max_steps") == 100:  # pick_place's lift to the carry height
+            lifts.append(self.tilt is not None)
+        move(self, target, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(skills.SkillExpert, "pick", counted_pick)
+    monkeypatch.setattr(skills.SkillExpert, "move", watched_move)
+    result = _attempt("libero_goal", 3, 61, 24)
+    (upright, n_upright, lifted_upright), (leaned, _, lifted) = picks
+    assert not upright and not lifted_upright and n_upright < 150  # 232 when it went on down
+    assert leaned and lifted and lifts == [True]
+    assert result.success and len(result.actions) < 560
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
 def test_the_bowl_into_the_top_drawer_slides_out_from_under_it_and_goes_in(monkeypatch: pytest.MonkeyPatch) -> None:
     """libero_goal 3 (open the top drawer, put the bowl inside), seed 5 attempt 0: the open drawer stands over the
     bowl, so the bowl is slid out from under it before the lift (the lift stopped at the drawer's underside before,

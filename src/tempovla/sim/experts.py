@@ -487,6 +487,8 @@ class Expert:
             # something tall stands beside the object on the way down: come in above it, then go straight down
             self.move(lambda: np.array([*hover()[:2], via]), tol=0.01, overshoot=True)
         self.move(hover, tol=0.005, overshoot=via is None)
+        if self.stopped_over(obj, hover()):
+            return False
         self.line_up(hover)
         self.pause()
         pt, yaw, _ = self.grasp_plan(obj)
@@ -515,6 +517,11 @@ class Expert:
         """Height to come in at above ``hover`` before going down to grasp ``obj``, or None for the straight move:
         None here (the skills' expert checks the neighbours on the way, :func:`tempovla.sim.skills.approach_height`)."""
         return None
+
+    def stopped_over(self, obj: str, hover: np.ndarray) -> bool:
+        """Whether the pick of ``obj`` gives up at once, the hand having stopped above its ``hover`` point: never
+        here (the skills' expert gives up on an open drawer's front: ``SkillExpert.stopped_over``)."""
+        return False
 
     def lift_clearance(self, obj: str, pt: np.ndarray) -> np.ndarray:
         """World shift (3,) to slide ``obj``, gripped at ``pt``, before lifting it: none here (the scenes of

@@ -514,6 +514,8 @@ class SkillExpert(Expert):
         #: the side of a rim-held object (a mug) to grip, a horizontal unit vector from its centre (None: the
         #: side toward the robot): the insert skill grips the trailing side, so that the cup leads the hand
         self.rim_side: np.ndarray | None = None
+        #: the last pick gave up with the hand stopped on an open drawer's front (:meth:`stopped_over`)
+        self._stopped_on_drawer = False
 
     # --------------------------------------------------------------------------------------------- plumbing
     def commanded_orientation(self, target_r: np.ndarray) -> np.ndarray:
@@ -980,14 +982,17 @@ class SkillExpert(Expert):
         """The base skill's pick (retried once) and place, with one more waypoint: straight up to the carry height
         when the target stands higher than the lift (a drawer's walls, the top of a cabinet), since the straight
         line from the lift to above the target would sweep the held object through the fixture's edge."""
+        keep_lean = None
         for attempt in range(2):
             try:
                 if self.pick(obj):
                     break
             finally:
-                self.tilt = None
+                leaned, self.tilt = self.tilt, None
             pos, _ = self.env.eef_pose()
             pt = self.grasp_plan(obj)[0]
+            on_drawer = self._stopped_on_drawer
+            self._stopped_on_drawer = False
             self.hold(6, gripper=GRIP_OPEN)
             self.move(pos + np.array([0.0, 0.0, 0.06]), tol=0.015, max_steps=30)
             if attempt == 1:
@@ -995,13 +1000,24 @@ class SkillExpert(Expert):
             if pos[2] > pt[2] + 0.02:
                 # the hand stopped well above the grasp: the object lies beyond an upright hand's reach
                 self.tilt = self._tilt_toward(pt, 0.5)
+                if on_drawer:
+                    keep_lean = self.tilt
+        if keep_lean is None:
+            leaned = None
         carry = self.place_point(target, obj)[3]
         pos, _ = self.env.eef_pose()
         if carry > pos[2] + 0.02:
             # a weak grip (a bowl by its rim) creeps out of the fingers with every step it hangs: lift at the
             # pick's own pace; anything held firmly goes up gently
             scale = 0.8 if self.weak_grip else 0.4
-            self.move(np.array([pos[0], pos[1], carry]), tol=0.015, scale=scale, max_steps=100)
+            # a retry leaned because the upright hand stopped on an open drawer's front stays leaned up to the
+            # carry height: straightened on the lift under the drawer, the loaded wrist's turn swung the hand 5 cm
+            # aside and the lift stalled (libero_goal task 3, seed 61 attempt 24)
+            self.tilt = leaned
+            try:
+                self.move(np.array([pos[0], pos[1], carry]), tol=0.015, scale=scale, max_steps=100)
+            finally:
+                self.tilt = None
             if self.scene.gripper_width() < EMPTY_GRIP:
                 # the object slipped out on the way up (a bowl by its rim, libero_goal task 3): carrying on would
                 # aim the place from where it now lies, with an empty hand; a person opens and starts over, and the
@@ -1047,6 +1063,27 @@ class SkillExpert(Expert):
         """The boxes of the scene's drawers (what can stand over an object once it is open)."""
         bodies = {self.articulation(n).body for n, t in self.things.items() if t.kind == "drawer"}
         return [self._body_box(b) for b in bodies]
+
+    def stopped_over(self, obj: str, hover: np.ndarray) -> bool:
+        """An upright hand stopped 2 cm or more above its ``hover`` point with an open drawer over its footprint at
+        the grasp has met the drawer's front on the way down (libero_goal task 3, traced: 6-7 cm up, on its front
+        panel); going on down, it closed on nothing and lifted for 200 steps before the leaned retry. It gives up at
+        once, and :meth:`pick_place`'s retry leans."""
+        pos, _ = self.env.eef_pose()
+        if self.tilt is not None or pos[2] < hover[2] + 0.02:
+            return False
+        pt, yaw, _ = self.grasp_plan(obj)
+        underside = float(pt[2]) + HAND_UNDERSIDE
+        axis = np.array([-np.sin(yaw), np.cos(yaw)])
+        frame = ((axis, HAND_HALF_LENGTH), (np.array([-axis[1], axis[0]]), HAND_HALF_WIDTH))
+        for lo, hi in self._drawer_boxes():
+            c = corners_xy(lo, hi, pt)
+            if underside < lo[2] < underside + HAND_HEIGHT and all(
+                (c @ u).max() > -h and (c @ u).min() < h for u, h in frame
+            ):
+                self._stopped_on_drawer = True
+                return True
+        return False
 
     def lift_clearance(self, obj: str, pt: np.ndarray) -> np.ndarray:
         """Slide ``obj`` out from under an open drawer before lifting it (:func:`overhang_slide`); no slide when
