@@ -423,6 +423,24 @@ def approach_height(
     return need
 
 
+def overhanging(
+    pt: np.ndarray, yaw: float, overhangs: Sequence[tuple[np.ndarray, np.ndarray]], lift: float
+) -> list[np.ndarray]:
+    """The ``overhangs`` boxes ``(lo, hi)`` over an upright hand gripping at ``pt`` with ``yaw``: their underside
+    less than ``lift`` m over the hand's underside, their footprint overlapping the hand's (:data:`HAND_HALF_LENGTH`
+    along the finger axis, :data:`HAND_HALF_WIDTH` across); each as its four horizontal corners relative to ``pt``."""
+    axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
+    frame = ((axis, HAND_HALF_LENGTH), (np.array([-axis[1], axis[0]]), HAND_HALF_WIDTH))
+    underside = float(pt[2]) + HAND_UNDERSIDE
+    return [
+        c
+        for lo, hi in overhangs
+        if underside < lo[2] < underside + lift
+        for c in [corners_xy(lo, hi, pt)]
+        if all((c @ u).max() > -h and (c @ u).min() < h for u, h in frame)
+    ]
+
+
 def overhang_slide(
     pt: np.ndarray,
     yaw: float,
@@ -445,15 +463,7 @@ def overhang_slide(
     axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
     across = np.array([-axis[1], axis[0]])
     frame = ((axis, HAND_HALF_LENGTH), (across, HAND_HALF_WIDTH))
-    underside = float(pt[2]) + HAND_UNDERSIDE
-
-    over = [
-        c
-        for lo, hi in overhangs
-        if underside < lo[2] < underside + lift
-        for c in [corners_xy(lo, hi, pt)]
-        if all((c @ u).max() > -h and (c @ u).min() < h for u, h in frame)
-    ]
+    over = overhanging(pt, yaw, overhangs, lift)
     if not over:
         return np.zeros(3)
     olo, ohi = held
@@ -982,13 +992,13 @@ class SkillExpert(Expert):
         """The base skill's pick (retried once) and place, with one more waypoint: straight up to the carry height
         when the target stands higher than the lift (a drawer's walls, the top of a cabinet), since the straight
         line from the lift to above the target would sweep the held object through the fixture's edge."""
-        keep_lean = None
+        drawer_lean = None  # the retry's lean when the upright hand stopped on an open drawer's front
         for attempt in range(2):
             try:
                 if self.pick(obj):
                     break
             finally:
-                leaned, self.tilt = self.tilt, None
+                self.tilt = None
             pos, _ = self.env.eef_pose()
             pt = self.grasp_plan(obj)[0]
             on_drawer = self._stopped_on_drawer
@@ -1000,10 +1010,7 @@ class SkillExpert(Expert):
             if pos[2] > pt[2] + 0.02:
                 # the hand stopped well above the grasp: the object lies beyond an upright hand's reach
                 self.tilt = self._tilt_toward(pt, 0.5)
-                if on_drawer:
-                    keep_lean = self.tilt
-        if keep_lean is None:
-            leaned = None
+                drawer_lean = self.tilt if on_drawer else None
         carry = self.place_point(target, obj)[3]
         pos, _ = self.env.eef_pose()
         if carry > pos[2] + 0.02:
@@ -1013,7 +1020,7 @@ class SkillExpert(Expert):
             # a retry leaned because the upright hand stopped on an open drawer's front stays leaned up to the
             # carry height: straightened on the lift under the drawer, the loaded wrist's turn swung the hand 5 cm
             # aside and the lift stalled (libero_goal task 3, seed 61 attempt 24)
-            self.tilt = leaned
+            self.tilt = drawer_lean
             try:
                 self.move(np.array([pos[0], pos[1], carry]), tol=0.015, scale=scale, max_steps=100)
             finally:
@@ -1073,17 +1080,8 @@ class SkillExpert(Expert):
         if self.tilt is not None or pos[2] < hover[2] + 0.02:
             return False
         pt, yaw, _ = self.grasp_plan(obj)
-        underside = float(pt[2]) + HAND_UNDERSIDE
-        axis = np.array([-np.sin(yaw), np.cos(yaw)])
-        frame = ((axis, HAND_HALF_LENGTH), (np.array([-axis[1], axis[0]]), HAND_HALF_WIDTH))
-        for lo, hi in self._drawer_boxes():
-            c = corners_xy(lo, hi, pt)
-            if underside < lo[2] < underside + HAND_HEIGHT and all(
-                (c @ u).max() > -h and (c @ u).min() < h for u, h in frame
-            ):
-                self._stopped_on_drawer = True
-                return True
-        return False
+        self._stopped_on_drawer = bool(overhanging(pt, yaw, self._drawer_boxes(), HAND_HEIGHT))
+        return self._stopped_on_drawer
 
     def lift_clearance(self, obj: str, pt: np.ndarray) -> np.ndarray:
         """Slide ``obj`` out from under an open drawer before lifting it (:func:`overhang_slide`); no slide when
