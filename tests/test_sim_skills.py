@@ -250,6 +250,25 @@ def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then()
     assert overhang_slide(pt, yaw, [drawer], bowl, walls, 0.35) is None
 
 
+def test_what_stands_over_an_upright_hand_is_told_by_its_footprint_and_the_lift() -> None:
+    import numpy as np
+
+    from tempovla.sim.skills import HAND_HALF_LENGTH, HAND_HEIGHT, HAND_UNDERSIDE, overhanging
+
+    # libero_goal task 3 as traced (seed 61 attempt 24): the rim gripped at x -0.115, fingers along x
+    pt, yaw = np.array([-0.115, 0.0, 0.926]), np.pi / 2
+    drawer = (np.array([-0.083, -0.213, 1.054]), np.array([0.136, -0.009, 1.122]))
+    (corners,) = overhanging(pt, yaw, [drawer], HAND_HEIGHT)
+    assert np.allclose(corners.min(axis=0), [-0.083 + 0.115, -0.213])
+    # the hand's far end (10.5 cm along the fingers) short of the drawer's front: nothing over it
+    clear = np.array([-0.083 - HAND_HALF_LENGTH - 0.001, 0.0, 0.926])
+    assert overhanging(clear, yaw, [drawer], HAND_HEIGHT) == []
+    # the same drawer more than the lift over the hand's underside, or under it: nothing over it
+    assert overhanging(pt, yaw, [drawer], 1.054 - 0.926 - HAND_UNDERSIDE - 0.001) == []
+    low = (drawer[0] - [0, 0, 0.2], drawer[1] - [0, 0, 0.2])
+    assert overhanging(pt, yaw, [low], HAND_HEIGHT) == []
+
+
 def test_parse_suites() -> None:
     assert parse_suites("all") == ("libero_spatial", "libero_object", "libero_goal", "libero_10")
     assert parse_suites("libero_goal, libero_10") == ("libero_goal", "libero_10")
