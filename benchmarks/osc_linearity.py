@@ -35,28 +35,27 @@ def main() -> None:
     env = make_env(args.suite, args.task)
     start = env.sample_init_state(0)
 
-    def moved(action: list[float], steps: int) -> np.ndarray:
+    def drive(action: list[float] | np.ndarray, steps: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """The hand's pose (position, rotation) at the start and after ``steps`` of ``action`` and 30 still steps."""
         env.reset(start, settle_steps=SETTLE_STEPS)
-        p0, _ = env.eef_pose()
+        before = env.eef_pose()
         for _ in range(steps):
             env.step(np.asarray(action))
         for _ in range(30):  # let the controller bring the hand to rest
             env.step(np.array([0.0] * 6 + [-1.0]))
-        return (env.eef_pose()[0] - p0) * 100.0
+        return before, env.eef_pose()
+
+    def moved(action: list[float], steps: int) -> np.ndarray:
+        (p0, _), (p1, _) = drive(action, steps)
+        return (p1 - p0) * 100.0
 
     if args.rotation:
         from tempovla.sim.experts import rotvec_of
 
         def turned(axis: int, a: float, steps: int) -> tuple[float, float]:
-            env.reset(start, settle_steps=SETTLE_STEPS)
-            p0, r0 = env.eef_pose()
             action = np.array([0.0] * 6 + [-1.0])
             action[3 + axis] = a
-            for _ in range(steps):
-                env.step(action)
-            for _ in range(30):
-                env.step(np.array([0.0] * 6 + [-1.0]))
-            p1, r1 = env.eef_pose()
+            (p0, r0), (p1, r1) = drive(action, steps)
             return float(np.linalg.norm(rotvec_of(r1 @ r0.T))), float(np.linalg.norm(p1 - p0)) * 100.0
 
         print("| axis | command | steps | realised turn (rad) | hand drift (cm) | 2x copy's turn against 1x |")
@@ -64,11 +63,10 @@ def main() -> None:
         try:
             for axis in range(3):
                 for a, n in ((0.2, 40), (0.35, 24)):
+                    half, name = n // 2, "xyz"[axis]
                     one, drift1 = turned(axis, a, n)
-                    two, drift2 = turned(axis, 2 * a, n // 2)
-                    name = "xyz"[axis]
+                    two, drift2 = turned(axis, 2 * a, half)
                     print(f"| {name} | {a:.2f} | {n} | {one:.3f} | {drift1:.2f} | |")
-                    half = n // 2
                     print(f"| {name} | {2 * a:.2f} | {half} | {two:.3f} | {drift2:.2f} | {two / one - 1:+.1%} |")
         finally:
             env.close()

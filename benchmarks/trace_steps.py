@@ -70,6 +70,8 @@ def main() -> None:
         raise SystemExit(f"--min-steps must be >= 0, got {args.min_steps}")
     if min(args.attempts) < 0 or args.seed < 0:
         raise SystemExit(f"--attempts and --seed must be >= 0, got {args.attempts} and {args.seed}")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise SystemExit(f"--max-steps must be >= 1, got {args.max_steps}")
     os.environ.setdefault(QUIET_ENV, "1")
     from tempovla.sim.env import check_suite, make_env
     from tempovla.sim.experts import run_expert
@@ -82,9 +84,6 @@ def main() -> None:
     except ValueError as exc:  # an unknown suite or a task index out of range: one line naming it
         raise SystemExit(str(exc)) from None
     cap = args.max_steps if args.max_steps is not None else EXPERT_MAX_STEPS[args.suite]
-    if cap < 1:
-        env.close()
-        raise SystemExit(f"--max-steps must be >= 1, got {cap}")
     log: list[tuple[int, str, int, int]] = []
     restore = instrument(SkillExpert, SKILLS + PRIMITIVES, log)
     try:

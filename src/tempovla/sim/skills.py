@@ -423,14 +423,19 @@ def approach_height(
     return need
 
 
+def _hand_frame(yaw: float) -> tuple[tuple[np.ndarray, float], tuple[np.ndarray, float]]:
+    """The upright hand's footprint at ``yaw``: (unit axis, half extent) along the finger axis and across it."""
+    axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
+    return (axis, HAND_HALF_LENGTH), (np.array([-axis[1], axis[0]]), HAND_HALF_WIDTH)
+
+
 def overhanging(
     pt: np.ndarray, yaw: float, overhangs: Sequence[tuple[np.ndarray, np.ndarray]], lift: float
 ) -> list[np.ndarray]:
     """The ``overhangs`` boxes ``(lo, hi)`` over an upright hand gripping at ``pt`` with ``yaw``: their underside
     less than ``lift`` m over the hand's underside, their footprint overlapping the hand's (:data:`HAND_HALF_LENGTH`
     along the finger axis, :data:`HAND_HALF_WIDTH` across); each as its four horizontal corners relative to ``pt``."""
-    axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
-    frame = ((axis, HAND_HALF_LENGTH), (np.array([-axis[1], axis[0]]), HAND_HALF_WIDTH))
+    frame = _hand_frame(yaw)
     underside = float(pt[2]) + HAND_UNDERSIDE
     return [
         c
@@ -460,9 +465,7 @@ def overhang_slide(
     ``held`` object's box through a ``neighbours`` box whose top stands :data:`SLIDE_PAST` or more over its bottom,
     is out. Returns the shortest world shift (3,), zeros when nothing overhangs, None when every direction is
     blocked."""
-    axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
-    across = np.array([-axis[1], axis[0]])
-    frame = ((axis, HAND_HALF_LENGTH), (across, HAND_HALF_WIDTH))
+    frame = _hand_frame(yaw)
     over = overhanging(pt, yaw, overhangs, lift)
     if not over:
         return np.zeros(3)
