@@ -269,6 +269,53 @@ def test_what_stands_over_an_upright_hand_is_told_by_its_footprint_and_the_lift(
     assert overhanging(pt, yaw, [low], HAND_HEIGHT) == []
 
 
+def _box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> tuple[object, object]:
+    import numpy as np
+
+    return np.array(lo), np.array(hi)
+
+
+# libero_10 task 9's microwave as its collision boxes read (seed 31 attempt 0): the side walls past the front face
+# (y 0.262), the top slab and the floor, the control panel's front, the door standing open beside the doorway
+MICROWAVE = [
+    _box((-0.173, 0.262, 0.92), (-0.144, 0.461, 1.107)),  # left wall
+    _box((0.064, 0.262, 0.92), (0.172, 0.461, 1.107)),  # right wall
+    _box((-0.144, 0.262, 1.088), (0.064, 0.431, 1.107)),  # top slab
+    _box((-0.144, 0.262, 0.92), (0.064, 0.43, 0.944)),  # floor
+    _box((0.088, 0.239, 0.92), (0.173, 0.263, 1.107)),  # control panel
+    _box((-0.197, 0.004, 0.924), (-0.119, 0.262, 1.108)),  # the open door
+]
+
+
+def test_the_way_through_a_doorway_is_aimed_at_the_middle_of_what_is_free_along_it() -> None:
+    """The heating region's centre (x 0) is 4 cm right of the microwave's inside (x -0.144 to 0.064): a cup aimed
+    at it met the right wall's edge. Across the inside alone the middle is 4 cm left (the offset is along
+    ``(-inward_y, inward_x)``, world -x here); over the whole way in from the mouth the open door's edge (x -0.119)
+    binds instead; the floor and the slab (outside the heights) and boxes off the way do not count."""
+    import numpy as np
+
+    from tempovla.sim.skills import doorway_middle
+
+    p, inward = np.array([0.0, 0.36, 1.016]), np.array([0.0, 1.0, 0.0])
+    inside, way = (-0.0635, -0.0635), (-0.18, -0.0635)  # depths along inward from p (negative: toward the mouth)
+    assert doorway_middle(MICROWAVE, p, inward, inside, 0.96, 1.07) == pytest.approx(0.04)
+    assert doorway_middle(MICROWAVE, p, inward, way, 0.96, 1.07) == pytest.approx((0.119 - 0.064) / 2.0)
+    # the door swung wider than the wall: the wall binds again
+    wide = [*MICROWAVE[:5], _box((-0.225, 0.005, 0.924), (-0.173, 0.265, 1.108))]
+    assert doorway_middle(wide, p, inward, way, 0.96, 1.07) == pytest.approx(0.04)
+    # nothing on one side (the right wall and panel gone): no shift
+    assert doorway_middle([MICROWAVE[0], MICROWAVE[5]], p, inward, way, 0.96, 1.07) == 0.0
+    # the same fixture turned a quarter about z (inward along +x): the same offset
+    turn = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # (x, y) -> (y, -x)
+
+    def turned(box: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        a, b = turn @ box[0], turn @ box[1]
+        return np.minimum(a, b), np.maximum(a, b)
+
+    got = doorway_middle([turned(b) for b in MICROWAVE], turn @ p, turn @ inward, way, 0.96, 1.07)
+    assert got == pytest.approx((0.119 - 0.064) / 2.0)
+
+
 def test_parse_suites() -> None:
     assert parse_suites("all") == ("libero_spatial", "libero_object", "libero_goal", "libero_10")
     assert parse_suites("libero_goal, libero_10") == ("libero_goal", "libero_10")
@@ -729,3 +776,31 @@ def test_lining_up_a_hand_asked_to_lean_ends_once_it_leans() -> None:
     assert 0 < first < 100
     assert np.linalg.norm(rotvec_of(want @ r.T)) < 0.2
     assert again < 5
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_mug_gripped_leaning_is_let_go_upright_in_the_microwave(monkeypatch: pytest.MonkeyPatch) -> None:
+    """libero_10 task 9, seed 31 attempt 2: gripped upright and leaned at the doorway's mouth, the mug was let go
+    tilted 46 degrees, at its tipping angle, and fell back out (the door then shut in front of it). Gripped with the
+    fingers already leaning, it hangs upright in the leaned hand and is let go nearly upright."""
+    import numpy as np
+
+    from tempovla.sim import skills
+    from tempovla.sim.experts import GRIP_OPEN
+
+    tilts: list[float] = []  # the mug's tilt (degrees) each time the hand holding it is told to open inside
+    hold = skills.SkillExpert.hold
+
+    def watched_hold(self: skills.SkillExpert, steps: int, *, gripper: float | None = None) -> None:
+        mug = self.env.raw.obj_body_id["white_yellow_mug_1"]
+        if gripper == GRIP_OPEN and self.gripper != GRIP_OPEN and self.scene.gripper_width() < 0.03:
+            _, x, y, _ = self.env.sim.data.body_xquat[mug]
+            tilts.append(float(np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))))
+        hold(self, steps, gripper=gripper)
+
+    monkeypatch.setattr(skills.SkillExpert, "hold", watched_hold)
+    result = _attempt("libero_10", 9, 31, 2, max_steps=1200)
+    assert len(tilts) == 1 and tilts[0] < 20.0  # 46 when gripped upright
+    assert result.success and len(result.actions) < 700

@@ -73,6 +73,13 @@ MAX_SLIDE = 0.12
 SLIDE_PAST = FLAT_HEIGHT
 #: How far the fingers lean into a doorway (rad) when the insert skill carries an object through it.
 INSERT_LEAN = 0.9
+#: How high (m) over the region's bottom the carried object's bottom goes through the doorway. A cup gripped with
+#: the fingers already leaning hangs upright (10.3 cm of the microwave's 14.4); the 4 cm the tilted cup used to need
+#: left the upright one's rim scraping the top slab.
+INSERT_CLEARANCE = 0.025
+#: How far over the open door's top (m) the leaned hand carries the object to the doorway's mouth: leaned, the
+#: hand's far end hangs lower than the fingers' level and caught the door's top edge (traced).
+INSERT_OVER_DOOR = 0.04
 #: A push (a slide): how far behind the object's centre (m) the closed fingertips press down on it, how hard (the
 #: downward action while sliding), at most how many slides, how near the region's centre (m) counts as there, and how
 #: far (m) the hand may drift from the object's centre before the slide has lost it.
@@ -342,6 +349,40 @@ def rim_side_clear_of_handle(side: np.ndarray, handle: np.ndarray) -> np.ndarray
 def corners_xy(lo: np.ndarray, hi: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """The four horizontal corners (4, 2) of the box ``(lo, hi)``, relative to ``origin``'s x and y."""
     return np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - np.asarray(origin)[:2]
+
+
+def doorway_middle(
+    boxes: Sequence[tuple[np.ndarray, np.ndarray]],
+    p: np.ndarray,
+    inward: np.ndarray,
+    depths: tuple[float, float],
+    z_lo: float,
+    z_hi: float,
+) -> float:
+    """How far (m) to shift ``p`` across a doorway, along ``(-inward_y, inward_x)``, to the middle of what is free
+    along the way in: between the nearest fixture boxes on either side of ``p`` that reach into the depths
+    ``depths`` (along ``inward`` from ``p``; negative is toward the mouth) at heights between ``z_lo`` and
+    ``z_hi``. A box across ``p`` itself (the floor, the top slab: outside those heights) does not count; 0 when
+    either side has no box.
+
+    The microwave's heating region is centred 4 cm off the middle of its inside (libero_10 task 9), and a cup aimed
+    at the region's centre met the side wall's edge; along the way in, the open door's edge can stand nearer still."""
+    across = np.array([-inward[1], inward[0]])
+    left, right = -np.inf, np.inf
+    for lo, hi in boxes:
+        if hi[2] <= z_lo or lo[2] >= z_hi:
+            continue
+        corners = corners_xy(lo, hi, p)
+        along, side = corners @ inward[:2], corners @ across
+        if along.max() < depths[0] or along.min() > depths[1]:
+            continue
+        if side.min() >= 0.0:
+            right = min(right, float(side.min()))
+        elif side.max() <= 0.0:
+            left = max(left, float(side.max()))
+    if not (np.isfinite(left) and np.isfinite(right)):
+        return 0.0
+    return (left + right) / 2.0
 
 
 def hand_clearance_shift(
@@ -889,9 +930,10 @@ class SkillExpert(Expert):
 
     # ------------------------------------------------------------------------------------------ inserting
     def insert(self, obj: str, target: str) -> None:
-        """Put an object into a region inside a fixture with a door (the microwave): carried in low through the
-        doorway, released on the floor as deep as the hand fits under the fixture's top, then pushed further in
-        with the closed fingers."""
+        """Put an object into a region inside a fixture with a door (the microwave): gripped with the fingers
+        leaning into the doorway, carried over the open door to the doorway's mouth, in low through the middle of
+        the doorway, released on the floor as deep as the hand fits under the fixture's top, then pushed further
+        in with the closed fingers."""
         sites = self.env.raw.object_sites_dict
         door = self.things[target].parent
         assert door is not None
@@ -921,67 +963,92 @@ class SkillExpert(Expert):
         self.rim_side = -inward[:2]
         above = self.grasp_plan(obj)[0]
         self.move(np.array([above[0], above[1], max(door_top + 0.05, above[2] + 0.08)]), tol=0.015)
+        # gripped with the fingers already leaning into the doorway, the cup hangs upright while the hand leans (the
+        # finger pads' friction, 2.0, holds a pinch 52 degrees off the wall's normal). Gripped upright and leaned at
+        # the mouth, the lean went into the cup: let go 41-61 degrees tilted, at its tipping angle, it fell back out
+        # of the doorway (docs/testbed.md, *the mug gripped leaning*)
+        self.tilt = self._tilt_toward(p + inward, INSERT_LEAN)
         try:
-            picked = self.pick(obj)
-        finally:
-            self.rim_side = None
-        if not picked:
-            self.hold(6, gripper=GRIP_OPEN)
-            self._retreat(np.zeros(3), 0.0, 0.06)
-            return
-        lo, hi = self.scene.box(obj)
-        pos, _ = self.env.eef_pose()
-        hang = max(pos[2] - lo[2], 0.0)
-        size = float(abs((hi[:2] - lo[:2]) @ np.abs(inward[:2]))) / 2.0
-        centre_now = (lo + hi) / 2.0
-        grip_off = pos[:2] - centre_now[:2]
-        z = floor + hang + 0.04
-        mouth = p - inward * (extent + size + 0.04)
-        # the fingers lean into the doorway: the hand trails them and stays out from under the fixture's top
-        lean = self._tilt_toward(p + inward, INSERT_LEAN)
-        self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], max(z, pos[2])]), tol=0.012, scale=0.7)
-        # the lean comes on during the moves that follow, not turned in place here: leaning the hand at the mouth
-        # before going down kept 18 of 50 placements against 24 (docs/testbed.md, thirteenth round)
-        self.tilt = lean
-        try:
-            self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], z]), tol=0.01, precise=True)
-            self.pause()
-            deep = p - inward * 0.01
-            self.move(np.array([deep[0] + grip_off[0], deep[1] + grip_off[1], z]), tol=0.01, scale=0.5, max_steps=90)
-            pos, _ = self.env.eef_pose()
-            self.move(pos - np.array([0.0, 0.0, 0.02]), tol=0.006, precise=True, max_steps=20)
-            self.hold(int(self.rng.integers(6, 10)), gripper=GRIP_OPEN)
-            for _ in range(20):
-                if self.scene.gripper_width() > 0.07:
-                    break
-                self.hold(1)
-            # the open inner finger stands in the cup, about its radius from the trailing wall: back off less than
-            # that, lift it out, then back out (backing out at once, or closing the fingers there, drags the cup)
-            self._retreat(-inward, 0.03, 0.0)
-            self._retreat(np.zeros(3), 0.0, 0.06)
-            self._retreat(-inward, 0.04, 0.0)
-            if self.holds(("in", obj, target)) and self._inside(obj, p, inward, extent):
-                self._retreat(-inward, 0.03, 0.06)
+            try:
+                picked = self.pick(obj)
+            finally:
+                self.rim_side = None
+            if not picked:
+                self.hold(6, gripper=GRIP_OPEN)
+                self._retreat(np.zeros(3), 0.0, 0.06)
                 return
-            # push it the rest of the way from behind, fingers closed and low
-            lo, hi = self.scene.box(obj)
-            c = (lo + hi) / 2.0
-            self.hold(4, gripper=GRIP_CLOSE)
-            back = np.array([c[0], c[1], lo[2] + 0.03 + self._finger_drop()]) - inward * (size + 0.03)
-            pos, _ = self.env.eef_pose()
-            self.move(np.array([back[0], back[1], max(pos[2], back[2])]), tol=0.012)
-            self.move(back, tol=0.01, precise=True, max_steps=40)
-            self._drive(
-                lambda: self.env.eef_pose()[0] + inward * 0.05,
-                lambda: self.holds(("in", obj, target)) and self._inside(obj, p, inward, extent),
-                scale=0.4,
-                max_steps=60,
-            )
-            self._retreat(-inward, 0.06, 0.0)
+            if self._carry_in(obj, target, p, inward, extent, floor, door_top):
+                return
         finally:
             self.tilt = None
         self._retreat(-inward, 0.0, 0.06)
         self.gripper = GRIP_OPEN
+
+    def _carry_in(
+        self, obj: str, target: str, p: np.ndarray, inward: np.ndarray, extent: float, floor: float, door_top: float
+    ) -> bool:
+        """Carry the held ``obj`` (the hand leaning) through the doorway onto the floor of ``target`` (centred at
+        ``p``, ``extent`` deep from its doorway along ``inward``, its bottom at ``floor``), let it go and push it
+        the rest of the way in. True when it was all the way in after the release (the hand has backed out)."""
+        lo, hi = self.scene.box(obj)
+        pos, _ = self.env.eef_pose()
+        hang = max(pos[2] - lo[2], 0.0)
+        size = float(abs((hi[:2] - lo[:2]) @ np.abs(inward[:2]))) / 2.0
+        # the cup's own centre, not its box's (the handle pulls that aside), is what has to clear the walls
+        grip_off = pos[:2] - self.scene.cup_centre(obj)
+        z = floor + hang + INSERT_CLEARANCE
+        door = self.things[target].parent
+        assert door is not None
+        way = (-(extent + size + 0.04), -extent + 0.02)  # from the mouth to just inside the doorway
+        bottom = floor + INSERT_CLEARANCE
+        shift = doorway_middle(self.scene._geom_boxes(door), p, inward, way, bottom, bottom + float(hi[2] - lo[2]))
+        # the hand comes down at the mouth in front of the region's centre, and the cup goes in along the middle:
+        # shifted before the mouth, the leaned hand's far end met the open door beside it (traced)
+        mouth = p - inward * (extent + size + 0.04)
+        p = p + np.array([-inward[1], inward[0], 0.0]) * shift
+        # the fingers lean into the doorway: the hand trails them and stays out from under the fixture's top
+        lean = self._tilt_toward(p + inward, INSERT_LEAN)
+        transit = max(z, pos[2], door_top + INSERT_OVER_DOOR)
+        self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], transit]), tol=0.012, scale=0.7)
+        self.tilt = lean
+        at_mouth = np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], z])
+        self.move(at_mouth, tol=0.01, precise=True)
+        self.pause()
+        # coming down, the hand overshoots by up to 3 cm (traced): the cup's bottom then caught the floor's front edge
+        self.move(at_mouth, tol=0.005, precise=True, max_steps=30)
+        deep = p - inward * 0.01
+        self.move(np.array([deep[0] + grip_off[0], deep[1] + grip_off[1], z]), tol=0.01, scale=0.5, max_steps=90)
+        pos, _ = self.env.eef_pose()
+        self.move(pos - np.array([0.0, 0.0, 0.02]), tol=0.006, precise=True, max_steps=20)
+        self.hold(int(self.rng.integers(6, 10)), gripper=GRIP_OPEN)
+        for _ in range(20):
+            if self.scene.gripper_width() > 0.07:
+                break
+            self.hold(1)
+        # the open inner finger stands in the cup, about its radius from the trailing wall: back off less than
+        # that, lift it out, then back out (backing out at once, or closing the fingers there, drags the cup)
+        self._retreat(-inward, 0.03, 0.0)
+        self._retreat(np.zeros(3), 0.0, 0.06)
+        self._retreat(-inward, 0.04, 0.0)
+        if self.holds(("in", obj, target)) and self._inside(obj, p, inward, extent):
+            self._retreat(-inward, 0.03, 0.06)
+            return True
+        # push it the rest of the way from behind, fingers closed and low
+        lo, hi = self.scene.box(obj)
+        c = (lo + hi) / 2.0
+        self.hold(4, gripper=GRIP_CLOSE)
+        back = np.array([c[0], c[1], lo[2] + 0.03 + self._finger_drop()]) - inward * (size + 0.03)
+        pos, _ = self.env.eef_pose()
+        self.move(np.array([back[0], back[1], max(pos[2], back[2])]), tol=0.012)
+        self.move(back, tol=0.01, precise=True, max_steps=40)
+        self._drive(
+            lambda: self.env.eef_pose()[0] + inward * 0.05,
+            lambda: self.holds(("in", obj, target)) and self._inside(obj, p, inward, extent),
+            scale=0.4,
+            max_steps=60,
+        )
+        self._retreat(-inward, 0.06, 0.0)
+        return False
 
     def _inside(self, obj: str, p: np.ndarray, inward: np.ndarray, extent: float) -> bool:
         """Whether the whole object is past the doorway (LIBERO's ``in`` looks at its centre only, and a door
