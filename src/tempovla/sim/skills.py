@@ -74,8 +74,9 @@ SLIDE_PAST = FLAT_HEIGHT
 #: How far the fingers lean into a doorway (rad) when the insert skill carries an object through it.
 INSERT_LEAN = 0.9
 #: How high (m) over the region's bottom the carried object's bottom goes through the doorway. A cup gripped with
-#: the fingers already leaning hangs upright (10.3 cm of the microwave's 14.4); the 4 cm the tilted cup used to need
-#: left the upright one's rim scraping the top slab.
+#: the fingers already leaning hangs upright (10.3 cm of the microwave's 14.4, whose floor stands 0.8 cm over the
+#: region's bottom); at 4 cm, as the tilted cup was carried, an upright one's rim passes 0.9 cm under the top slab,
+#: which the 10 degrees it swings in the grip take up. Measured on 12 placements: 1.8 cm 4 kept, 2.5 cm 10, 3.2 cm 8.
 INSERT_CLEARANCE = 0.025
 #: How far over the open door's top (m) the leaned hand carries the object to the doorway's mouth: leaned, the
 #: hand's far end hangs lower than the fingers' level and caught the door's top edge (traced).
