@@ -804,3 +804,36 @@ def test_a_mug_gripped_leaning_is_let_go_upright_in_the_microwave(monkeypatch: p
     result = _attempt("libero_10", 9, 31, 2, max_steps=1200)
     assert len(tilts) == 1 and tilts[0] < 20.0  # 46 when gripped upright
     assert result.success and len(result.actions) < 700
+
+
+@needs_libero
+@pytest.mark.sim
+@pytest.mark.slow
+def test_the_leaned_hand_rises_over_the_open_door_before_it_carries_the_mug_on(monkeypatch: pytest.MonkeyPatch) -> None:
+    """libero_10 task 9, seed 31 attempt 13: on a way to the doorway's mouth that rose as it went, the leaned hand's
+    far end met the open door's top edge, the carry stalled and the mug was let go in the air in front of the
+    microwave. Now the hand first rises straight up over the door: with the mug in its fingers it only brushes the
+    door, and the mug goes in."""
+    from tempovla.sim import skills
+    from tempovla.sim.experts import GRIP_CLOSE
+
+    touches: list[int] = []  # steps at which the hand's body touched the door with the mug in the fingers
+    act = skills.SkillExpert._act
+
+    def watched_act(self: skills.SkillExpert, action: object) -> None:
+        act(self, action)  # type: ignore[arg-type]
+        if self.gripper != GRIP_CLOSE or self.scene.gripper_width() < 0.01:
+            return  # not holding anything (the door's swing pushes it with closed, empty fingers)
+        m, d = self.env.sim.model, self.env.sim.data
+        for i in range(d.ncon):
+            pair = (d.contact[i].geom1, d.contact[i].geom2)
+            names = {m.geom(g).name for g in pair}
+            bodies = {m.body(m.geom_bodyid[g]).name for g in pair}
+            if "gripper0_hand_collision" in names and any(b.startswith("microwave_1") and "door" in b for b in bodies):
+                touches.append(len(self.rec.actions))
+                return
+
+    monkeypatch.setattr(skills.SkillExpert, "_act", watched_act)
+    result = _attempt("libero_10", 9, 31, 13, max_steps=1200)
+    assert len(touches) < 10  # a few brushes at the mouth; over 100 steps pressed on the door's edge before
+    assert result.success

@@ -78,8 +78,9 @@ INSERT_LEAN = 0.9
 #: region's bottom); at 4 cm, as the tilted cup was carried, an upright one's rim passes 0.9 cm under the top slab,
 #: which the 10 degrees it swings in the grip take up. Measured on 12 placements: 1.8 cm 4 kept, 2.5 cm 10, 3.2 cm 8.
 INSERT_CLEARANCE = 0.025
-#: How far over the open door's top (m) the leaned hand carries the object to the doorway's mouth: leaned, the
-#: hand's far end hangs lower than the fingers' level and caught the door's top edge (traced).
+#: How far over the open door's top (m) the leaned hand rises, straight up, before it carries the object to the
+#: doorway's mouth: leaned, the hand's far end hangs lower than the fingers' level and caught the door's top edge
+#: (traced). Measured on seed 31's 50 placements: 0.04 kept 46, 0.07 kept 39.
 INSERT_OVER_DOOR = 0.04
 #: A push (a slide): how far behind the object's centre (m) the closed fingertips press down on it, how hard (the
 #: downward action while sliding), at most how many slides, how near the region's centre (m) counts as there, and how
@@ -1010,6 +1011,10 @@ class SkillExpert(Expert):
         # the fingers lean into the doorway: the hand trails them and stays out from under the fixture's top
         lean = self._tilt_toward(p + inward, INSERT_LEAN)
         transit = max(z, pos[2], door_top + INSERT_OVER_DOOR)
+        if pos[2] < transit - 0.01:
+            # straight up over the open door first: on a way to the mouth that rose as it went over, the leaned
+            # hand's far end met the door's top edge and the carry stalled (seed 31 attempt 47, traced)
+            self.move(np.array([pos[0], pos[1], transit]), tol=0.012)
         self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], transit]), tol=0.012, scale=0.7)
         self.tilt = lean
         at_mouth = np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], z])
