@@ -151,7 +151,7 @@ class Scene:
             if int(self.m.geom_bodyid[g]) in bodies and (self.m.geom_contype[g] or self.m.geom_conaffinity[g])
         ]
 
-    def _geom_boxes(self, name: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    def geom_boxes(self, name: str) -> list[tuple[np.ndarray, np.ndarray]]:
         """World axis-aligned boxes ``(lo, hi)`` of each of a body's collision geoms (children included)."""
         corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
         out = []
@@ -163,7 +163,7 @@ class Scene:
 
     def box(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """World axis-aligned box ``(lo, hi)`` of a body's collision geoms (children included)."""
-        boxes = self._geom_boxes(name)
+        boxes = self.geom_boxes(name)
         if not boxes:
             p = self.d.xpos[self.body_id(name)]
             return p - 0.02, p + 0.02
@@ -172,7 +172,7 @@ class Scene:
     def top_width(self, name: str, depth: float) -> float:
         """The wider horizontal extent (m) of what of a body reaches within ``depth`` of its top: a wine bottle's
         neck (1.4 cm) over its 4.4-cm body, a moka pot's whole 6-cm body under its lid."""
-        boxes = self._geom_boxes(name)
+        boxes = self.geom_boxes(name)
         if not boxes:
             return 0.04
         top = max(float(b[1][2]) for b in boxes)
@@ -182,7 +182,7 @@ class Scene:
 
     def knob(self, name: str) -> tuple[np.ndarray, float] | None:
         """The knob on top of a body (:func:`top_knob` of its collision geoms' boxes), or None."""
-        return top_knob(self._geom_boxes(name))
+        return top_knob(self.geom_boxes(name))
 
     def local_extent(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """Horizontal half extents of a body's collision geoms along its own x and y axes, and those axes in world."""

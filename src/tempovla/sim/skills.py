@@ -1003,7 +1003,7 @@ class SkillExpert(Expert):
         assert door is not None
         way = (-(extent + size + 0.04), -extent + 0.02)  # from the mouth to just inside the doorway
         bottom = floor + INSERT_CLEARANCE
-        shift = doorway_middle(self.scene._geom_boxes(door), p, inward, way, bottom, bottom + float(hi[2] - lo[2]))
+        shift = doorway_middle(self.scene.geom_boxes(door), p, inward, way, bottom, bottom + float(hi[2] - lo[2]))
         # the hand comes down at the mouth in front of the region's centre, and the cup goes in along the middle:
         # shifted before the mouth, the leaned hand's far end met the open door beside it (traced)
         mouth = p - inward * (extent + size + 0.04)
