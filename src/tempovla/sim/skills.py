@@ -979,7 +979,7 @@ class SkillExpert(Expert):
                 self.hold(6, gripper=GRIP_OPEN)
                 self._retreat(np.zeros(3), 0.0, 0.06)
                 return
-            if self._carry_in(obj, target, p, inward, extent, floor, door_top):
+            if self._carry_in(obj, target, door, p, inward, extent, floor, door_top):
                 return
         finally:
             self.tilt = None
@@ -987,11 +987,20 @@ class SkillExpert(Expert):
         self.gripper = GRIP_OPEN
 
     def _carry_in(
-        self, obj: str, target: str, p: np.ndarray, inward: np.ndarray, extent: float, floor: float, door_top: float
+        self,
+        obj: str,
+        target: str,
+        door: str,
+        p: np.ndarray,
+        inward: np.ndarray,
+        extent: float,
+        floor: float,
+        door_top: float,
     ) -> bool:
-        """Carry the held ``obj`` (the hand leaning) through the doorway onto the floor of ``target`` (centred at
-        ``p``, ``extent`` deep from its doorway along ``inward``, its bottom at ``floor``), let it go and push it
-        the rest of the way in. True when it was all the way in after the release (the hand has backed out)."""
+        """Carry the held ``obj`` (the hand leaning) through the doorway of the fixture ``door`` onto the floor of
+        ``target`` (centred at ``p``, ``extent`` deep from its doorway along ``inward``, its bottom at ``floor``), let
+        it go and push it the rest of the way in. True when it was all the way in after the release (the hand has
+        backed out)."""
         lo, hi = self.scene.box(obj)
         pos, _ = self.env.eef_pose()
         hang = max(pos[2] - lo[2], 0.0)
@@ -999,14 +1008,13 @@ class SkillExpert(Expert):
         # the cup's own centre, not its box's (the handle pulls that aside), is what has to clear the walls
         grip_off = pos[:2] - self.scene.cup_centre(obj)
         z = floor + hang + INSERT_CLEARANCE
-        door = self.things[target].parent
-        assert door is not None
         way = (-(extent + size + 0.04), -extent + 0.02)  # from the mouth to just inside the doorway
         bottom = floor + INSERT_CLEARANCE
         shift = doorway_middle(self.scene.geom_boxes(door), p, inward, way, bottom, bottom + float(hi[2] - lo[2]))
         # the hand comes down at the mouth in front of the region's centre, and the cup goes in along the middle:
         # shifted before the mouth, the leaned hand's far end met the open door beside it (traced)
         mouth = p - inward * (extent + size + 0.04)
+        hand_at_mouth = mouth[:2] + grip_off
         p = p + np.array([-inward[1], inward[0], 0.0]) * shift
         # the fingers lean into the doorway: the hand trails them and stays out from under the fixture's top
         lean = self._tilt_toward(p + inward, INSERT_LEAN)
@@ -1015,9 +1023,9 @@ class SkillExpert(Expert):
             # straight up over the open door first: on a way to the mouth that rose as it went over, the leaned
             # hand's far end met the door's top edge and the carry stalled (seed 31 attempt 47, traced)
             self.move(np.array([pos[0], pos[1], transit]), tol=0.012)
-        self.move(np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], transit]), tol=0.012, scale=0.7)
+        self.move(np.array([*hand_at_mouth, transit]), tol=0.012, scale=0.7)
         self.tilt = lean
-        at_mouth = np.array([mouth[0] + grip_off[0], mouth[1] + grip_off[1], z])
+        at_mouth = np.array([*hand_at_mouth, z])
         self.move(at_mouth, tol=0.01, precise=True)
         self.pause()
         # coming down, the hand overshoots by up to 3 cm (traced): the cup's bottom then caught the floor's front edge
