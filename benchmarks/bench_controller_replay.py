@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from tempovla.data import read_episodes
+from tempovla.eval.replay import start_of
 from tempovla.retime import ActionLayout, retime
 from tempovla.sim.controller import ControlledEnv, controller_preset, jerk, step_gap
 from tempovla.sim.env import make_env
-from tempovla.sim.replay import start_of
 
 HOLD_STEPS = 30
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from tempovla.sim.pace import LIBERO_TARGETS, pace_stats, teleop_actions
+from tempovla.expert.pace import LIBERO_TARGETS, pace_stats, teleop_actions
 
 ROWS = [
     ("segments_per_demo", "segments / demo", "{:.2f}"),

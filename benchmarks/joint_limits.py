@@ -31,7 +31,7 @@ def near_limit(q: np.ndarray, ranges: np.ndarray, margin: float) -> np.ndarray:
 
 def scan(env: Any, ep: Any, margin: float) -> list[int]:
     """Steps of the 1x replay of ``ep`` at which each arm joint is near a limit."""
-    from tempovla.sim.replay import start_of
+    from tempovla.eval.replay import start_of
 
     m, d = env.sim.model, env.sim.data
     robot = env.raw.robots[0]
@@ -75,8 +75,8 @@ def main() -> None:
     if not args.margin > 0:
         raise SystemExit(f"--margin must be > 0, got {args.margin}")
     os.environ.setdefault(QUIET_ENV, "1")
+    from tempovla.eval.replay import iter_units
     from tempovla.sim.env import make_env
-    from tempovla.sim.replay import iter_units
 
     rows = []
     for _, f, suite, task, eps in iter_units(args.dataset):

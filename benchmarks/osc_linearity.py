@@ -50,7 +50,7 @@ def main() -> None:
         return (p1 - p0) * 100.0
 
     if args.rotation:
-        from tempovla.sim.experts import rotvec_of
+        from tempovla.expert.geometry import rotvec_of
 
         def turned(axis: int, a: float, steps: int) -> tuple[float, float]:
             action = np.array([0.0] * 6 + [-1.0])

@@ -100,9 +100,9 @@ def classify(seg: np.ndarray, modes: np.ndarray, realised: float) -> str:
 
 
 def drift_segments(env: Any, ep: Any, speeds: list[float], seed: int, hold: int) -> list[dict]:
+    from tempovla.eval.replay import start_of
     from tempovla.retime import ActionLayout, retime, segment
     from tempovla.retime.segment import motion_modes
-    from tempovla.sim.replay import start_of
 
     layout = ActionLayout.preset("libero")
     src = ep.actions
@@ -189,8 +189,8 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     os.environ.setdefault(QUIET_ENV, "1")
+    from tempovla.eval.replay import iter_units
     from tempovla.sim.env import make_env
-    from tempovla.sim.replay import iter_units
 
     if args.pace_check:
         from tempovla.sim.env import SETTLE_STEPS, init_states

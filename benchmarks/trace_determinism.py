@@ -57,9 +57,9 @@ def main() -> None:
     if args.attempt < 0:
         raise SystemExit(f"--attempt must be >= 0, got {args.attempt}")
     os.environ.setdefault(QUIET_ENV, "1")
+    from tempovla.expert.generate import EXPERT_MAX_STEPS, episode_rng, placement_seed
+    from tempovla.expert.run import run_expert
     from tempovla.sim.env import SETTLE_STEPS, LiberoEnv, make_env
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import EXPERT_MAX_STEPS, episode_rng, placement_seed
 
     if args.no_pin:
         LiberoEnv._pin_fixtures = lambda self: None  # type: ignore[method-assign]

@@ -51,25 +51,26 @@ def tilt_deg(quat_wxyz: np.ndarray) -> float:
 @contextmanager
 def watching_steps(on_step: Any) -> Iterator[None]:
     """Call ``on_step(expert, action)`` after every recorded expert step, for the duration of the block."""
-    from tempovla.sim import experts
+    from tempovla.expert import primitives
 
-    original = experts.Expert._act
+    original = primitives.Expert._act
 
     def act(self: Any, action: np.ndarray) -> None:
         original(self, action)
         on_step(self, action)
 
-    experts.Expert._act = act  # type: ignore[method-assign]
+    primitives.Expert._act = act  # type: ignore[method-assign]
     try:
         yield
     finally:
-        experts.Expert._act = original  # type: ignore[method-assign]
+        primitives.Expert._act = original  # type: ignore[method-assign]
 
 
 def trace_attempt(env: Any, seed: int, attempt: int) -> dict[str, Any]:
     """Run one attempt of the expert and return the mug's pose at the release and after it."""
-    from tempovla.sim.experts import GRIP_OPEN, run_expert
-    from tempovla.sim.generate import EXPERT_MAX_STEPS, episode_rng, placement_seed
+    from tempovla.expert.generate import EXPERT_MAX_STEPS, episode_rng, placement_seed
+    from tempovla.expert.geometry import GRIP_OPEN
+    from tempovla.expert.run import run_expert
 
     body = env.raw.obj_body_id[MUG]
 

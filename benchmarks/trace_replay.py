@@ -3,7 +3,7 @@
     python benchmarks/trace_replay.py DATASET [--episodes N] [--speeds 1.5,2] [--json OUT]
 
 For every demonstration of the dataset (an HDF5 file or a folder of them), replay it at 1x and at each speed with
-``tempovla.sim.replay.replay_actions``'s protocol (same start, same settle steps, open-loop, then hold), recording
+``tempovla.eval.replay.replay_actions``'s protocol (same start, same settle steps, open-loop, then hold), recording
 per executed step the end-effector position, the finger opening and the pose of the object being picked. Re-timed
 steps are put on the source clock (``Retimed.time``), so the two replays can be compared at the same point of the
 demonstration. Per replay it reports:
@@ -84,10 +84,10 @@ def _phase(step: float, marks: dict[str, int]) -> str:
 
 
 def trace_episode(env: Any, ep: Any, obj: str, speeds: list[float], seed: int, suite: str) -> list[dict]:
+    from tempovla.eval.replay import HOLD_STEPS, start_of
+    from tempovla.expert.scene import Scene
     from tempovla.retime import ActionLayout, retime, segment
     from tempovla.sim.env import MAX_STEPS
-    from tempovla.sim.experts import Scene
-    from tempovla.sim.replay import HOLD_STEPS, start_of
 
     layout = ActionLayout.preset("libero")
     scene = Scene(env)
@@ -172,9 +172,9 @@ def main() -> None:
     ap.add_argument("--controller", default="default", help="execution-side preset (tempovla.sim.controller)")
     args = ap.parse_args()
     os.environ.setdefault(QUIET_ENV, "1")  # LIBERO's [info] lines would land in the printed table
+    from tempovla.eval.replay import iter_units
+    from tempovla.expert.scene import goal_predicates
     from tempovla.sim.controller import make_controlled_env
-    from tempovla.sim.experts import goal_predicates
-    from tempovla.sim.replay import iter_units
 
     speeds = list(parse_speeds(args.speeds))
     rows: list[dict] = []

@@ -102,10 +102,10 @@ def trace(
     suite: str,
     detail: int = 0,
 ) -> list[dict]:
+    from tempovla.eval.replay import HOLD_STEPS, start_of
+    from tempovla.expert.scene import Scene, goal_predicates
     from tempovla.retime import ActionLayout, retime, segment
     from tempovla.sim.env import MAX_STEPS
-    from tempovla.sim.experts import Scene, goal_predicates
-    from tempovla.sim.replay import HOLD_STEPS, start_of
 
     layout = ActionLayout.preset("libero")
     scene = Scene(env)
@@ -191,8 +191,8 @@ def main() -> None:
     ap.add_argument("--detail", type=int, default=0, help="print the hand's offset from 1x every N source steps")
     args = ap.parse_args()
     os.environ.setdefault(QUIET_ENV, "1")
+    from tempovla.eval.replay import iter_units
     from tempovla.sim.controller import make_controlled_env
-    from tempovla.sim.replay import iter_units
 
     speeds = list(parse_speeds(args.speeds))
     pick = {int(x) for x in args.files.split(",")} if args.files else None

@@ -73,10 +73,10 @@ def main() -> None:
     if args.max_steps is not None and args.max_steps < 1:
         raise SystemExit(f"--max-steps must be >= 1, got {args.max_steps}")
     os.environ.setdefault(QUIET_ENV, "1")
+    from tempovla.expert.generate import EXPERT_MAX_STEPS, episode_rng, placement_seed
+    from tempovla.expert.run import run_expert
+    from tempovla.expert.skills import SkillExpert
     from tempovla.sim.env import check_suite, make_env
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import EXPERT_MAX_STEPS, episode_rng, placement_seed
-    from tempovla.sim.skills import SkillExpert
 
     try:
         check_suite(args.suite)

@@ -34,7 +34,7 @@ def comparable(records: list[dict]) -> list[dict]:
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two expert demos of libero_object task 0 from fresh placements (the default)."""
-    from tempovla.sim.generate import GenerateConfig, generate
+    from tempovla.expert.generate import GenerateConfig, generate
 
     out = tmp_path_factory.mktemp("eval_data")
     generate(GenerateConfig("libero_object", 2, str(out), tasks=(0,), seed=7, max_attempts=6), show_progress=False)
@@ -110,8 +110,8 @@ def test_the_ray_backend_gives_the_same_episodes_as_the_process_backend(run: Pat
 
 def test_episodes_from_the_training_states_are_flagged(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """Data recorded from the fixed states (--init-states fixed) overlaps the evaluation: found by comparing states."""
+    from tempovla.expert.generate import GenerateConfig, generate
     from tempovla.sim.env import init_states
-    from tempovla.sim.generate import GenerateConfig, generate
 
     generate(
         GenerateConfig("libero_object", 1, str(tmp_path / "fixed"), tasks=(0,), init_states="fixed", max_attempts=3),

@@ -6,13 +6,16 @@ import argparse
 
 import pytest
 
-from tempovla.sim import cli
+from tempovla.eval import cli as eval_cli
+from tempovla.expert import cli
 from tempovla.sim.env import SUITES, cache_dir, check_suite
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tempovla")
-    cli.register(parser.add_subparsers(dest="command", required=True))
+    sub = parser.add_subparsers(dest="command", required=True)
+    cli.register(sub)
+    eval_cli.register(sub)
     return parser
 
 
@@ -41,7 +44,7 @@ def test_generate_arguments_parse() -> None:
 
 def test_replay_arguments_parse() -> None:
     args = _parser().parse_args(["replay", "D", "--speeds", "0.75,1,1.25", "--mode", "paper", "--json"])
-    assert args.func is cli.run_replay
+    assert args.func is eval_cli.run_replay
     assert args.speeds == (0.75, 1.0, 1.25) and args.mode == "paper" and args.json
 
 
@@ -59,7 +62,7 @@ def test_unknown_suite_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_bad_mode_and_speeds_rejected(tmp_path) -> None:
-    from tempovla.sim.replay import ReplayConfig
+    from tempovla.eval.replay import ReplayConfig
 
     with pytest.raises(ValueError, match="unknown mode 'fast'"):
         ReplayConfig(str(tmp_path), mode="fast")
@@ -68,7 +71,7 @@ def test_bad_mode_and_speeds_rejected(tmp_path) -> None:
 
 
 def test_missing_dataset_is_a_clear_error(tmp_path) -> None:
-    from tempovla.sim.replay import dataset_files
+    from tempovla.eval.replay import dataset_files
 
     with pytest.raises(ValueError, match="dataset not found"):
         dataset_files(tmp_path / "missing")
@@ -92,7 +95,7 @@ def test_cli_module_imports_only_stdlib() -> None:
     import sys
 
     code = (
-        "import sys, tempovla.sim.cli; "
+        "import sys, tempovla.expert.cli; "
         "print([m for m in ('libero', 'robosuite', 'mujoco', 'torch', 'h5py') if m in sys.modules])"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
@@ -102,7 +105,7 @@ def test_cli_module_imports_only_stdlib() -> None:
 
 def test_expert_step_cap_follows_the_suite() -> None:
     """libero_10's tasks are two of the other suites' tasks in a row: its expert episodes get twice the cap."""
-    from tempovla.sim.generate import EXPERT_MAX_STEPS, GenerateConfig
+    from tempovla.expert.generate import EXPERT_MAX_STEPS, GenerateConfig
 
     caps = {s: GenerateConfig(s, 1, "D").step_cap for s in SUITES}
     assert caps == EXPERT_MAX_STEPS and caps["libero_10"] == 2 * caps["libero_goal"]

@@ -70,8 +70,8 @@ def test_a_random_episode_reproduces_after_other_resets(env) -> None:
 def test_a_second_attempt_replays_alone_in_a_fresh_env() -> None:
     """generate's situation: attempt 1 recorded after attempt 0 in one env, then replayed open-loop from its stored
     start (init_state plus the settle steps) in a fresh env: every recorded state is reproduced bit for bit."""
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
+    from tempovla.expert.generate import episode_rng, placement_seed
+    from tempovla.expert.run import run_expert
 
     rec = make_env(SUITE, TASK)
     try:
@@ -96,7 +96,7 @@ def test_a_second_attempt_replays_alone_in_a_fresh_env() -> None:
 def test_an_object_sampled_on_a_fixture_lands_on_it() -> None:
     """libero_spatial task 7 starts its bowl on the stove: a fresh placement must put it there, at every reset
     (LIBERO's site offset counted the fixture's previous placement twice after a soft reset)."""
-    from tempovla.sim.experts import Scene
+    from tempovla.expert.scene import Scene
 
     e = make_env("libero_spatial", 7)
     try:

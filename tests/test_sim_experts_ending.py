@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tempovla.sim.experts import SUCCESS_HOLD, Expert, TaskDone
+from tempovla.expert.primitives import SUCCESS_HOLD, Expert, TaskDone
 
 HAS_LIBERO = importlib.util.find_spec("libero") is not None
 needs_libero = pytest.mark.skipif(not HAS_LIBERO, reason="needs the sim extra: pip install -e '.[sim]'")
@@ -65,9 +65,9 @@ def test_a_goal_that_never_holds_long_enough_does_not_end_the_recording() -> Non
 def test_a_libero_10_demo_ends_released_with_the_goal_held() -> None:
     """libero_10 task 0 (two cans into the basket), one fresh placement: the demo's last SUCCESS_HOLD + 1 steps all
     hold the goal, and no earlier step does."""
+    from tempovla.expert.generate import placement_seed
+    from tempovla.expert.run import run_expert
     from tempovla.sim.env import make_env
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import placement_seed
 
     env = make_env("libero_10", 0)
     try:
@@ -85,7 +85,7 @@ def test_generate_records_the_rule_and_refuses_to_mix_endings(tmp_path: object) 
     reused; a failed one is (it failed under either rule)."""
     from pathlib import Path
 
-    from tempovla.sim.generate import RESUME_DEFAULTS, RESUME_KEYS, GenerateConfig, _check_shard
+    from tempovla.expert.generate import RESUME_DEFAULTS, RESUME_KEYS, GenerateConfig, _check_shard
 
     cfg = GenerateConfig("libero_10", 1, str(tmp_path))
     assert cfg.success_hold == SUCCESS_HOLD and "success_hold" in RESUME_KEYS and RESUME_DEFAULTS["success_hold"] == 0
@@ -109,9 +109,10 @@ def test_generate_records_the_rule_and_refuses_to_mix_endings(tmp_path: object) 
 @needs_libero
 @pytest.mark.sim
 def test_a_placement_that_throws_an_object_is_named_as_the_reason_not_the_expert() -> None:
+    from tempovla.expert.generate import episode_rng, placement_seed
+    from tempovla.expert.primitives import THROWN_REASON
+    from tempovla.expert.run import run_expert
     from tempovla.sim.env import make_env
-    from tempovla.sim.experts import THROWN_REASON, run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
 
     # libero_spatial task 8, seed 31: LIBERO's sampler puts the bowl into the plate at attempt 5 (the bowl leaves the
     # table in the settle steps, over a metre); attempt 0 keeps every object where it was put
@@ -128,9 +129,9 @@ def test_a_placement_that_throws_an_object_is_named_as_the_reason_not_the_expert
 @needs_libero
 @pytest.mark.sim
 def test_a_bottle_set_onto_the_wine_racks_cradle_is_aimed_as_it_hangs_at_the_release() -> None:
+    from tempovla.expert.generate import episode_rng, placement_seed
+    from tempovla.expert.run import run_expert
     from tempovla.sim.env import make_env
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
 
     # libero_goal task 9, seed 31, attempt 1: the bottle shifts 1.8 cm in the fingers during the carry; aimed with the
     # offset read before it, it was let go off the 2.4-cm cradle and fell (the attempt then ran out of steps)

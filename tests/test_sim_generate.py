@@ -17,7 +17,7 @@ import pytest
 pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
 h5py = pytest.importorskip("h5py")
 
-from tempovla.sim.generate import GenerateConfig, generate  # noqa: E402
+from tempovla.expert.generate import GenerateConfig, generate  # noqa: E402
 
 pytestmark = pytest.mark.sim
 
@@ -93,7 +93,7 @@ def test_interrupted_then_rerun_equals_uninterrupted(tmp_path: Path) -> None:
     cmd = [
         sys.executable,
         "-m",
-        "tempovla.sim.cli",
+        "tempovla.expert.cli",
         "generate",
         "--suite",
         "libero_object",
@@ -129,7 +129,7 @@ def test_workers_give_the_same_bytes(tmp_path: Path) -> None:
 
 
 def test_a_finished_attempt_of_another_kind_is_not_reused(tmp_path: Path) -> None:
-    from tempovla.sim.generate import _check_shard
+    from tempovla.expert.generate import _check_shard
 
     old = tmp_path / "attempt_00000.npz"
     np.savez(old, success=np.array(True), reason=np.array(""), attempt=np.array(0), init_index=np.array(0))

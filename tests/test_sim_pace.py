@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tempovla.sim.pace import HUMAN_PACE, TELEOP_PAUSES, PaceConfig, idle_mask, pause_lengths
+from tempovla.expert.pace import HUMAN_PACE, TELEOP_PAUSES, PaceConfig, idle_mask, pause_lengths
 
 
 def test_config_validation() -> None:
@@ -84,7 +84,7 @@ def test_idle_and_pause_detection() -> None:
 def test_teleop_statistics_match_the_bundled_demos() -> None:
     pytest.importorskip("robosuite")
     pytest.importorskip("h5py")
-    from tempovla.sim.pace import pace_stats, teleop_actions
+    from tempovla.expert.pace import pace_stats, teleop_actions
 
     hand = teleop_actions("handover")
     assert len(hand) == 14 and all(a.shape[1] == 7 for a in hand)

@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
 h5py = pytest.importorskip("h5py")
 
-from tempovla.sim import replay as replay_mod  # noqa: E402
-from tempovla.sim.generate import GenerateConfig, generate  # noqa: E402
-from tempovla.sim.replay import ReplayConfig, format_table, replay  # noqa: E402
+from tempovla.eval import replay as replay_mod  # noqa: E402
+from tempovla.eval.replay import ReplayConfig, format_table, replay  # noqa: E402
+from tempovla.expert.generate import GenerateConfig, generate  # noqa: E402
 
 pytestmark = pytest.mark.sim
 KEYS = {
@@ -106,7 +106,7 @@ def test_demo_commands_leave_re_timing_headroom(dataset: Path) -> None:
     """The experts cap every translation axis (issue 15): a 2x re-timing, which sums two steps, stays inside the
     controller's [-1, 1] wherever it does not straddle a segment boundary."""
     from tempovla.data import read_episodes
-    from tempovla.sim.pace import HUMAN_PACE, idle_mask
+    from tempovla.expert.pace import HUMAN_PACE, idle_mask
 
     (ep,) = read_episodes(dataset, load_obs=False)
     assert np.abs(ep.actions[:, :3]).max() <= HUMAN_PACE.axis_cap + 1e-9
@@ -132,7 +132,7 @@ def test_json_stdout_is_one_object(dataset: Path) -> None:
     import sys
 
     out = subprocess.run(
-        [sys.executable, "-m", "tempovla.sim.cli", "replay", str(dataset), "--speeds", "1", "--json"],
+        [sys.executable, "-m", "tempovla.cli", "replay", str(dataset), "--speeds", "1", "--json"],
         capture_output=True,
         text=True,
         check=True,

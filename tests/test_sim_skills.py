@@ -6,8 +6,8 @@ import importlib.util
 
 import pytest
 
-from tempovla.sim.generate import parse_suites, suite_summary
-from tempovla.sim.skills import Step, Thing, UnsupportedGoal, check_heads, plan
+from tempovla.expert.generate import parse_suites, suite_summary
+from tempovla.expert.planner import Step, Thing, UnsupportedGoal, check_heads, plan
 
 HAS_LIBERO = importlib.util.find_spec("libero") is not None
 needs_libero = pytest.mark.skipif(not HAS_LIBERO, reason="needs the sim extra: pip install -e '.[sim]'")
@@ -16,9 +16,9 @@ needs_libero = pytest.mark.skipif(not HAS_LIBERO, reason="needs the sim extra: p
 def _attempt(suite: str, task: int, seed: int, attempt: int, max_steps: int = 600) -> object:
     """The expert's episode of ``tempovla generate --suite SUITE --tasks TASK --seed SEED``'s attempt ``attempt``
     (the same fresh placement and pace), in an env of its own."""
+    from tempovla.expert.generate import episode_rng, placement_seed
+    from tempovla.expert.run import run_expert
     from tempovla.sim.env import make_env
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
 
     env = make_env(suite, task, images=False)
     try:
@@ -121,7 +121,7 @@ def test_thing_kind_is_checked() -> None:
 def test_a_rim_grip_turns_away_from_a_handle_on_its_side_and_only_then() -> None:
     import numpy as np
 
-    from tempovla.sim.skills import rim_side_clear_of_handle
+    from tempovla.expert.geometry import rim_side_clear_of_handle
 
     back = np.array([0.0, -1.0])
     # no handle (under 5 mm of offset), or one 90 degrees off: the side as asked
@@ -140,7 +140,7 @@ def test_a_rim_grip_turns_away_from_a_handle_on_its_side_and_only_then() -> None
 def test_a_flat_grasp_moves_its_hand_clear_of_a_tall_neighbour_and_only_where_a_shift_helps() -> None:
     import numpy as np
 
-    from tempovla.sim.skills import hand_clearance_shift
+    from tempovla.expert.geometry import hand_clearance_shift
 
     # libero_10 task 1 as traced: the cream cheese lying flat, 8.1 cm long along x, gripped across its 4.2 cm,
     # at x 0.115, fingers along y; a standing milk carton at x 0.037-0.089, 12.5 cm tall, beside it
@@ -166,7 +166,7 @@ def test_a_flat_grasp_moves_its_hand_clear_of_a_tall_neighbour_and_only_where_a_
 def test_a_moka_pots_lid_knob_is_found_and_flat_tops_and_wide_shoulders_have_none() -> None:
     import numpy as np
 
-    from tempovla.sim.experts import top_knob
+    from tempovla.expert.geometry import top_knob
 
     def box(lo: list[float], hi: list[float]) -> tuple[np.ndarray, np.ndarray]:
         return np.array(lo), np.array(hi)
@@ -192,7 +192,7 @@ def test_a_moka_pots_lid_knob_is_found_and_flat_tops_and_wide_shoulders_have_non
 def test_the_way_down_to_a_grasp_comes_in_above_a_carton_it_would_sweep_through_and_only_then() -> None:
     import numpy as np
 
-    from tempovla.sim.skills import APPROACH_MARGIN, FINGERTIP_DROP, approach_height
+    from tempovla.expert.geometry import APPROACH_MARGIN, FINGERTIP_DROP, approach_height
 
     # libero_10 task 1 as traced (seed 1, attempt 1): the hand starts at its home pose and goes down diagonally to
     # hover over the cream cheese; the milk carton (12.5 cm tall) stands half way, and the fingers (1.3 cm below the
@@ -219,7 +219,7 @@ def test_the_way_down_to_a_grasp_comes_in_above_a_carton_it_would_sweep_through_
 def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then() -> None:
     import numpy as np
 
-    from tempovla.sim.skills import HAND_HALF_LENGTH, HAND_HALF_WIDTH, SLIDE_PAST, overhang_slide
+    from tempovla.expert.geometry import HAND_HALF_LENGTH, HAND_HALF_WIDTH, SLIDE_PAST, overhang_slide
 
     # libero_goal task 3 as traced (seed 5, attempt 0): the bowl gripped by its robot-side rim, fingers along x
     # (yaw pi/2), the open top drawer's box 10 cm over the table reaching back to x -0.083 and out to y 0.023
@@ -253,7 +253,7 @@ def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then()
 def test_what_stands_over_an_upright_hand_is_told_by_its_footprint_and_the_lift() -> None:
     import numpy as np
 
-    from tempovla.sim.skills import HAND_HALF_LENGTH, HAND_HEIGHT, HAND_UNDERSIDE, overhanging
+    from tempovla.expert.geometry import HAND_HALF_LENGTH, HAND_HEIGHT, HAND_UNDERSIDE, overhanging
 
     # libero_goal task 3 as traced (seed 61 attempt 24): the rim gripped at x -0.115, fingers along x
     pt, yaw = np.array([-0.115, 0.0, 0.926]), np.pi / 2
@@ -294,7 +294,7 @@ def test_the_way_through_a_doorway_is_aimed_at_the_middle_of_what_is_free_along_
     binds instead; the floor and the slab (outside the heights) and boxes off the way do not count."""
     import numpy as np
 
-    from tempovla.sim.skills import doorway_middle
+    from tempovla.expert.geometry import doorway_middle
 
     p, inward = np.array([0.0, 0.36, 1.016]), np.array([0.0, 1.0, 0.0])
     inside, way = (-0.0635, -0.0635), (-0.18, -0.0635)  # depths along inward from p (negative: toward the mouth)
@@ -342,7 +342,7 @@ def test_suite_summary_counts_core_seconds_per_kept_demo() -> None:
 
 
 def test_cli_refuses_tasks_with_several_suites(capsys: pytest.CaptureFixture[str]) -> None:
-    from tempovla.sim.cli import main
+    from tempovla.expert.cli import main
 
     argv = ["generate", "--suite", "libero_goal,libero_10", "--tasks", "0", "--episodes-per-task", "1", "--out", "x"]
     rc = main(argv)
@@ -355,7 +355,7 @@ def test_cli_refuses_tasks_with_several_suites(capsys: pytest.CaptureFixture[str
 @pytest.mark.parametrize("suite", ["libero_goal", "libero_10"])
 def test_every_goal_of_the_suite_has_skills(suite: str) -> None:
     from tempovla.sim.env import n_tasks, task_info
-    from tempovla.sim.skills import bddl_goal
+    from tempovla.sim.goal_state import bddl_goal
 
     for t in range(n_tasks(suite)):
         check_heads(bddl_goal(task_info(suite, t).bddl_file))
@@ -366,9 +366,9 @@ def test_every_goal_of_the_suite_has_skills(suite: str) -> None:
 def test_a_mugs_cup_centre_is_the_centre_of_its_wall_not_of_its_box() -> None:
     import numpy as np
 
+    from tempovla.expert.generate import placement_seed
+    from tempovla.expert.scene import Scene
     from tempovla.sim.env import make_env
-    from tempovla.sim.experts import Scene
-    from tempovla.sim.generate import placement_seed
 
     env = make_env("libero_10", 9)  # the yellow-and-white mug goes into the microwave
     env.reset(env.sample_init_state(placement_seed(0, 9, 1)))
@@ -394,8 +394,8 @@ def test_a_mugs_cup_centre_is_the_centre_of_its_wall_not_of_its_box() -> None:
 @needs_libero
 @pytest.mark.sim
 def test_scene_things_read_from_the_real_scene() -> None:
+    from tempovla.expert.planner import plan_for_env, scene_things
     from tempovla.sim.env import make_env
-    from tempovla.sim.skills import plan_for_env, scene_things
 
     with make_env("libero_goal", 0) as env:
         things = scene_things(env)
@@ -424,10 +424,10 @@ def test_generate_refuses_an_unsupported_goal_before_any_attempt(
 ) -> None:
     from pathlib import Path
 
-    from tempovla.sim import skills
-    from tempovla.sim.generate import GenerateConfig, generate
+    from tempovla.expert.generate import GenerateConfig, generate
+    from tempovla.sim import goal_state
 
-    monkeypatch.setattr(skills, "bddl_goal", lambda path: [["open", "x"], ["up", "bowl_1"]])
+    monkeypatch.setattr(goal_state, "bddl_goal", lambda path: [["open", "x"], ["up", "bowl_1"]])
     out = Path(str(tmp_path)) / "d"
     with pytest.raises(UnsupportedGoal, match=r"libero_goal task 0 \(open_the_middle_drawer.*\(up bowl_1\)"):
         generate(GenerateConfig("libero_goal", 1, str(out), tasks=(0,)), show_progress=False)
@@ -442,7 +442,7 @@ def test_a_drawer_task_keeps_a_demo(suite: str, task: int, tmp_path: object) -> 
     """libero_goal 0 opens the middle drawer; libero_10 3 puts the bowl into the open bottom drawer and shuts it."""
     import h5py
 
-    from tempovla.sim.generate import GenerateConfig, generate
+    from tempovla.expert.generate import GenerateConfig, generate
 
     (summary,) = generate(
         GenerateConfig(suite, 1, str(tmp_path), tasks=(task,), seed=0, max_attempts=3), show_progress=False
@@ -460,7 +460,7 @@ def test_a_plate_beside_the_cabinet_is_slid_by_fingertips_pressed_on_its_floor(m
     """libero_goal 5 (push the plate to the front of the stove), seed 31 attempt 0: the plate lies against the
     cabinet, so a hand pushing from behind stopped 1.6 cm short of its start, came down on the rim, tipped the plate
     up and ran out of its 600 steps. Slid by the fingertips pressed on its floor it arrives, and it stays flat."""
-    from tempovla.sim import skills
+    from tempovla.expert import skills
 
     heights: list[float] = []
     slide = skills.SkillExpert._slide
@@ -486,10 +486,10 @@ def test_a_bowl_that_slips_out_on_the_lift_is_not_carried_with_an_empty_hand(mon
     starts without the bowl in the fingers, and the bowl is picked again. Traced while a slide out from under the
     open drawer counted the flat cream cheese box as a wall (``SLIDE_PAST`` 1 cm): set back to that, the way out is
     blocked again and the bowl slips as traced; at 3 cm it is slid out and does not slip (the next test)."""
-    from tempovla.sim import skills
-    from tempovla.sim.experts import EMPTY_GRIP
+    from tempovla.expert import geometry, skills
+    from tempovla.expert.geometry import EMPTY_GRIP
 
-    monkeypatch.setattr(skills, "SLIDE_PAST", 0.01)
+    monkeypatch.setattr(geometry, "SLIDE_PAST", 0.01)
 
     widths: list[float] = []
     picks: list[bool] = []
@@ -518,7 +518,7 @@ def test_a_bowl_hemmed_in_by_a_bottle_is_slid_out_past_the_flat_cream_cheese(mon
     blocked every way out from under the open drawer, the lift met the drawer, the bowl slipped out and the retry
     ran out of the 600 steps (627 with a longer cap). The flat box no longer blocks the slide: the first pick slides
     the bowl sideways past it, the first carry holds it, the demo ends well inside the cap."""
-    from tempovla.sim import skills
+    from tempovla.expert import skills
 
     slides: list[object] = []
     places: list[str] = []
@@ -547,7 +547,7 @@ def test_a_pick_stopped_on_the_open_drawer_gives_up_at_once_and_leans(monkeypatc
     point. It went on down, closed on nothing and lifted (232 steps) before the leaned retry, whose wrist then
     straightened on the lift under the drawer and stalled, and the episode ran out of the 600 steps. Now the first
     pick gives up there, and the leaned retry stays leaned up to the carry height."""
-    from tempovla.sim import skills
+    from tempovla.expert import skills
 
     picks: list[tuple[bool, int, bool]] = []  # (leaned, steps, lifted)
     lifts: list[bool] = []  # leaned on the lift to the carry height
@@ -580,7 +580,7 @@ def test_the_bowl_into_the_top_drawer_slides_out_from_under_it_and_goes_in(monke
     """libero_goal 3 (open the top drawer, put the bowl inside), seed 5 attempt 0: the open drawer stands over the
     bowl, so the bowl is slid out from under it before the lift (the lift stopped at the drawer's underside before,
     and the episode ran out of its 600 steps)."""
-    from tempovla.sim import skills
+    from tempovla.expert import skills
 
     slides: list[bool] = []
     lift_clearance = skills.SkillExpert.lift_clearance
@@ -604,7 +604,7 @@ def test_generate_suites_writes_one_summary_per_suite(
     import json
     from pathlib import Path
 
-    from tempovla.sim import generate as gen
+    from tempovla.expert import generate as gen
 
     calls = []
 
@@ -636,7 +636,7 @@ def test_the_cream_cheese_beside_the_milk_is_approached_from_above(monkeypatch: 
     """libero_10 1 (the cream cheese and the butter into the basket), seed 1 attempt 1: the straight way down to the
     cream cheese swept the fingers through the milk carton, which fell onto it, and the episode ran out of steps; now
     the hand comes in above the carton and both go in."""
-    from tempovla.sim import skills
+    from tempovla.expert import skills
 
     vias: dict[str, float | None] = {}
     approach_height = skills.SkillExpert.approach_height
@@ -658,10 +658,11 @@ def test_the_wine_bottle_goes_onto_the_rack_gripped_below_the_palm_and_set_down_
     """libero_goal 9 (the wine bottle on the rack), seed 11 attempt 0: gripped 4.5 cm under its top, the neck met
     the palm, tipped and pushed the hand aside, and every grasp closed on nothing; now it is gripped with its top
     clear of the palm, set down until it nearly touches the rack, and stays there."""
+    from tempovla.expert.generate import episode_rng, placement_seed
+    from tempovla.expert.geometry import PALM_ABOVE_GRASP
+    from tempovla.expert.run import run_expert
+    from tempovla.expert.skills import SkillExpert
     from tempovla.sim.env import make_env
-    from tempovla.sim.experts import PALM_ABOVE_GRASP, run_expert
-    from tempovla.sim.generate import episode_rng, placement_seed
-    from tempovla.sim.skills import SkillExpert
 
     env = make_env("libero_goal", 9, images=False)
     try:
@@ -688,27 +689,28 @@ def test_the_moka_pot_after_the_stove_knob_is_gripped_by_its_lid_knob_with_the_h
     lid knob."""
     import numpy as np
 
-    from tempovla.sim import experts
+    from tempovla.expert import geometry, primitives
+    from tempovla.expert import run as expert_run
+    from tempovla.expert.generate import episode_rng, placement_seed
     from tempovla.sim.env import make_env
-    from tempovla.sim.generate import episode_rng, placement_seed
 
     errors: list[float] = []
-    line_up = experts.Expert.line_up
+    line_up = primitives.Expert.line_up
 
-    def recorded(self: experts.Expert, target: object, **kw: object) -> None:
+    def recorded(self: primitives.Expert, target: object, **kw: object) -> None:
         line_up(self, target, **kw)  # type: ignore[arg-type]
         _, r = self.env.eef_pose()
-        errors.append(float(np.linalg.norm(experts.rotvec_of(experts.rot_z(self.yaw) @ experts.R_DOWN @ r.T))))
+        errors.append(float(np.linalg.norm(geometry.rotvec_of(geometry.rot_z(self.yaw) @ geometry.R_DOWN @ r.T))))
 
-    monkeypatch.setattr(experts.Expert, "line_up", recorded)
+    monkeypatch.setattr(primitives.Expert, "line_up", recorded)
     env = make_env("libero_10", 2, images=False)
     try:
         start = env.sample_init_state(placement_seed(13, 2, 0))
         env.reset(start, settle_steps=10)
-        expert = experts.Expert(env, episode_rng(13, 2, 0))
+        expert = primitives.Expert(env, episode_rng(13, 2, 0))
         pt = expert.grasp_plan("moka_pot_1")[0]
         knob = expert.scene.knob("moka_pot_1")
-        result = experts.run_expert(env, start, episode_rng(13, 2, 0), max_steps=1200)
+        result = expert_run.run_expert(env, start, episode_rng(13, 2, 0), max_steps=1200)
     finally:
         env.close()
     assert knob is not None and np.allclose(pt[:2], knob[0]) and pt[2] > knob[1]
@@ -724,10 +726,10 @@ def test_aligning_a_hand_asked_to_lean_turns_it_to_the_lean() -> None:
     without a step."""
     import numpy as np
 
+    from tempovla.expert.generate import episode_rng, placement_seed
+    from tempovla.expert.geometry import rotvec_of
+    from tempovla.expert.skills import SkillExpert
     from tempovla.sim.env import make_env
-    from tempovla.sim.experts import rotvec_of
-    from tempovla.sim.generate import episode_rng, placement_seed
-    from tempovla.sim.skills import SkillExpert
 
     env = make_env("libero_10", 9, images=False)
     try:
@@ -754,10 +756,10 @@ def test_lining_up_a_hand_asked_to_lean_ends_once_it_leans() -> None:
     leave the hand) was held for all of ``max_steps``."""
     import numpy as np
 
+    from tempovla.expert.generate import episode_rng, placement_seed
+    from tempovla.expert.geometry import rotvec_of
+    from tempovla.expert.skills import SkillExpert
     from tempovla.sim.env import make_env
-    from tempovla.sim.experts import rotvec_of
-    from tempovla.sim.generate import episode_rng, placement_seed
-    from tempovla.sim.skills import SkillExpert
 
     env = make_env("libero_goal", 3, images=False)
     try:
@@ -786,8 +788,8 @@ def test_a_mug_gripped_leaning_is_let_go_upright_in_the_microwave(monkeypatch: p
     tilted 46 degrees, at its tipping angle, and fell back out (the door then shut in front of it). Gripped with the
     fingers already leaning, it hangs upright in the leaned hand and is let go nearly upright."""
     from scripts import load_script
-    from tempovla.sim import skills
-    from tempovla.sim.experts import GRIP_OPEN
+    from tempovla.expert import skills
+    from tempovla.expert.geometry import GRIP_OPEN
 
     trace_insert = load_script("benchmarks/trace_insert.py")  # its tilt_deg: the angle off the vertical
     tilts: list[float] = []  # the mug's tilt (degrees) each time the hand holding it is told to open inside
@@ -813,8 +815,8 @@ def test_the_leaned_hand_rises_over_the_open_door_before_it_carries_the_mug_on(m
     far end met the open door's top edge, the carry stalled and the mug was let go in the air in front of the
     microwave. Now the hand first rises straight up over the door: with the mug in its fingers it only brushes the
     door, and the mug goes in."""
-    from tempovla.sim import skills
-    from tempovla.sim.experts import GRIP_CLOSE
+    from tempovla.expert import skills
+    from tempovla.expert.geometry import GRIP_CLOSE
 
     touches: list[int] = []  # steps at which the hand's body touched the door with the mug in the fingers
     act = skills.SkillExpert._act

@@ -1,6 +1,6 @@
 """The ``tempovla`` command: one subcommand per user task.
 
-Each stage registers its own subcommands (``tempovla.sim.cli``, ``tempovla.policy.cli``, ...); those modules import
+Each stage registers its own subcommands (``tempovla.expert.cli``, ``tempovla.policy.cli``, ...); those modules import
 only the standard library at module level, so ``tempovla --help`` stays fast and works without the heavy extras.
 
 A user's mistake (a bad value, a missing extra) is one line and exit status 2; ``--debug`` (or ``TEMPOVLA_DEBUG=1``)
@@ -25,7 +25,7 @@ from tempovla.quiet import QUIET_ENV, silence_if_requested
 #: a missing or broken stage is a bug of the package, raised with its traceback, never skipped.
 STAGE_CLIS = (
     "tempovla.data.cli",
-    "tempovla.sim.cli",
+    "tempovla.expert.cli",
     "tempovla.policy.cli",
     "tempovla.eval.cli",
     "tempovla.serve.cli",

@@ -172,6 +172,13 @@ def expand_state_keys(keys: Sequence[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
+def bddl_goal(bddl_file: str) -> list[list[str]]:
+    """A task's goal predicates read from its BDDL file with LIBERO's own parser (no simulator built)."""
+    from libero.libero.envs.bddl_utils import robosuite_parse_problem
+
+    return [list(map(str, p)) for p in robosuite_parse_problem(bddl_file)["goal_state"]]
+
+
 def with_goal_slots(episodes: Sequence[Any]) -> list[Any]:
     """Episodes of ``tempovla generate`` files with the goal-state keys added to their observations (files made
     before the simulator emitted them). The task's goal is read from its BDDL file (``suite`` and ``task_index``
@@ -180,7 +187,6 @@ def with_goal_slots(episodes: Sequence[Any]) -> list[Any]:
     import dataclasses
 
     from tempovla.sim.env import task_info
-    from tempovla.sim.skills import bddl_goal
 
     goals: dict[tuple[str, int], list[list[str]]] = {}
     out = []

@@ -1,20 +1,8 @@
-"""Scripted experts for LIBERO built from the scene's own geometry, paced like a human (see :mod:`tempovla.sim.pace`).
+"""The motion primitives every skill is built from, closed-loop on the live end-effector pose and paced like a
+human (see :mod:`tempovla.expert.pace`): move, line up, hold, watch the fingers, and the basic pick and place.
 
-An expert reads the task's goal predicates from the parsed BDDL problem and runs one skill per predicate:
-
-=================================  ==================================================================================
-predicate                          skill
-=================================  ==================================================================================
-``in obj region`` / ``on obj x``   pick-and-place: above the object, descend, close, lift, carry above the target,
-                                   lower, open, retreat. Grasp pose from the object's collision-geometry box: boxes
-                                   are grasped across their short side, bowls by the rim.
-``open`` / ``close``, ``turnon``   in :mod:`tempovla.sim.skills`, whose :class:`~tempovla.sim.skills.SkillExpert`
-/ ``turnoff``, pushes, doorways    (this class plus drawers, doors, knobs, pushes and shared targets, planned from
-                                   the goal predicates) is what :func:`run_expert` runs
-=================================  ==================================================================================
-
-Every movement is closed-loop on the live end-effector pose (the OSC controller realizes only part of each request),
-so the expert keeps working under the pace's noise, overshoots and pauses. A failed grasp (object not lifted) is
+The OSC controller realizes only part of each request, so every movement closes the loop on the pose it reads,
+and the expert keeps working under the pace's noise, overshoots and pauses. A failed grasp (object not lifted) is
 retried once, like a human operator would.
 """
 
@@ -25,20 +13,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tempovla.sim.env import SETTLE_ACTION, SETTLE_STEPS, LiberoEnv
-from tempovla.sim.pace import HUMAN_PACE, EpisodePace, PaceConfig
+from tempovla.expert.geometry import (
+    EMPTY_GRIP,
+    FINGERTIP_DROP,
+    GRIP_CLOSE,
+    GRIP_OPEN,
+    LINE_UP_TOL,
+    NECK_WIDTH,
+    OPEN_GAP,
+    PALM_ABOVE_GRASP,
+    R_DOWN,
+    TALL,
+    WEAK_GRIP,
+    rot_z,
+    rotvec_of,
+    yaw_for_axis,
+)
+from tempovla.expert.pace import HUMAN_PACE, EpisodePace, PaceConfig
+from tempovla.expert.scene import Scene
+from tempovla.sim.env import LiberoEnv
 
-#: The default top-down gripper orientation (world frame): gripper x-axis (the finger closing axis) along world +y,
-#: z-axis pointing down. LIBERO's robot starts in (almost) this orientation.
-R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
-#: Finger opening (m) under which a grasp is weak: the Panda's fingers are position servos (kp 1000, at most 20 N)
-#: whose squeeze is proportional to how far they stand from closed, so a thin wall (a bowl's or a mug's rim, 4 to
-#: 16 mm) is held with 2 to 8 N and creeps out of the fingers, about 1 mm per step while it hangs (libero_goal task 3,
-#: traced); a can (6 cm) is squeezed at the 20 N limit.
-WEAK_GRIP = 0.02
-#: finger opening (m) at or under which the fingers closed on nothing (fully closed reads about 0.001)
-EMPTY_GRIP = 0.003
 #: Recording ends once the goal has held this many steps past its first successful step, the expert carrying on with
 #: its skill meanwhile: the rule of robosuite's and LIBERO's demonstration collection scripts, which stop a human demo
 #: only after 10 more steps of success (``collect_human_demonstrations.py``, ``task_completion_hold_count``). Stopping
@@ -52,50 +46,6 @@ SUCCESS_HOLD = 10
 THROWN = 0.10
 #: The failure reason of an attempt whose placement threw an object before the first action.
 THROWN_REASON = "placement threw an object"
-
-
-#: Objects taller than this (m) are bottles and cartons, gripped by the neck near the top (they tip easily).
-TALL = 0.1
-#: How far (m) the Panda palm's underside, between the fingers, stands above the grasp point (the end-effector
-#: site): traced on libero_goal task 9, where the wine bottle's neck top first touched the hand at 3.1 cm (the
-#: hand's body reaches lower at its sides: ``skills.HAND_UNDERSIDE``).
-PALM_ABOVE_GRASP = 0.031
-#: What reaches into the palm narrower than this (m) is a bottle's neck (the wine bottle's: 1.4 cm).
-NECK_WIDTH = 0.03
-#: How far (m) the open fingertips hang below the grasp point (from the fingers' collision geometry).
-FINGERTIP_DROP = 0.013
-#: The open fingers' clear gap (m, between the pads: 7.8 cm measured, less a few millimetres of aim): an object
-#: wider than this across its short side cannot be gripped about its body (a moka pot's hexagon: 8.2 cm across
-#: its corners).
-OPEN_GAP = 0.075
-#: Orientation error (rad, 11.5 degrees) over which the hand is still turning at the hover point: the pick waits
-#: there until it is under (a person lines the fingers up before going down). A pick after the stove knob's turn
-#: started down with the hand 89 degrees short of its yaw and tilted 20 degrees, one finger 4 cm under the other
-#: (libero_10 task 2). At 0.1 rad, just over the rotation dead band, the residual of two in three ordinary picks
-#: waited too (libero_object: 33 of 50 demos changed, 2.5% longer).
-LINE_UP_TOL = 0.2
-#: A knob stands at least this far (m) above the rest of an object's top (a moka pot's lid knob: 1.9 cm).
-KNOB_RISE = 0.012
-
-
-def rot_z(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rotvec_of(r: np.ndarray) -> np.ndarray:
-    """Axis-angle vector of a rotation matrix (log map), robust near 0 and pi."""
-    cos = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
-    angle = float(np.arccos(cos))
-    if angle < 1e-8:
-        return np.zeros(3)
-    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    if angle > np.pi - 1e-4:
-        # near pi the antisymmetric part vanishes; take the axis from the symmetric part instead
-        axis = np.sqrt(np.clip((np.diag(r) + 1.0) / 2.0, 0.0, None))
-        axis *= np.sign(w + (w == 0))
-        return axis / np.linalg.norm(axis) * angle
-    return w / (2.0 * np.sin(angle)) * angle
 
 
 @dataclass
@@ -117,115 +67,9 @@ class TaskDone(Exception):
     demonstrations were stopped."""
 
 
-class Scene:
-    """Geometry queries on the live simulation: world boxes of bodies, site positions, gripper opening."""
-
-    def __init__(self, env: LiberoEnv) -> None:
-        self.env = env
-        self.m = env.sim.model._model
-        self.d = env.sim.data._data
-
-    def _descendants(self, root: int) -> set[int]:
-        out = {root}
-        for b in range(self.m.nbody):
-            p = b
-            while p > 0:
-                if p == root:
-                    out.add(b)
-                    break
-                p = int(self.m.body_parentid[p])
-        return out
-
-    def body_id(self, name: str) -> int:
-        ids = self.env.raw.obj_body_id
-        if name in ids:
-            return int(ids[name])
-        return int(self.env.sim.model.body_name2id(name))
-
-    def collision_geoms(self, name: str) -> list[int]:
-        """The collision geoms of a body and its children (visual-only meshes left out)."""
-        bodies = self._descendants(self.body_id(name))
-        return [
-            g
-            for g in range(self.m.ngeom)
-            if int(self.m.geom_bodyid[g]) in bodies and (self.m.geom_contype[g] or self.m.geom_conaffinity[g])
-        ]
-
-    def geom_boxes(self, name: str) -> list[tuple[np.ndarray, np.ndarray]]:
-        """World axis-aligned boxes ``(lo, hi)`` of each of a body's collision geoms (children included)."""
-        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-        out = []
-        for g in self.collision_geoms(name):
-            c, h = self.m.geom_aabb[g, :3], self.m.geom_aabb[g, 3:]
-            w = (corners * h + c) @ self.d.geom_xmat[g].reshape(3, 3).T + self.d.geom_xpos[g]
-            out.append((w.min(0), w.max(0)))
-        return out
-
-    def box(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """World axis-aligned box ``(lo, hi)`` of a body's collision geoms (children included)."""
-        boxes = self.geom_boxes(name)
-        if not boxes:
-            p = self.d.xpos[self.body_id(name)]
-            return p - 0.02, p + 0.02
-        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
-
-    def top_width(self, name: str, depth: float) -> float:
-        """The wider horizontal extent (m) of what of a body reaches within ``depth`` of its top: a wine bottle's
-        neck (1.4 cm) over its 4.4-cm body, a moka pot's whole 6-cm body under its lid."""
-        boxes = self.geom_boxes(name)
-        if not boxes:
-            return 0.04
-        top = max(float(b[1][2]) for b in boxes)
-        upper = [b for b in boxes if float(b[1][2]) > top - depth]
-        lo, hi = np.min([b[0] for b in upper], axis=0), np.max([b[1] for b in upper], axis=0)
-        return float(np.max(hi[:2] - lo[:2]))
-
-    def knob(self, name: str) -> tuple[np.ndarray, float] | None:
-        """The knob on top of a body (:func:`top_knob` of its collision geoms' boxes), or None."""
-        return top_knob(self.geom_boxes(name))
-
-    def local_extent(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """Horizontal half extents of a body's collision geoms along its own x and y axes, and those axes in world."""
-        bid = self.body_id(name)
-        rb = self.d.xmat[bid].reshape(3, 3)
-        pb = self.d.xpos[bid]
-        pts = []
-        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-        for g in self.collision_geoms(name):
-            c, h = self.m.geom_aabb[g, :3], self.m.geom_aabb[g, 3:]
-            w = (corners * h + c) @ self.d.geom_xmat[g].reshape(3, 3).T + self.d.geom_xpos[g]
-            pts.append((w - pb) @ rb)
-        if not pts:
-            return np.array([0.02, 0.02]), np.eye(3)[:, :2]
-        local = np.concatenate(pts)
-        half = (local.max(0) - local.min(0)) / 2.0
-        # object meshes are often modelled lying down (body y = world up): keep the two most horizontal body axes
-        horizontal = np.argsort(np.abs(rb[2, :]))[:2]
-        return half[horizontal], rb[:, horizontal]
-
-    def cup_centre(self, name: str) -> np.ndarray:
-        """Horizontal centre of a mug's cup: the per-axis median of its collision geoms' centres. A mug's wall is a
-        ring of many small geoms and its handle a few, so the median sits on the cup's axis where the box centre
-        (and often the body origin) is pulled toward the handle."""
-        centres = [self.d.geom_xpos[g][:2] for g in self.collision_geoms(name)]
-        if not centres:
-            return np.array(self.d.xpos[self.body_id(name)][:2])
-        return np.median(np.asarray(centres), axis=0)
-
-    def site_pos(self, name: str) -> np.ndarray:
-        return np.array(self.env.sim.data.get_site_xpos(name))
-
-    def pos(self, name: str) -> np.ndarray:
-        return np.array(self.d.xpos[self.body_id(name)])
-
-    def gripper_width(self) -> float:
-        q = self.env.sim.data.qpos[self.env.raw.robots[0]._ref_gripper_joint_pos_indexes]
-        return float(abs(q[0]) + abs(q[1]))
-
-
 class Expert:
     """The human-paced motions on a :class:`LiberoEnv` (move, hold, pause) and the pick and place that
-    :class:`~tempovla.sim.skills.SkillExpert` composes into a task's skills, recording the demonstration.
+    :class:`~tempovla.expert.skills.SkillExpert` composes into a task's skills, recording the demonstration.
 
     Args:
         env: the environment, already reset to the episode's initial state.
@@ -397,12 +241,12 @@ class Expert:
             radius = float(min(half.max(), (hi[0] - lo[0]) / 2.0))
             rim_dir = np.array([-1.0, 0.0])  # toward the robot base (world -x)
             pt = np.array([center[0] + rim_dir[0] * (radius - 0.018), center[1], hi[2] - 0.025])
-            yaw = _yaw_for_axis(rim_dir)
+            yaw = yaw_for_axis(rim_dir)
             return pt, yaw, 0.08
         # boxes and bottles: close across the short horizontal side
         short_axis = axes[:, int(np.argmin(half))]
         short_axis = short_axis[:2] / max(np.linalg.norm(short_axis[:2]), 1e-9)
-        yaw = _yaw_for_axis(short_axis) if abs(half[0] - half[1]) > 0.004 else 0.0
+        yaw = yaw_for_axis(short_axis) if abs(half[0] - half[1]) > 0.004 else 0.0
         if height > TALL:
             # tall bottles: grip near the top, where the neck is graspable and tipping is unlikely; a thin neck with
             # its top clear of the palm (pressed into it, the wine bottle's neck tipped and pushed the hand aside
@@ -515,7 +359,8 @@ class Expert:
 
     def approach_height(self, obj: str, hover: np.ndarray) -> float | None:
         """Height to come in at above ``hover`` before going down to grasp ``obj``, or None for the straight move:
-        None here (the skills' expert checks the neighbours on the way, :func:`tempovla.sim.skills.approach_height`)."""
+        None here (the skills' expert checks the neighbours on the way,
+        :func:`tempovla.expert.geometry.approach_height`)."""
         return None
 
     def stopped_over(self, obj: str, hover: np.ndarray) -> bool:
@@ -574,119 +419,3 @@ class Expert:
         self.hold(self.pace.dwell("release"))
         pos, _ = self.env.eef_pose()
         self.move(pos + np.array([0.0, 0.0, 0.08]), tol=0.015, max_steps=40)
-
-
-def top_knob(
-    boxes: list[tuple[np.ndarray, np.ndarray]], *, rise: float = KNOB_RISE, max_width: float = NECK_WIDTH
-) -> tuple[np.ndarray, float] | None:
-    """A knob on an object's top, from its collision geoms' world boxes ``(lo, hi)``: the horizontal centre of what
-    stands at least ``rise`` above the rest of the top, if that is narrower than ``max_width``, and the height of the
-    rest's top. None for a flat top, a single box, or a wide upper part (a carton's gable, a bottle's shoulders)."""
-    if len(boxes) < 2:
-        return None
-    top = max(float(b[1][2]) for b in boxes)
-    upper = [b for b in boxes if float(b[1][2]) > top - rise]
-    rest = [float(b[1][2]) for b in boxes if float(b[1][2]) <= top - rise]
-    if not rest:
-        return None
-    lo, hi = np.min([b[0] for b in upper], axis=0), np.max([b[1] for b in upper], axis=0)
-    if float(np.max(hi[:2] - lo[:2])) >= max_width:
-        return None
-    return (lo[:2] + hi[:2]) / 2.0, max(rest)
-
-
-def _yaw_for_axis(axis_xy: np.ndarray) -> float:
-    """Gripper yaw (about world z, relative to :data:`R_DOWN`) that aligns the finger axis with ``axis_xy``."""
-    # R_DOWN's finger axis is world +y: yaw rotates it to (-sin, cos)
-    yaw = float(np.arctan2(-axis_xy[0], axis_xy[1]))
-    # the grip is symmetric under a half turn: pick the smaller rotation
-    if yaw > np.pi / 2:
-        yaw -= np.pi
-    elif yaw < -np.pi / 2:
-        yaw += np.pi
-    return yaw
-
-
-def goal_predicates(env: LiberoEnv) -> list[list[str]]:
-    """The task's goal as a list of predicates, e.g. ``[["in", "alphabet_soup_1", "basket_1_contain_region"]]``."""
-    return [list(map(str, p)) for p in env.raw.parsed_problem["goal_state"]]
-
-
-@dataclass(frozen=True)
-class ExpertResult:
-    """One expert episode: ``actions (T, 7)``, per-step observations, MuJoCo ``states (T, S)``, success."""
-
-    actions: np.ndarray
-    obs: list[dict[str, np.ndarray]]
-    states: np.ndarray
-    rewards: np.ndarray
-    success: bool
-    reason: str = ""
-
-
-def _object_xy(env: LiberoEnv) -> dict[str, np.ndarray]:
-    """Each movable object's horizontal position now."""
-    return {name: np.array(env.sim.data.body_xpos[env.raw.obj_body_id[name]][:2]) for name in env.raw.objects_dict}
-
-
-def run_expert(
-    env: LiberoEnv,
-    init_state: np.ndarray,
-    rng: np.random.Generator,
-    *,
-    pace: PaceConfig = HUMAN_PACE,
-    max_steps: int = 600,
-    settle_steps: int = SETTLE_STEPS,
-    success_hold: int = SUCCESS_HOLD,
-) -> ExpertResult:
-    """Reset ``env`` to ``init_state``, let it settle, and record one human-paced expert demonstration.
-
-    Args:
-        env: the task's environment.
-        init_state: MuJoCo state to start from (a freshly sampled placement, or one of the task's fixed states).
-        rng: the episode's generator; the demonstration is a pure function of it and ``init_state``.
-        pace: pacing distribution.
-        max_steps: hard cap on the episode length.
-        settle_steps: LIBERO's no-op settle steps before recording starts (as its evaluation runs them before the
-            policy's first step); ``states[0]`` is the state after them.
-        success_hold: recording ends once the goal has held this many steps past its first success
-            (:data:`SUCCESS_HOLD`; 0: at the first successful step).
-
-    Returns:
-        The recorded episode; ``success`` tells whether the task's goal held at the end. A failed attempt whose
-        placement threw an object more than :data:`THROWN` sideways during the settle steps has the reason
-        :data:`THROWN_REASON` (the expert still tried: a bowl thrown onto the table can still be picked).
-    """
-    # the skills (drawers, doors, knobs, pushes) subclass this module's Expert, so they are imported here
-    from tempovla.sim.skills import SkillExpert
-
-    # the settle steps one by one (what ``reset(init_state, settle_steps=n)`` runs, bit for bit), to see whether the
-    # placement itself threw an object before the expert's first action
-    obs = env.reset(init_state)
-    before = _object_xy(env)
-    for _ in range(settle_steps):
-        obs, _, _, _ = env.step(np.asarray(SETTLE_ACTION))
-    moved = {name: float(np.linalg.norm(xy - before[name])) for name, xy in _object_xy(env).items()}
-    thrown = max(moved.values(), default=0.0) > THROWN
-    expert = SkillExpert(env, rng, pace=pace, max_steps=max_steps, success_hold=success_hold)
-    expert.obs = obs
-    reason = ""
-    try:
-        expert.run(goal_predicates(env))
-    except TaskDone:
-        pass
-    except OutOfSteps:
-        reason = "step budget"
-    success = env.check_success()
-    if thrown and not success:
-        reason = THROWN_REASON  # the attempt never had its scene: not the expert's failure
-    rec = expert.rec
-    n = len(rec.actions)
-    return ExpertResult(
-        actions=np.asarray(rec.actions, dtype=np.float64).reshape(n, 7),
-        obs=rec.obs,
-        states=np.asarray(rec.states, dtype=np.float64),
-        rewards=np.asarray(rec.rewards, dtype=np.float64),
-        success=bool(success),
-        reason=reason if not success else "",
-    )

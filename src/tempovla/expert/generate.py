@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from tempovla.common import atomic_path, write_json_atomic
-from tempovla.sim.experts import SUCCESS_HOLD, THROWN_REASON
+from tempovla.expert.primitives import SUCCESS_HOLD, THROWN_REASON
 
 FORMAT_VERSION = 1
 #: Where an episode's initial state comes from: fresh placements (default) or LIBERO's fixed evaluation states.
@@ -72,7 +72,7 @@ class GenerateConfig:
             unseen for evaluation) or ``"fixed"`` (the task's fixed initial states, attempt ``a`` from ``a mod 50``).
         settle_steps: LIBERO's no-op settle steps before recording starts.
         success_hold: a demo ends once the goal has held this many steps past its first success
-            (:data:`tempovla.sim.experts.SUCCESS_HOLD`, LIBERO's collection rule; 0 stops at the first success).
+            (:data:`tempovla.expert.primitives.SUCCESS_HOLD`, LIBERO's collection rule; 0 stops at the first success).
     """
 
     suite: str
@@ -166,9 +166,9 @@ def _shard_arrays(
 
 def _run_task(cfg: GenerateConfig, task: int, progress: Any) -> dict[str, Any]:
     """Worker: generate the missing attempts of one task, then assemble its file. Returns the task's summary."""
+    from tempovla.expert.planner import plan_for_env
+    from tempovla.expert.run import run_expert
     from tempovla.sim.env import init_states, make_env, state_keys_json, task_info
-    from tempovla.sim.experts import run_expert
-    from tempovla.sim.skills import plan_for_env
 
     info = task_info(cfg.suite, task)
     out = Path(cfg.out)
@@ -399,7 +399,8 @@ def generate(cfg: GenerateConfig, *, show_progress: bool = True) -> list[dict[st
 
     total_tasks = n_tasks(cfg.suite)
     tasks = list(cfg.tasks) if cfg.tasks is not None else list(range(total_tasks))
-    from tempovla.sim.skills import bddl_goal, check_heads
+    from tempovla.expert.planner import check_heads
+    from tempovla.sim.goal_state import bddl_goal
 
     for t in tasks:
         info = task_info(cfg.suite, t)  # raises for an out-of-range index
@@ -520,8 +521,9 @@ def generate_suites(
 
     if cfg.tasks is not None and len(suites) > 1:
         raise ValueError("--tasks applies to one suite; with several suites every task of each is generated")
+    from tempovla.expert.planner import check_heads
     from tempovla.sim.env import n_tasks, task_info
-    from tempovla.sim.skills import bddl_goal, check_heads
+    from tempovla.sim.goal_state import bddl_goal
 
     configs = [replace(cfg, suite=s, out=str(Path(cfg.out) / s)) for s in suites]
     for c in configs:
