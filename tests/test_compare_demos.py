@@ -1,4 +1,4 @@
-"""benchmarks/compare_demos.py: two generate runs of the same placements, attempt by attempt."""
+"""tools/compare_demos.py, run as a user would: two generate runs of the same placements, attempt by attempt."""
 
 import json
 import subprocess
@@ -8,17 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scripts import load_script
-
 h5py = pytest.importorskip("h5py")
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "benchmarks" / "compare_demos.py"
+SCRIPT = ROOT / "tools" / "compare_demos.py"
 
 
-@pytest.fixture(scope="module")
-def cd():
-    return load_script("benchmarks/compare_demos.py")
+def compare(old: Path, new: Path, *args: str) -> dict:
+    """The comparison the tool writes with ``--json``."""
+    out = old.parent / "cmp.json"
+    subprocess.run([sys.executable, str(SCRIPT), str(old), str(new), *args, "--json", str(out)], check=True)
+    return json.loads(out.read_text())
 
 
 def write_run(folder: Path, task: int, kept: dict[int, np.ndarray]) -> None:
@@ -33,7 +33,7 @@ def write_run(folder: Path, task: int, kept: dict[int, np.ndarray]) -> None:
             g.create_dataset("actions", data=actions)
 
 
-def test_kept_attempts_discordant_pairs_and_identical_demos_are_counted_per_task(tmp_path: Path, cd) -> None:
+def test_kept_attempts_discordant_pairs_and_identical_demos_are_counted_per_task(tmp_path: Path) -> None:
     a = np.zeros((10, 7))
     b = np.ones((12, 7))
     # task 0: old kept 0, 1, 2; new kept 1, 2, 3 (attempt 1 unchanged, attempt 2 changed)
@@ -42,7 +42,7 @@ def test_kept_attempts_discordant_pairs_and_identical_demos_are_counted_per_task
     # task 1: only the new run kept anything; attempt 7 lies beyond --attempts 5 and is left out
     write_run(tmp_path / "old", 1, {})
     write_run(tmp_path / "new", 1, {0: b, 4: b, 7: b})
-    result = cd.compare(cd.kept_demos(tmp_path / "old"), cd.kept_demos(tmp_path / "new"), attempts=5)
+    result = compare(tmp_path / "old", tmp_path / "new", "--attempts", "5")
     t0, t1 = result["tasks"]
     assert (t0["old"], t0["new"], t0["only_old"], t0["only_new"], t0["identical"], t0["both"]) == (3, 3, [0], [3], 1, 2)
     assert (t0["mean_steps_old"], t0["mean_steps_new"]) == (10.0, 34 / 3)

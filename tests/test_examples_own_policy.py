@@ -11,23 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "own_policy_server.py"
 pytest.importorskip("websockets")
-torch = pytest.importorskip("torch")
-
-
-def load_example():
-    from scripts import load_script
-
-    return load_script("examples/own_policy_server.py")
-
-
-def test_the_stand_in_model_moves_in_proportion_to_the_commanded_speed():
-    ex = load_example()
-    far = np.array([[0.0, 0.0, 0.3, 1.0, -1.0, 0.9]], np.float32)  # the object 1 m away: no step is cut short
-    at = {s: ex.ReachAbove().sample_actions({"state": far}, speed=torch.tensor([s])) for s in (0.5, 1.0, 1.5)}
-    assert at[1.0].shape == (1, ex.HORIZON, ex.ACTION_DIM)
-    torch.testing.assert_close(at[1.5][..., :3], 1.5 * at[1.0][..., :3], rtol=1e-6, atol=0)
-    torch.testing.assert_close(at[0.5][..., :3], 0.5 * at[1.0][..., :3], rtol=1e-6, atol=0)
-    assert torch.all(at[1.0][..., 6] == -1)
+pytest.importorskip("torch")  # the example serves a torch model
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +42,19 @@ def test_the_example_serves_with_its_state_keys_and_the_speed_rule(served):
         assert chunk.shape == (10, 7) and chunk[0, 0] > 0 and chunk[0, 2] < 0  # towards the object, above it
         with pytest.raises(RemoteError, match=r"bad_request.*'speed'.*2.*\[0.5, 1.5\]"):
             c.infer(obs, "pick up the alphabet soup", 2.0)
+
+
+def test_the_stand_in_model_moves_in_proportion_to_the_commanded_speed(served):
+    from tempovla_client import PolicyClient
+
+    # the object 1 m away: no step is cut short
+    far = {"robot0_eef_pos": np.array([0.0, 0.0, 0.3]), "alphabet_soup_1_to_eef_pos": np.array([1.0, -1.0, 0.9])}
+    with PolicyClient(served, timeout=30) as c:
+        at = {s: c.infer(far, "pick up the alphabet soup", s) for s in (0.5, 1.0, 1.5)}
+    assert at[1.0].shape == (10, 7)
+    np.testing.assert_allclose(at[1.5][:, :3], 1.5 * at[1.0][:, :3], rtol=1e-6, atol=0)
+    np.testing.assert_allclose(at[0.5][:, :3], 0.5 * at[1.0][:, :3], rtol=1e-6, atol=0)
+    assert np.all(at[1.0][:, 6] == -1)
 
 
 @pytest.mark.slow

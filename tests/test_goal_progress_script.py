@@ -1,4 +1,4 @@
-"""benchmarks/goal_progress.py: success, part-way and nothing per task, initial predicates not counted."""
+"""tools/goal_progress.py: success, part-way and nothing per task, initial predicates not counted."""
 
 import importlib.util
 import json
@@ -23,7 +23,7 @@ def test_failures_are_split_into_part_way_and_nothing_per_task(tmp_path: Path) -
     path = tmp_path / "eval.json"
     path.write_text(json.dumps({"per_episode": [*two, stove]}))
     out = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "goal_progress.py"), str(path)],
+        [sys.executable, str(ROOT / "tools" / "goal_progress.py"), str(path)],
         capture_output=True,
         text=True,
         check=True,
@@ -34,7 +34,7 @@ def test_failures_are_split_into_part_way_and_nothing_per_task(tmp_path: Path) -
     if importlib.util.find_spec("matplotlib") is not None:  # the plot extra
         png = tmp_path / "figs" / "progress.png"
         subprocess.run(
-            [sys.executable, str(ROOT / "benchmarks" / "goal_progress.py"), str(path), "--plot", str(png)],
+            [sys.executable, str(ROOT / "tools" / "goal_progress.py"), str(path), "--plot", str(png)],
             check=True,
             capture_output=True,
         )
@@ -44,14 +44,14 @@ def test_failures_are_split_into_part_way_and_nothing_per_task(tmp_path: Path) -
     old = tmp_path / "old.json"
     old.write_text(json.dumps({"per_episode": [ep("a", "fixed:1", True, 300)]}))
     bad = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "goal_progress.py"), str(old)], capture_output=True, text=True
+        [sys.executable, str(ROOT / "tools" / "goal_progress.py"), str(old)], capture_output=True, text=True
     )
     assert bad.returncode != 0 and "1 episodes record no goal_final" in bad.stderr
     # a missing file and one that is not JSON: one line naming the file, no traceback
     for bad_path, text in ((tmp_path / "none.json", None), (tmp_path / "torn.json", '{"per_episode": [')):
         if text is not None:
             bad_path.write_text(text)
-        cmd = [sys.executable, str(ROOT / "benchmarks" / "goal_progress.py"), str(bad_path)]
+        cmd = [sys.executable, str(ROOT / "tools" / "goal_progress.py"), str(bad_path)]
         bad = subprocess.run(cmd, capture_output=True, text=True)
         assert bad.returncode != 0 and "Traceback" not in bad.stderr
         assert bad.stderr.strip().count("\n") == 0 and str(bad_path) in bad.stderr

@@ -1,44 +1,67 @@
-"""benchmarks/joint_limits.py: joints near their limits, and the re-timed replays of the demos that reach them."""
+"""tools/joint_limits.py, run as a user would on the real simulator: joints near their limits, and the re-timed
+replays of the demos that reach them."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from scripts import load_script
+pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
+h5py = pytest.importorskip("h5py")
+
+pytestmark = pytest.mark.sim
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "tools" / "joint_limits.py"
+STEPS = 4
 
 
-@pytest.fixture(scope="module")
-def jl():
-    return load_script("benchmarks/joint_limits.py")
+def write_demo(path: Path) -> None:
+    """One still demo of libero_object task 0 from its first fixed initial state: ``STEPS`` zero-motion actions."""
+    from tempovla.sim.env import init_states
+
+    state = init_states("libero_object", 0)[0]
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs["suite"], data.attrs["task_index"] = "libero_object", 0
+        actions = np.zeros((STEPS, 7))
+        actions[:, 6] = -1.0  # the gripper held open
+        data.create_dataset("demo_0/actions", data=actions)
+        data.create_dataset("demo_0/states", data=np.repeat(state[None], STEPS, axis=0))
 
 
-def test_near_limit_either_end(jl):
-    ranges = np.array([[-1.0, 1.0], [-3.07, -0.07], [0.0, 2.0]])
-    q = np.array([0.98, -3.05, 1.0])
-    np.testing.assert_array_equal(jl.near_limit(q, ranges, 0.03), [True, True, False])
-    np.testing.assert_array_equal(jl.near_limit(q, ranges, 0.01), [False, False, False])
-    np.testing.assert_array_equal(jl.near_limit(np.array([-1.0, -0.08, 0.005]), ranges, 0.03), [True, True, True])
+def run_tool(tmp_path: Path, margin: str) -> tuple[dict, str]:
+    """The tool's ``--json`` over the demo, with a replay result in which the demo fails at 0.5x, succeeds at 2x."""
+    write_demo(tmp_path / "libero_object_task0_demo.hdf5")
+    replay = {
+        "per_episode": [
+            {"file": "libero_object_task0_demo.hdf5", "episode": "demo_0", "speed": s, "success": ok}
+            for s, ok in ((0.5, False), (1.0, True), (2.0, True))
+        ]
+    }
+    (tmp_path / "replay.json").write_text(json.dumps(replay))
+    out = tmp_path / "limits.json"
+    cmd = [sys.executable, str(SCRIPT), str(tmp_path), "--replay", str(tmp_path / "replay.json"), "--margin", margin]
+    done = subprocess.run([*cmd, "--json", str(out)], capture_output=True, text=True, check=True)
+    return json.loads(out.read_text()), done.stdout
 
 
-def test_compare_groups_by_joint_and_skips_1x(jl):
-    rows = [
-        {"file": "f", "episode": "demo_0", "steps": [0, 0, 0, 23]},
-        {"file": "f", "episode": "demo_1", "steps": [0, 0, 0, 0]},
-        {"file": "f", "episode": "demo_2", "steps": [5, 0, 0, 7]},
-    ]
-    per = [
-        ("demo_0", 1.0, True),
-        ("demo_0", 0.5, False),
-        ("demo_0", 2.0, False),
-        ("demo_1", 1.0, True),
-        ("demo_1", 0.5, True),
-        ("demo_1", 2.0, False),
-        ("demo_2", 1.0, True),
-        ("demo_2", 0.5, True),
-        ("demo_2", 2.0, True),
-    ]
-    replay = {"per_episode": [{"file": "f", "episode": e, "speed": s, "success": ok} for e, s, ok in per]}
-    out = jl.compare(rows, replay)
-    assert out["clear"] == {"demos": 1, "retimed": 2, "successes": 1}
-    assert out["joint4"] == {"demos": 2, "retimed": 4, "successes": 2}
-    assert out["joint1"] == {"demos": 1, "retimed": 2, "successes": 2}
-    assert "joint2" not in out
+def test_every_joint_counts_near_a_limit_under_a_margin_wider_than_its_range(tmp_path: Path) -> None:
+    # 10 rad from either end: every arm joint of the Panda is "near" at every step; the re-timed replays (not 1x)
+    # of the demo count under each joint, none under "clear"
+    result, printed = run_tool(tmp_path, "10")
+    assert "1 of 1 demos come within 10.0 rad of a joint limit" in printed
+    (demo,) = result["demos"]
+    assert demo["steps"] == [STEPS] * 7
+    assert result["retimed"]["clear"] == {"demos": 0, "retimed": 0, "successes": 0}
+    assert result["retimed"]["joint1"] == result["retimed"]["joint7"] == {"demos": 1, "retimed": 2, "successes": 1}
+
+
+@pytest.mark.slow
+def test_a_still_arm_from_its_initial_state_is_clear_of_every_limit(tmp_path: Path) -> None:
+    result, printed = run_tool(tmp_path, "0.001")
+    assert "0 of 1 demos come within 0.001 rad of a joint limit" in printed
+    assert result["demos"][0]["steps"] == [0] * 7
+    assert result["retimed"] == {"clear": {"demos": 1, "retimed": 2, "successes": 1}}

@@ -161,7 +161,7 @@ def test_empty_task_files_are_skipped_with_their_index_kept(tmp_path: Path, caps
 
 
 def test_iter_units_keeps_the_folder_index_skips_empty_files_and_filters(tmp_path: Path, capsys) -> None:
-    # the traces (benchmarks/trace_replay*.py, retime_drift.py, joint_limits.py) walk a folder with iter_units: file i
+    # the tools (tools/joint_limits.py) walk a folder with iter_units: file i
     # must come with index i, the one replay seeds its re-timing with, whatever is skipped or filtered before it
     for name, n in (("t0.hdf5", 0), ("t1.hdf5", 2), ("t2.hdf5", 1)):
         with h5py.File(tmp_path / name, "w") as f:

@@ -787,18 +787,23 @@ def test_a_mug_gripped_leaning_is_let_go_upright_in_the_microwave(monkeypatch: p
     """libero_10 task 9, seed 31 attempt 2: gripped upright and leaned at the doorway's mouth, the mug was let go
     tilted 46 degrees, at its tipping angle, and fell back out (the door then shut in front of it). Gripped with the
     fingers already leaning, it hangs upright in the leaned hand and is let go nearly upright."""
-    from scripts import load_script
+    import numpy as np
+
     from tempovla.expert import skills
     from tempovla.expert.geometry import GRIP_OPEN
 
-    trace_insert = load_script("benchmarks/trace_insert.py")  # its tilt_deg: the angle off the vertical
+    def tilt_deg(quat_wxyz: np.ndarray) -> float:
+        """The angle (degrees) between a body's up axis and the world's vertical, from its quaternion (w, x, y, z)."""
+        _, x, y, _ = quat_wxyz
+        return float(np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))))
+
     tilts: list[float] = []  # the mug's tilt (degrees) each time the hand holding it is told to open inside
     hold = skills.SkillExpert.hold
 
     def watched_hold(self: skills.SkillExpert, steps: int, *, gripper: float | None = None) -> None:
-        mug = self.env.raw.obj_body_id[trace_insert.MUG]
+        mug = self.env.raw.obj_body_id["white_yellow_mug_1"]
         if gripper == GRIP_OPEN and self.gripper != GRIP_OPEN and self.scene.gripper_width() < 0.03:
-            tilts.append(trace_insert.tilt_deg(self.env.sim.data.body_xquat[mug]))
+            tilts.append(tilt_deg(self.env.sim.data.body_xquat[mug]))
         hold(self, steps, gripper=gripper)
 
     monkeypatch.setattr(skills.SkillExpert, "hold", watched_hold)

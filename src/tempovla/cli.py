@@ -101,7 +101,22 @@ def build_parser() -> argparse.ArgumentParser:
         except ImportError as exc:
             raise ImportError(f"CLI stage {module!r} (tempovla.cli.STAGE_CLIS) does not import: {exc}") from exc
         stage.register(sub)
+    # the composition root injects what a lower layer must not import: export --format libero's task lookup
+    sub.choices["export"].set_defaults(problem_info=_libero_problem_info)
     return parser
+
+
+def _libero_problem_info(suite: str, index: int) -> dict | None:
+    """A LIBERO task's BDDL ``problem_name`` / ``domain_name`` by LIBERO's own parser, for ``tempovla export --format
+    libero``; None without the simulator extra. Here, above every layer: ``tempovla.data`` knows no simulator."""
+    try:
+        from libero.libero.envs.bddl_utils import get_problem_info
+
+        from tempovla.sim.env import task_info
+    except ImportError:
+        return None
+    info = get_problem_info(task_info(suite, index).bddl_file)
+    return {"problem_name": info["problem_name"], "domain_name": info["domain_name"]}
 
 
 @contextlib.contextmanager

@@ -105,16 +105,19 @@ def env_flag(name: str) -> bool:
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, *, keep_suffix: bool = False) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; when the block ends, move it onto ``path`` with ``os.replace``.
 
     Readers see the old file or the whole new one, never a torn one. If the block raises, the temporary (a file or a
-    folder) is removed and ``path`` is left as it was. The parent folder is created when missing.
+    folder) is removed and ``path`` is left as it was. The parent folder is created when missing. ``keep_suffix``
+    ends the temporary's name with ``path``'s suffix, for writers that choose the format by it (ffmpeg's mp4).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # pid and a random tag: two processes (or threads) writing the same file never share a temporary
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
+    tag = f"{os.getpid()}.{os.urandom(4).hex()}"
+    name = f".{path.stem}.{tag}.tmp{path.suffix}" if keep_suffix else f".{path.name}.{tag}.tmp"
+    tmp = path.with_name(name)
     try:
         yield tmp
         os.replace(tmp, path)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
 FORMATS = ("lerobot", "libero")
 
@@ -33,7 +34,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="comma-separated camera observations (default: every uint8 (T, H, W, 3) observation; '' for none)",
     )
     e.add_argument("--robot-type", default=None, help="LeRobot robot_type field (e.g. panda)")
-    e.set_defaults(func=run_export)
+    # problem_info: how --format libero learns a task's BDDL problem_name / domain_name, (suite, task_index) -> dict
+    # or None. The data layer knows no simulator: the tempovla command, above every layer, sets the simulator's lookup
+    # here (tempovla.cli); without one, the writer's defaults
+    e.set_defaults(func=run_export, problem_info=None)
 
 
 def run_export(args: argparse.Namespace) -> int:
@@ -82,8 +86,9 @@ def _export_libero(args: argparse.Namespace) -> int:
     clash = [name for name in by_file if (out / name).exists()]
     if clash:
         raise ValueError(f"{out / clash[0]} already exists; remove it or choose another --out (never overwritten)")
+    lookup = getattr(args, "problem_info", None)
     for name, group in by_file.items():
-        write_libero_release(out / name, group, problem_info=_problem_info(group[0]))
+        write_libero_release(out / name, group, problem_info=_problem_info(group[0], lookup))
     frames = sum(len(ep) for ep in episodes)
     print(
         f"wrote {len(episodes)} episodes, {frames} frames, {len(by_file)} tasks to {out} "
@@ -92,17 +97,10 @@ def _export_libero(args: argparse.Namespace) -> int:
     return 0
 
 
-def _problem_info(ep) -> dict | None:
-    """The task's BDDL ``problem_name`` / ``domain_name`` by LIBERO's own parser, when the simulator is installed and
-    the episode names its task (else the writer's defaults)."""
+def _problem_info(ep, lookup: Callable[[str, int], dict | None] | None) -> dict | None:
+    """The BDDL ``problem_name`` / ``domain_name`` of the episode's task from ``lookup``, when there is one and the
+    episode names its task (else the writer's defaults)."""
     suite, index = ep.attrs.get("suite"), ep.attrs.get("task_index")
-    if suite is None or index is None:
+    if lookup is None or suite is None or index is None:
         return None
-    try:
-        from libero.libero.envs.bddl_utils import get_problem_info
-
-        from tempovla.sim.env import task_info
-    except ImportError:
-        return None
-    info = get_problem_info(task_info(str(suite), int(index)).bddl_file)
-    return {"problem_name": info["problem_name"], "domain_name": info["domain_name"]}
+    return lookup(str(suite), int(index))

@@ -28,13 +28,14 @@ import io
 import json
 import os
 import re
-import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tempovla.common import atomic_path
 
 CODEBASE_VERSION = "v3.0"
 #: Our sidecar file; bumped ``EXPORT_VERSION`` whenever its content changes meaning.
@@ -187,33 +188,31 @@ def export_lerobot(
     pa, pq = _pyarrow()
     out = Path(out)
     plan = _plan_export(episodes, out, repo_id, fps=fps, state_key=state_key, image_keys=image_keys)
-    tmp = out.parent / f".{out.name}.{os.getpid()}.tmp"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if tmp.exists():
-        shutil.rmtree(tmp)
     try:
-        episode_rows, episode_stats, total = _write_data(pa, pq, tmp, episodes, plan)
-        (tmp / "meta").mkdir(parents=True, exist_ok=True)
-        _write_episodes_table(pa, pq, tmp, episode_rows, episode_stats)
-        _write_tasks_table(pa, pq, tmp, plan.task_index)
-        _write_info(tmp, plan, len(episodes), total, robot_type, _dataset_stats(episode_rows, episode_stats, total))
-        sidecar = {
-            "format": "tempovla.lerobot_export",
-            "version": EXPORT_VERSION,
-            "repo_id": repo_id,
-            "source": source,
-            "state_key": state_key,
-            "image_keys": plan.image_features,
-            "episodes": [{"name": ep.name, "attrs": {k: _jsonable(v) for k, v in ep.attrs.items()}} for ep in episodes],
-        }
-        (tmp / SIDECAR).write_text(json.dumps(sidecar, indent=1, default=str))
-        try:
-            os.rename(tmp, out)
-        except OSError as exc:
-            raise ValueError(f"{out}: could not move the finished dataset into place ({exc})") from None
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
+        with atomic_path(out) as tmp:
+            episode_rows, episode_stats, total = _write_data(pa, pq, tmp, episodes, plan)
+            (tmp / "meta").mkdir(parents=True, exist_ok=True)
+            _write_episodes_table(pa, pq, tmp, episode_rows, episode_stats)
+            _write_tasks_table(pa, pq, tmp, plan.task_index)
+            stats = _dataset_stats(episode_rows, episode_stats, total)
+            _write_info(tmp, plan, len(episodes), total, robot_type, stats)
+            sidecar = {
+                "format": "tempovla.lerobot_export",
+                "version": EXPORT_VERSION,
+                "repo_id": repo_id,
+                "source": source,
+                "state_key": state_key,
+                "image_keys": plan.image_features,
+                "episodes": [
+                    {"name": ep.name, "attrs": {k: _jsonable(v) for k, v in ep.attrs.items()}} for ep in episodes
+                ],
+            }
+            (tmp / SIDECAR).write_text(json.dumps(sidecar, indent=1, default=str))
+    except OSError as exc:
+        # only the final move names ``out`` as its destination (a folder made there meanwhile): one line, not a trace
+        if exc.filename2 is None or Path(exc.filename2) != out:
+            raise
+        raise ValueError(f"{out}: could not move the finished dataset into place ({exc})") from None
     return out
 
 

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.common import atomic_path
 from tempovla.eval.config import BACKENDS  # noqa: F401 - the backends here, named once in the config
 from tempovla.eval.jobs import episode_seed
 from tempovla.policy.adapter import ServedChunkPolicy, TorchChunkPolicy, is_served
@@ -263,16 +264,14 @@ def unpack_run(blob: bytes, root: str | os.PathLike | None = None) -> str:
     final = base / digest
     if (final / "config.json").is_file():
         return str(final)
-    base.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{digest}.", dir=base))
-    with tarfile.open(fileobj=io.BytesIO(blob), mode="r") as tar:
-        tar.extractall(tmp, filter="data")
     try:
-        os.replace(tmp, final)  # another worker may have won the race: its copy is identical
+        with atomic_path(final) as tmp, tarfile.open(fileobj=io.BytesIO(blob), mode="r") as tar:
+            tmp.mkdir()
+            tar.extractall(tmp, filter="data")
     except OSError:
-        import shutil
-
-        shutil.rmtree(tmp, ignore_errors=True)
+        if not (final / "config.json").is_file():
+            raise
+        # another worker won the race to move its copy into place (its copy is identical); ours is removed
     return str(final)
 
 

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from tempovla.common import atomic_path
 from tempovla.data.obs_names import SCENE_VIEW
 
 
@@ -33,17 +34,12 @@ def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: i
     except ImportError as exc:
         raise ImportError("videos need imageio and imageio-ffmpeg: pip install 'tempovla[plot]'") from exc
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    # macro_block_size=1 keeps odd sizes as they are instead of resizing with a warning
-    try:
+    # an interrupted or failed encode leaves nothing behind, not even the temporary; the temporary keeps the .mp4
+    # ffmpeg chooses its container by; macro_block_size=1 keeps odd sizes as they are instead of resizing with a warning
+    with atomic_path(path, keep_suffix=True) as tmp:
         with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7, macro_block_size=1) as w:
             for frame in frames:
                 w.append_data(np.ascontiguousarray(frame, dtype=np.uint8))
-    except BaseException:  # an interrupted or failed encode leaves nothing behind, not even the temporary
-        tmp.unlink(missing_ok=True)
-        raise
-    os.replace(tmp, path)
     return path
 
 

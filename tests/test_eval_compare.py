@@ -1,4 +1,5 @@
-"""benchmarks/paired_compare.py: arms (policy at a condition), the paired difference and the paired speed ratio."""
+"""``tempovla compare`` (tempovla.eval.compare): arms (policy at a condition), the paired difference and the paired
+speed ratio."""
 
 import json
 import math
@@ -8,21 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from scripts import load_script
+from tempovla.eval import compare as pc
 from test_eval_aggregate import ep
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "benchmarks" / "paired_compare.py"
 
-
-@pytest.fixture(scope="module")
-def pc():
-    return load_script("benchmarks/paired_compare.py")
-
-
-def run_script(*args: str) -> str:
-    """The script's printed lines, run as a user would."""
-    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, check=True).stdout
+def run_command(*args: str) -> str:
+    """The printed lines of ``tempovla compare ARGS``, run as a user would."""
+    cmd = [sys.executable, "-m", "tempovla.cli", "compare", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
 
 
 def results(tmp_path: Path) -> Path:
@@ -35,17 +29,17 @@ def results(tmp_path: Path) -> Path:
     return path
 
 
-def test_an_arm_is_a_policy_at_a_condition(pc, tmp_path):
+def test_an_arm_is_a_policy_at_a_condition(tmp_path):
     path = results(tmp_path)
     assert pc.split_arm(f"{path}:tempo@phase", "fixed:1") == ([str(path)], "tempo", "phase")
     assert pc.split_arm("a.json,b.json:tempo", "fixed:1.5") == (["a.json", "b.json"], "tempo", "fixed:1.5")
-    with pytest.raises(SystemExit, match="bad arm 'tempo'"):
+    with pytest.raises(ValueError, match="bad arm 'tempo'"):
         pc.split_arm("tempo", "fixed:1")
-    with pytest.raises(SystemExit, match="no episodes of policy 'tempo' at condition 'fixed:2'"):
+    with pytest.raises(ValueError, match="no episodes of policy 'tempo' at condition 'fixed:2'"):
         pc.episodes(f"{path}:tempo@fixed:2")
 
 
-def test_scheduler_against_1x_of_the_same_policy(pc, tmp_path):
+def test_scheduler_against_1x_of_the_same_policy(tmp_path):
     path = results(tmp_path)
     r = pc.compare(pc.episodes(f"{path}:tempo@fixed:1"), pc.episodes(f"{path}:tempo@phase"))
     # pairs both succeed: 0, 1, 2 -> 600 steps at 1x over 450 under phase
@@ -59,18 +53,18 @@ def test_scheduler_against_1x_of_the_same_policy(pc, tmp_path):
     assert (within["success_b"], within["only_a"], within["only_b"]) == (3, 1, 0)  # episode 4's 300 steps drop out
 
 
-def test_two_policies_and_the_printed_line(pc, tmp_path):
+def test_two_policies_and_the_printed_line(tmp_path):
     path = results(tmp_path)
     r = pc.compare(pc.episodes(f"{path}:tempo"), pc.episodes(f"{path}:base"))
     assert (r["only_a"], r["only_b"]) == (2, 0)
     d, lo, _ = r["difference"]
     assert d == pytest.approx(0.4) and lo == pytest.approx(0.4 - 1.959963984540054 * math.sqrt(2 - 4 / 5) / 5)
-    out = run_script(f"{path}:tempo@fixed:1", f"{path}:tempo@phase", "--within", "250")
+    out = run_command(f"{path}:tempo@fixed:1", f"{path}:tempo@phase", "--within", "250")
     assert "5 paired episodes" in out and "B's speed vs A 1.33 (3 pairs)" in out
     assert "within 250 steps: A 80%" in out and "B 60%" in out
 
 
-def test_replicates_pool_pair_by_pair_and_keep_their_own_episodes(pc, tmp_path):
+def test_replicates_pool_pair_by_pair_and_keep_their_own_episodes(tmp_path):
     # seed 0's file: tempo 4 of 5, base 2 of 5 (results); seed 1's: tempo0 fails episode 0, base0 wins it
     first = results(tmp_path)
     eps = [ep("tempo", "fixed:1", i != 0, 200, episode=i) for i in range(5)]
@@ -83,38 +77,62 @@ def test_replicates_pool_pair_by_pair_and_keep_their_own_episodes(pc, tmp_path):
     r = pc.compare(a, b)
     # seed 0: only tempo 2 (episodes 2, 3), seed 1: only tempo 4 (1-4), only base 1 (0)
     assert (r["pairs"], r["success_a"], r["success_b"], r["only_a"], r["only_b"]) == (10, 8, 3, 6, 1)
-    with pytest.raises(SystemExit, match="no episodes of policy 'tempo' at condition 'fixed:2'"):
+    with pytest.raises(ValueError, match="no episodes of policy 'tempo' at condition 'fixed:2'"):
         pc.episodes(f"{first}:tempo+{second}:tempo", "fixed:2")  # the default condition reaches every part
 
 
-def test_one_episode_in_two_files_of_one_arm_is_refused_by_name(pc, tmp_path):
+def test_one_episode_in_two_files_of_one_arm_is_refused_by_name(tmp_path):
     first = results(tmp_path)
     second = tmp_path / "again.json"
     second.write_text(first.read_text())
-    with pytest.raises(SystemExit, match=r"episode \('libero_object', 0, 0\) is in both .*r.json and .*again.json"):
+    with pytest.raises(ValueError, match=r"episode \('libero_object', 0, 0\) is in both .*r.json and .*again.json"):
         pc.episodes(f"{first},{second}:tempo")
     third = tmp_path / "more.json"  # other episodes of the same policy pool as before
     third.write_text(json.dumps({"per_episode": [ep("tempo", "fixed:1", True, 200, episode=i) for i in (5, 6)]}))
     assert len(pc.episodes(f"{first},{third}:tempo")) == 7
 
 
-def test_every_condition_pairs_condition_by_condition(pc, tmp_path):
+def test_every_condition_pairs_condition_by_condition(tmp_path):
     path = results(tmp_path)
     every = pc.episodes(f"{path}:tempo@*")
     assert len(every) == 10 and ("phase", "libero_object", 0, 3) in every
     # base has only fixed:1: its five episodes pair with tempo's fixed:1 ones, tempo's phase episodes have no partner
     r = pc.compare(every, pc.episodes(f"{path}:base@*"))
     assert (r["pairs"], r["only_a"], r["only_b"]) == (5, 2, 0)
-    out = run_script(f"{path}:tempo", f"{path}:tempo", "--condition", "*")
+    out = run_command(f"{path}:tempo", f"{path}:tempo", "--condition", "*")
     # an arm against itself over both conditions: ten pairs, 8 successes each, no discordant pair
     assert "10 paired episodes" in out and "A 80%" in out and "only A 0, only B 0" in out
 
 
-def test_a_condition_pattern_takes_the_conditions_it_matches(pc, tmp_path):
+def test_a_condition_pattern_takes_the_conditions_it_matches(tmp_path):
     path = results(tmp_path)
     fixed = pc.episodes(f"{path}:tempo@fixed:*")
     # tempo's five fixed:1 episodes, not its phase row
     assert sorted(fixed) == [("fixed:1", "libero_object", 0, i) for i in range(5)]
     assert len(pc.episodes(f"{path}:tempo@*")) == 10
-    with pytest.raises(SystemExit, match="at condition 'fixed:2\\*'"):
+    with pytest.raises(ValueError, match="at condition 'fixed:2\\*'"):
         pc.episodes(f"{path}:tempo@fixed:2*")
+
+
+def test_the_command_prints_each_budget_and_refuses_arms_without_common_episodes(tmp_path):
+    path = results(tmp_path)
+    assert pc.run(f"{path}:tempo@fixed:1", f"{path}:tempo@phase", within="250,400")[1:] == [
+        "              as run: A 80% [38, 96]  B 80% [38, 96]  A - B +0 [-55, +55]  only A 1, only B 1, exact McNemar "
+        "p = 1.000  B's speed vs A 1.33 (3 pairs)",
+        "    within 250 steps: A 80% [38, 96]  B 60% [23, 88]  A - B +20 [-15, +55]  only A 1, only B 0, exact "
+        "McNemar p = 1.000  B's speed vs A 1.33 (3 pairs)",
+        "    within 400 steps: A 80% [38, 96]  B 80% [38, 96]  A - B +0 [-55, +55]  only A 1, only B 1, exact McNemar "
+        "p = 1.000  B's speed vs A 1.33 (3 pairs)",
+    ]
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"per_episode": [ep("base", "fixed:1", True, 250, task=3)]}))
+    with pytest.raises(ValueError, match="no common episodes of"):
+        pc.run(f"{path}:tempo", f"{other}:base")
+    # through the command: one line naming the problem, exit status 2, no traceback
+    bad = subprocess.run(
+        [sys.executable, "-m", "tempovla.cli", "compare", f"{path}:tempo", f"{other}:base"],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and bad.stderr.startswith("tempovla compare: error: no common episodes of")
+    assert "Traceback" not in bad.stderr

@@ -10,7 +10,7 @@ started from, LIBERO's settle steps and budgets).
 
 Usage (the figures in docs/RESULTS.md come from this command line, written beside each table):
 
-    python benchmarks/study.py --blocks table2 --suite libero_object --tasks 0,1,2,3,4 --demos 10 \\
+    tempovla study run --blocks table2 --suite libero_object --tasks 0,1,2,3,4 --demos 10 \\
         --steps 4000 --episodes 4 --out runs/study
 
 Several suites (``--suite libero_spatial,libero_object,libero_goal,libero_10``, or ``all``): each suite is a study of
@@ -25,7 +25,7 @@ A second training seed on the same demos: ``--seed 1 --data-seed 0 --out OTHER``
 ``OTHER/<suite>/data_<suite>`` a link to the first study's (generation finds its files done) or made again (every demo
 is a pure function of its seed); ``--pool FIRST`` (run again once both are done: nothing is re-run) lays the blocks out
 over both seeds' episodes in ``OUT/STUDY_pooled.md`` (each cell over 2 x its episodes, a paired Model Ratio over the
-pairs within each training), and ``benchmarks/paired_compare.py A.json:P+B.json:P`` pairs the two seeds' evals.
+pairs within each training), and ``tempovla compare A.json:P+B.json:P`` pairs the two seeds' evals.
 Policies train on the goal state (``--state-keys auto``: libero_10's tasks span eight scenes whose flat states
 differ in width, and on the other suites it ties or wins against the flat state). ``--budget data`` evaluates under
 LIBERO's budget rule applied to the generated demos (``tempovla.eval.config.pace_matched_budget``; the results then
@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -93,74 +92,31 @@ def trained(run: Path, steps: int) -> bool:
     return (run / "checkpoints" / f"step_{steps:06d}").is_dir()
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--blocks", default="table2", help=f"comma-separated, of {', '.join(BLOCKS)}")
-    ap.add_argument("--suite", default="libero_object", help=f"a suite, several comma-separated, or all ({SUITES})")
-    ap.add_argument("--budget", default="libero", choices=("libero", "data"), help="1x step budget rule of the evals")
-    ap.add_argument("--tasks", default="0,1,2,3,4")
-    ap.add_argument("--demos", type=int, default=10, help="generated demonstrations per task")
-    ap.add_argument("--max-attempts", type=int, help="generation attempts per task (default: generate's)")
-    ap.add_argument(
-        "--state-keys",
-        default="auto",
-        help="policy state: auto (the goal state in every suite), flat (the flat scene state), goal, or train's "
-        "comma-separated keys",
-    )
-    ap.add_argument("--preset", default="tiny")
-    ap.add_argument("--steps", type=int, default=4000, help="training steps per policy")
-    ap.add_argument("--episodes", type=int, default=4, help="evaluation episodes per task and speed")
-    ap.add_argument(
-        "--policies",
-        help="comma-separated policy names of the blocks to run (default: all; e.g. to leave out one whose "
-        "configuration another block already measured)",
-    )
-    ap.add_argument("--phase", action="store_true", help="also evaluate each policy with the phase scheduler")
-    ap.add_argument("--controller", default="default", help="execution-side controller preset for the evals")
-    ap.add_argument("--parallel", type=int, default=2, help="trainings / evals run side by side")
-    ap.add_argument(
-        "--backend",
-        default="process",
-        choices=("process", "ray"),
-        help="where the evals' episodes run (tempovla eval --backend); with ray, --ray-address joins a cluster",
-    )
-    ap.add_argument("--ray-address", help="an existing Ray cluster for the evals (with --backend ray)")
-    ap.add_argument("--seed", type=int, default=0, help="training and evaluation seed")
-    ap.add_argument(
-        "--data-seed",
-        type=int,
-        help="generation seed (default: --seed); keep it at the first study's value to train a second seed on the "
-        "same demos (its data folders linked into the new --out)",
-    )
-    ap.add_argument("--out", default="runs/study")
-    ap.add_argument(
-        "--pool",
-        help="comma-separated other studies of the same blocks (other training seeds, evaluated on the same "
-        "episodes): also lay each block out over --out's and their episodes together, in OUT/STUDY_pooled.md",
-    )
-    args = ap.parse_args()
+def run_study(args: argparse.Namespace, command: str) -> None:
+    """``tempovla study run``: every suite's study (``run_suite``) and, over several suites or with ``--pool``, the
+    tables across them; ``command`` is the command line, recorded in the STUDY.md files."""
     blocks = [b.strip() for b in args.blocks.split(",") if b.strip()]
     for b in blocks:
         if b not in BLOCKS:
-            raise SystemExit(f"unknown block {b!r}; expected one of {', '.join(BLOCKS)}")
+            raise ValueError(f"unknown block {b!r}; expected one of {', '.join(BLOCKS)}")
     suites = list(SUITES) if args.suite == "all" else [x.strip() for x in args.suite.split(",") if x.strip()]
     for suite in suites:
         if suite not in SUITES:
-            raise SystemExit(f"unknown suite {suite!r}; expected one of {', '.join(SUITES)} or all")
+            raise ValueError(f"unknown suite {suite!r}; expected one of {', '.join(SUITES)} or all")
     pooled = [Path(args.out)] + [Path(x.strip()) for x in (args.pool or "").split(",") if x.strip()]
     for other in pooled[1:]:
         if not other.is_dir():
-            raise SystemExit(f"--pool {other}: no such study folder")
+            raise ValueError(f"--pool {other}: no such study folder")
     if len(suites) == 1 and not args.pool:
-        run_suite(args, suites[0], blocks, Path(args.out))
+        run_suite(args, suites[0], blocks, Path(args.out), command)
         return
     timings = {}
     for suite in suites:
         print(f"== {suite}", flush=True)
-        timings[suite] = run_suite(args, suite, blocks, Path(args.out) / suite)
-    write_suites_tables(Path(args.out), suites, blocks, timings, " ".join(sys.argv), args.parallel)
+        timings[suite] = run_suite(args, suite, blocks, Path(args.out) / suite, command)
+    write_suites_tables(Path(args.out), suites, blocks, timings, command, args.parallel)
     if args.pool:
-        write_pooled_tables(pooled, suites, blocks, " ".join(sys.argv))
+        write_pooled_tables(pooled, suites, blocks, command)
 
 
 def generate_command(args: argparse.Namespace, suite: str, data: Path) -> list[str]:
@@ -171,8 +127,11 @@ def generate_command(args: argparse.Namespace, suite: str, data: Path) -> list[s
     return gen + (["--max-attempts", str(args.max_attempts)] if args.max_attempts else [])
 
 
-def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path) -> dict[str, float]:
-    """One suite's study in ``out`` (generate, train, evaluate, its STUDY.md); its stages' wall seconds."""
+def run_suite(
+    args: argparse.Namespace, suite: str, blocks: list[str], out: Path, command: str = ""
+) -> dict[str, float]:
+    """One suite's study in ``out`` (generate, train, evaluate, its STUDY.md, which records ``command``); its
+    stages' wall seconds."""
     t0 = time.perf_counter()
     data = out / f"data_{suite}"
     gen = generate_command(args, suite, data)
@@ -181,7 +140,7 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
     wanted = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else chosen
     for name in wanted:
         if name not in chosen:
-            raise SystemExit(f"unknown policy {name!r} for blocks {args.blocks!r}; expected one of {', '.join(chosen)}")
+            raise ValueError(f"unknown policy {name!r} for blocks {args.blocks!r}; expected one of {', '.join(chosen)}")
     selected = {block: [n for n in BLOCKS[block] if n in wanted] for block in blocks}
     jobs = [(b, name, *BLOCKS[b][name]) for b in blocks for name in selected[b]]
     wanted_keys = list(expand_state_keys(state_keys.split(","))) if state_keys else []
@@ -191,9 +150,9 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
             continue
         saved = json.loads(cfg.read_text())["train"]
         if Path(saved["data"]).resolve() != data.resolve():
-            raise SystemExit(f"{cfg.parent} was trained on other data than {data}: choose another --out")
+            raise ValueError(f"{cfg.parent} was trained on other data than {data}: choose another --out")
         if list(saved.get("state_keys") or []) != wanted_keys:
-            raise SystemExit(
+            raise ValueError(
                 f"{cfg.parent} was trained on state keys {saved.get('state_keys') or 'flat'}, not "
                 f"{state_keys or 'flat'}: choose another --out or --state-keys"
             )
@@ -266,7 +225,7 @@ def run_suite(args: argparse.Namespace, suite: str, blocks: list[str], out: Path
         record(wait_all(procs))
     timings["eval_s"] = time.perf_counter() - t2
 
-    lines = [f"# tempovla study ({suite}, tasks {args.tasks})", "", f"Command: `{' '.join(sys.argv)}`", ""]
+    lines = [f"# tempovla study ({suite}, tasks {args.tasks})", "", f"Command: `{command}`", ""]
     for block in blocks:
         lines += [f"## {block}", ""]
         for name in selected[block]:
@@ -407,7 +366,7 @@ def plot_suites(out: Path | Sequence[Path], suites: list[str], block: str) -> Pa
     curves = speed_curves(out, suites, block)
     if not curves:
         return None
-    from tempovla.eval.report import save_figure
+    from tempovla.eval.report import error_bars, save_figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -419,7 +378,7 @@ def plot_suites(out: Path | Sequence[Path], suites: list[str], block: str) -> Pa
         for suite, points in per_suite.items():
             speeds = [p[0] for p in points]
             sr = [p[1] for p in points]
-            err = [[p[1] - p[2] for p in points], [p[3] - p[1] for p in points]]
+            err = error_bars(sr, [p[2] for p in points], [p[3] for p in points])
             ax_sr.errorbar(speeds, sr, yerr=err, fmt="o-", capsize=3, label=suite)
             paired = [(p[0], p[4]) for p in points if p[4] is not None]
             if paired:
@@ -560,8 +519,30 @@ def block_table(out: Path, suites: list[str], blocks: list[str], parallel: int) 
     return "\n".join(lines)
 
 
-if __name__ == "__main__":
-    try:
-        main()
-    except RuntimeError as exc:  # a failed stage: its name, its log and the log's tail, without a traceback
-        raise SystemExit(str(exc)) from None
+def _f(value, spec: str = ".2f") -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def folder_table(folder: Path, policies: list[str] | None = None) -> str:
+    """One markdown table of a study block from its results JSONs (``OUT/<block>/*.json``, or ``policies`` in this
+    order): per policy and speed, success with its Wilson 95% interval, steps, the paper's Model Ratio, the paired
+    one, Data Ratio, budget (``tempovla study table``)."""
+    files = sorted(folder.glob("*.json"))  # the episodes logs are .jsonl
+    if policies:
+        files = [folder / f"{name}.json" for name in policies]
+    lines = [
+        "| policy | speed | success (%) [95% CI] | steps | Model Ratio | paired (pairs) | Data Ratio | budget |",
+        "|---|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for path in files:
+        res = json.loads(path.read_text())
+        for i, r in enumerate(res["results"]):
+            speed = f"{r['speed']:g}x" if r["speed"] != "dynamic" else f"dynamic ({r['condition']})"
+            lo, hi = r["success_ci"]
+            paired = "-" if r["model_ratio_paired"] is None else f"{r['model_ratio_paired']:.2f} ({r['n_pairs']})"
+            lines.append(
+                f"| {r['policy'] if i == 0 else ''} | {speed} | {100 * r['success_rate']:.0f} [{100 * lo:.0f}, "
+                f"{100 * hi:.0f}] | {_f(r['steps'], '.0f')} | {_f(r['model_ratio'])} | {paired} | "
+                f"{_f(r['data_ratio'])} | {r['budget']} |"
+            )
+    return "\n".join(lines)

@@ -1,7 +1,7 @@
 """Compare two arms' held-out episodes pair by pair: the same (suite, task, init state, noise seed) in both.
 
 An arm is a policy at a condition: ``FILE[,FILE...]:POLICY[@CONDITION]`` (the condition as ``tempovla eval`` writes
-it, ``fixed:1``, ``fixed:1.5``, ``phase``; default ``--condition``), so the same script compares two policies at one
+it, ``fixed:1``, ``fixed:1.5``, ``phase``; default ``--condition``), so the same command compares two policies at one
 speed or one policy at two conditions (a scheduler against 1x). Reads the per-episode records of ``tempovla eval``
 results (``--json`` files or ``.episodes.jsonl`` logs), keeps the (suite, task, episode) keys both arms have, and
 prints each arm's success with its Wilson interval, the paired difference with its 95% interval (Wald, on the
@@ -14,17 +14,16 @@ The condition ``*`` takes every condition of the arm, paired condition by condit
 both were evaluated at, as the paper's Table 2 averages them); a pattern such as ``fixed:*`` takes the conditions it
 matches (every fixed speed, not a scheduler's row).
 
-Usage:  python benchmarks/paired_compare.py A.json[,A2.json]:policy_a B.episodes.jsonl:policy_b
+Usage:  tempovla compare A.json[,A2.json]:policy_a B.episodes.jsonl:policy_b
             [--condition fixed:1] [--within 280,350]
-        python benchmarks/paired_compare.py R.json:tempo@fixed:1 R.json:tempo@phase
-        python benchmarks/paired_compare.py S0.json:a0+S1.json:a1 S0.json:b0+S1.json:b1     (two training seeds)
-        python benchmarks/paired_compare.py SP.json,OB.json:text@* SP2.json,OB2.json:modulation@*   (all speeds)
-        python benchmarks/paired_compare.py R.json:text@fixed:* R.json:modulation@fixed:*   (fixed speeds only)
+        tempovla compare R.json:tempo@fixed:1 R.json:tempo@phase
+        tempovla compare S0.json:a0+S1.json:a1 S0.json:b0+S1.json:b1     (two training seeds)
+        tempovla compare SP.json,OB.json:text@* SP2.json,OB2.json:modulation@*   (all speeds)
+        tempovla compare R.json:text@fixed:* R.json:modulation@fixed:*   (fixed speeds only)
 """
 
 from __future__ import annotations
 
-import argparse
 import fnmatch
 import math
 
@@ -40,7 +39,7 @@ def split_arm(spec: str, default_condition: str) -> tuple[list[str], str, str]:
     head, sep, condition = spec.partition("@")
     paths, colon, policy = head.rpartition(":")
     if not colon or not paths or not policy:
-        raise SystemExit(f"bad arm {spec!r}: expected FILE[,FILE...]:POLICY[@CONDITION]")
+        raise ValueError(f"bad arm {spec!r}: expected FILE[,FILE...]:POLICY[@CONDITION]")
     return paths.split(","), policy, (condition if sep else default_condition)
 
 
@@ -57,13 +56,10 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
     out: dict[tuple, dict] = {}
     source: dict[tuple, str] = {}
     for path in paths:
-        try:
-            records = read_records(path)
-        except ValueError as exc:
-            raise SystemExit(str(exc)) from None
+        records = read_records(path)
         mine = [r for r in records if r["policy"] == policy]
         if not mine:
-            raise SystemExit(f"{path}: no episodes of policy {policy!r}")
+            raise ValueError(f"{path}: no episodes of policy {policy!r}")
         for r in mine:
             if not (fnmatch.fnmatchcase(r["condition"], condition) if every else r["condition"] == condition):
                 continue
@@ -71,13 +67,13 @@ def episodes(spec: str, default_condition: str = "fixed:1") -> dict[tuple, dict]
             if key in source:
                 # two runs of one episode in one arm (two training seeds, or a results JSON beside its own
                 # episodes log) would silently keep the last: replicates pool as ARM+ARM
-                raise SystemExit(
+                raise ValueError(
                     f"{spec}: episode {key} is in both {source[key]} and {path}; an arm's files must hold "
                     "different episodes (pool replicates as ARM+ARM)"
                 )
             out[key], source[key] = r, path
     if not out:
-        raise SystemExit(f"{spec}: no episodes of policy {policy!r} at condition {condition!r}")
+        raise ValueError(f"{spec}: no episodes of policy {policy!r} at condition {condition!r}")
     return out
 
 
@@ -117,19 +113,15 @@ def compare(a: dict[tuple, dict], b: dict[tuple, dict], limit: int | None = None
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("a", help="FILE[,FILE...]:POLICY (several files: their episodes together)")
-    ap.add_argument("b", help="FILE[,FILE...]:POLICY")
-    ap.add_argument("--condition", default="fixed:1", help="the arms' condition where they name none (* for all)")
-    ap.add_argument("--within", default="", help="also compare within these budgets (comma-separated steps)")
-    args = ap.parse_args()
-    a, b = episodes(args.a, args.condition), episodes(args.b, args.condition)
+def run(a_spec: str, b_spec: str, condition: str = "fixed:1", within: str = "") -> list[str]:
+    """The printed lines of ``tempovla compare A B [--condition C] [--within B1,B2]``: the pair count, then one line
+    per budget (as run, then each of ``within``)."""
+    a, b = episodes(a_spec, condition), episodes(b_spec, condition)
     n = len(a.keys() & b.keys())
     if not n:
-        raise SystemExit(f"no common episodes of {args.a} and {args.b}")
-    budgets = [None] + [int(x) for x in args.within.split(",") if x.strip()]
-    print(f"{n} paired episodes (A {args.a} vs B {args.b}; default condition {args.condition})")
+        raise ValueError(f"no common episodes of {a_spec} and {b_spec}")
+    budgets = [None] + [int(x) for x in within.split(",") if x.strip()]
+    lines = [f"{n} paired episodes (A {a_spec} vs B {b_spec}; default condition {condition})"]
     for limit in budgets:
         r = compare(a, b, limit)
         label = "as run" if limit is None else f"within {limit} steps"
@@ -139,11 +131,8 @@ def main() -> None:
             cells.append(f"{100 * s / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]")
         d, lo, hi = r["difference"]
         speed = "-" if r["speed_ratio_b"] is None else f"{r['speed_ratio_b']:.2f} ({r['both_succeed']} pairs)"
-        print(
+        lines.append(
             f"  {label:>18}: A {cells[0]}  B {cells[1]}  A - B {100 * d:+.0f} [{100 * lo:+.0f}, {100 * hi:+.0f}]  "
             f"only A {r['only_a']}, only B {r['only_b']}, exact McNemar p = {r['p']:.3f}  B's speed vs A {speed}"
         )
-
-
-if __name__ == "__main__":
-    main()
+    return lines

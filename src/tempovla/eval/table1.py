@@ -1,6 +1,6 @@
 """The paper's Table 1 for our data: several ``tempovla replay --json`` results side by side, pooled, against the paper.
 
-    python benchmarks/table1.py REPLAY.json [REPLAY.json ...] [--plot table1.png] [--json OUT] [--per-task]
+    tempovla study table1 REPLAY.json [REPLAY.json ...] [--plot table1.png] [--json OUT] [--per-task]
 
 Each file is one suite's replay (``tempovla replay DATA --speeds 0.5,0.75,1,1.25,1.5,2 --json > REPLAY.json``); its
 row is named by the suite its demos come from. Printed: a markdown table of success (%) with Wilson 95% intervals per
@@ -13,7 +13,6 @@ pooled row over different settings would mean nothing.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 from typing import Any
@@ -103,6 +102,8 @@ def per_task(result: dict[str, Any]) -> str:
 def plot(table: dict[str, Any], path: str | Path) -> Path:
     import matplotlib
 
+    from tempovla.eval.report import error_bars, save_figure
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -112,57 +113,52 @@ def plot(table: dict[str, Any], path: str | Path) -> Path:
         ax.plot(s, [100 * c["rate"] for c in row["cells"]], "o-", lw=1, ms=4, alpha=0.8, label=row["name"])
     cells = table["pooled"]["cells"]
     rate = [100 * c["rate"] for c in cells]
-    low = [r - 100 * c["ci"][0] for r, c in zip(rate, cells, strict=True)]
-    high = [100 * c["ci"][1] - r for r, c in zip(rate, cells, strict=True)]
+    err = error_bars(rate, [100 * c["ci"][0] for c in cells], [100 * c["ci"][1] for c in cells])
     label = f"{table['pooled']['name']}, 95% interval"
-    ax.errorbar(s, rate, yerr=[low, high], fmt="s-", color="black", lw=2, capsize=3, label=label)
+    ax.errorbar(s, rate, yerr=err, fmt="s-", color="black", lw=2, capsize=3, label=label)
     paper = [(x, p) for x, p in zip(s, table["paper"], strict=True) if p is not None]
     if paper:
         ax.plot([x for x, _ in paper], [p for _, p in paper], "k--", lw=1.5, label="paper (human demos)")
     ax.set(xlabel="speed s", ylabel="open-loop replay success (%)", ylim=(0, 102), title="Table 1 for our data")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    from tempovla.eval.report import save_figure
-
     return save_figure(fig, path)  # whole or not at all
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("replays", nargs="+", help="tempovla replay --json outputs, one per suite")
-    ap.add_argument("--plot", default=None, help="write the success-vs-speed figure here (needs the plot extra)")
-    ap.add_argument("--json", default=None, help="write the table as JSON here")
-    ap.add_argument("--per-task", action="store_true", help="also each file's successes per task and speed")
-    args = ap.parse_args()
+def read_replays(paths: list[str]) -> list[tuple[str, dict[str, Any]]]:
+    """``(suite, result)`` of each ``tempovla replay --json`` file; a one-line error naming a file that is not one."""
     results = []
-    for p in args.replays:
+    for p in paths:
         try:
             r = json.loads(Path(p).read_text())
         except (OSError, json.JSONDecodeError) as exc:
-            raise SystemExit(f"{p}: not a readable replay JSON ({exc})") from None
+            raise ValueError(f"{p}: not a readable replay JSON ({exc})") from None
         if not isinstance(r, dict) or not isinstance(r.get("speeds"), list):
-            raise SystemExit(f"{p}: no 'speeds' list in it; give the output of tempovla replay --json")
+            raise ValueError(f"{p}: no 'speeds' list in it; give the output of tempovla replay --json")
         for row in r["speeds"]:
             missing = [k for k in ("speed", "successes", "episodes") if not isinstance(row, dict) or k not in row]
             if missing:
-                raise SystemExit(f"{p}: a 'speeds' entry lacks {', '.join(missing)}: {row!r}")
+                raise ValueError(f"{p}: a 'speeds' entry lacks {', '.join(missing)}: {row!r}")
         results.append((suite_of(r), r))
-    try:
-        table = pool(results)
-    except ValueError as exc:
-        raise SystemExit(str(exc)) from None
+    return results
+
+
+def run_table1(
+    replays: list[str], *, plot_path: str | None = None, json_path: str | None = None, tasks: bool = False
+) -> dict[str, Any]:
+    """``tempovla study table1``: print the pooled table (and with ``tasks`` each file's successes per task), write
+    the figure to ``plot_path`` and the table to ``json_path`` when given; returns the table."""
+    results = read_replays(replays)
+    table = pool(results)
     print(format_table(table))
-    if args.per_task:
-        for (name, r), path in zip(results, args.replays, strict=True):
+    if tasks:
+        for (name, r), path in zip(results, replays, strict=True):
             try:
                 print(f"\n{name} ({path}), successes per task:\n{per_task(r)}")
             except ValueError as exc:
-                raise SystemExit(f"{path}: {exc}") from None
-    if args.plot:
-        print(f"plot -> {plot(table, args.plot)}")
-    if args.json:
-        write_json_atomic(args.json, table)
-
-
-if __name__ == "__main__":
-    main()
+                raise ValueError(f"{path}: {exc}") from None
+    if plot_path:
+        print(f"plot -> {plot(table, plot_path)}")
+    if json_path:
+        write_json_atomic(json_path, table)
+    return table

@@ -1,20 +1,16 @@
-"""benchmarks/study.py across suites: the paper-layout table from per-suite results JSONs (no simulator)."""
+"""``tempovla study`` (tempovla.eval.study) across suites: the paper-layout table from per-suite results JSONs (no
+simulator)."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from scripts import load_script
+from tempovla.eval import study
 from tempovla.eval.metrics import aggregate
 from test_eval_aggregate import ep
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def study():
-    return load_script("benchmarks/study.py")
 
 
 def write(out: Path, suite: str, name: str, wins_1x: int, steps_1x: int, steps_fast: int, ratio: float) -> None:
@@ -28,7 +24,7 @@ def write(out: Path, suite: str, name: str, wins_1x: int, steps_1x: int, steps_f
     path.write_text(json.dumps({"results": rows}))
 
 
-def test_a_block_across_suites_has_a_column_per_suite_and_the_averages(study, tmp_path):
+def test_a_block_across_suites_has_a_column_per_suite_and_the_averages(tmp_path):
     write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
     write(tmp_path, "libero_object", "text", wins_1x=2, steps_1x=250, steps_fast=200, ratio=1.50)
     table = study.suites_table(tmp_path, ["libero_spatial", "libero_object"], "table2").splitlines()
@@ -46,14 +42,14 @@ def test_a_block_across_suites_has_a_column_per_suite_and_the_averages(study, tm
     assert rows[4] == "| modulation | 1x | 25 [5, 70] | - | 25.0 | 150 | 1.00 (1) | 1.00 |"
 
 
-def test_every_suite_trains_on_the_goal_state_unless_told_otherwise(study):
+def test_every_suite_trains_on_the_goal_state_unless_told_otherwise():
     assert [study.state_keys_for(s, "auto") for s in study.SUITES] == ["goal"] * 4
     assert study.state_keys_for("libero_10", "flat") is None
     assert study.state_keys_for("libero_object", "goal") == "goal"
     assert study.state_keys_for("libero_object", "ee_pos,gripper_states") == "ee_pos,gripper_states"
 
 
-def test_a_policy_folder_trained_on_another_state_is_refused_before_anything_runs(study, tmp_path):
+def test_a_policy_folder_trained_on_another_state_is_refused_before_anything_runs(tmp_path):
     import argparse
 
     out = tmp_path / "libero_10"
@@ -71,12 +67,12 @@ def test_a_policy_folder_trained_on_another_state_is_refused_before_anything_run
         policies="text",
         blocks="table2",
     )
-    with pytest.raises(SystemExit, match="trained on state keys flat, not goal"):
+    with pytest.raises(ValueError, match="trained on state keys flat, not goal"):
         study.run_suite(args, "libero_10", ["table2"], out)
     assert not (out / "logs").exists()  # refused before generating
 
 
-def test_a_resumed_suites_stage_times_add_up_with_each_runs_core_hours(study, tmp_path):
+def test_a_resumed_suites_stage_times_add_up_with_each_runs_core_hours(tmp_path):
     path = tmp_path / "stage_times.json"
     first = study.add_stage_times(path, {"generate_s": 600.0, "train_s": 1200.0, "eval_s": 1800.0}, parallel=2)
     assert first == {"generate_s": 600.0, "train_s": 1200.0, "eval_s": 1800.0, "core_s": 7200.0, "runs": 1}
@@ -90,7 +86,7 @@ def test_a_resumed_suites_stage_times_add_up_with_each_runs_core_hours(study, tm
     )
 
 
-def test_the_suites_timing_table_has_a_core_hours_column(study, tmp_path):
+def test_the_suites_timing_table_has_a_core_hours_column(tmp_path):
     write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
     write(tmp_path, "libero_object", "text", wins_1x=2, steps_1x=250, steps_fast=200, ratio=1.50)
     timings = {
@@ -104,7 +100,7 @@ def test_the_suites_timing_table_has_a_core_hours_column(study, tmp_path):
     assert json.loads((tmp_path / "study_timings.json").read_text()) == timings
 
 
-def test_the_speed_curves_per_suite_hold_each_rows_interval_and_paired_ratio(study, tmp_path):
+def test_the_speed_curves_per_suite_hold_each_rows_interval_and_paired_ratio(tmp_path):
     write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
     write(tmp_path, "libero_object", "text", wins_1x=2, steps_1x=250, steps_fast=200, ratio=1.50)
     curves = study.speed_curves(tmp_path, ["libero_spatial", "libero_object", "libero_goal"], "table2")
@@ -120,7 +116,7 @@ def test_the_speed_curves_per_suite_hold_each_rows_interval_and_paired_ratio(stu
     assert mr15 == pytest.approx(150 / 100)  # 4 pairs: 1x steps over 1.5x steps on the states that succeed at both
 
 
-def test_the_suites_study_draws_a_figure_per_block_and_links_it(study, tmp_path):
+def test_the_suites_study_draws_a_figure_per_block_and_links_it(tmp_path):
     pytest.importorskip("matplotlib")
     write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
     timings = {"libero_spatial": {"generate_s": 1.0, "train_s": 1.0, "eval_s": 1.0, "core_s": 3.0, "runs": 1}}
@@ -132,7 +128,7 @@ def test_the_suites_study_draws_a_figure_per_block_and_links_it(study, tmp_path)
     assert "table6.png" not in text
 
 
-def test_a_second_training_seed_keeps_the_first_studys_demos(study, tmp_path):
+def test_a_second_training_seed_keeps_the_first_studys_demos(tmp_path):
     import argparse
 
     args = argparse.Namespace(demos=20, tasks="0,1", parallel=2, seed=1, data_seed=0, max_attempts=None)
@@ -146,7 +142,7 @@ def test_a_second_training_seed_keeps_the_first_studys_demos(study, tmp_path):
     assert study.generate_command(args, "libero_goal", tmp_path)[-2:] == ["--max-attempts", "40"]
 
 
-def test_per_process_times_add_up_per_block_over_resumed_runs_and_suites(study, tmp_path):
+def test_per_process_times_add_up_per_block_over_resumed_runs_and_suites(tmp_path):
     path = tmp_path / "libero_spatial" / "job_times.json"
     path.parent.mkdir()
     first = {"train table2/text": (600.0, 1), "train table6/wide": (900.0, 1), "eval table2/text": (300.0, 2)}
@@ -187,7 +183,7 @@ def write_episodes(out: Path, suite: str, name: str, wins_1x: int, steps_fast: i
     path.write_text(json.dumps({"results": rows, "per_episode": eps}))
 
 
-def test_two_training_seeds_pool_their_episodes_and_pair_only_within_a_seed(study, tmp_path):
+def test_two_training_seeds_pool_their_episodes_and_pair_only_within_a_seed(tmp_path):
     seed0, seed1 = tmp_path / "s0", tmp_path / "s1"
     write_episodes(seed0, "libero_spatial", "text", wins_1x=4, steps_fast=100)
     write_episodes(seed1, "libero_spatial", "text", wins_1x=2, steps_fast=160)
@@ -204,3 +200,48 @@ def test_two_training_seeds_pool_their_episodes_and_pair_only_within_a_seed(stud
     study.write_pooled_tables([seed0, seed1], ["libero_spatial"], ["table2"], "study.py --pool s1")
     text = (seed0 / "STUDY_pooled.md").read_text()
     assert "| text | 1x | 75 [41, 93] |" in text and "pooled over" in text
+
+
+def test_the_block_table_command_lays_out_each_policys_rows(tmp_path):
+    write(tmp_path, "libero_spatial", "text", wins_1x=4, steps_1x=150, steps_fast=100, ratio=1.46)
+    write(tmp_path, "libero_spatial", "modulation", wins_1x=1, steps_1x=150, steps_fast=100, ratio=1.4)
+    folder = tmp_path / "libero_spatial" / "table2"
+    lines = study.folder_table(folder, ["text", "modulation"]).splitlines()
+    assert lines[0] == (
+        "| policy | speed | success (%) [95% CI] | steps | Model Ratio | paired (pairs) | Data Ratio | budget |"
+    )
+    assert lines[2] == "| text | 1x | 100 [51, 100] | 150 | 1.00 | 1.00 (4) | 1.00 | 280 |"
+    assert lines[4].startswith("| modulation | 1x | 25 [5, 70] | 150 |")
+    out = subprocess.run(
+        [sys.executable, "-m", "tempovla.cli", "study", "table", str(folder)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert out == study.folder_table(folder) + "\n"  # every results JSON, sorted: modulation first
+    assert out.splitlines()[2].startswith("| modulation | 1x |")
+
+
+def test_an_unknown_block_or_suite_is_one_line_before_anything_runs(tmp_path):
+    for args, text in (
+        (["--blocks", "table9"], "unknown block 'table9'; expected one of table2, table3, table6, cotune"),
+        (["--suite", "libero_100"], "unknown suite 'libero_100'"),
+    ):
+        cmd = [sys.executable, "-m", "tempovla.cli", "study", "run", *args, "--out", str(tmp_path / "s")]
+        bad = subprocess.run(cmd, capture_output=True, text=True)
+        assert bad.returncode == 2 and bad.stderr.startswith(f"tempovla study: error: {text}"), bad.stderr
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_block_at_0_and_100_percent_plots(tmp_path):
+    pytest.importorskip("matplotlib")
+    # 0 of 3 and 10 of 10: Wilson bounds a hair past the point, which made matplotlib refuse the error bars
+    eps = [ep("text", "fixed:1", False, 300, episode=i, budget=280) for i in range(3)]
+    eps += [ep("text", "fixed:1.5", True, 200, episode=i, budget=280) for i in range(10)]
+    for e in eps:
+        e["suite"] = "libero_spatial"
+    path = tmp_path / "libero_spatial" / "table2" / "text.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"results": aggregate(eps, ["text"], [1.0, 1.5], [])}))
+    figure = study.plot_suites(tmp_path, ["libero_spatial"], "table2")
+    assert figure == tmp_path / "table2.png" and figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -6,7 +6,7 @@ Both folders must come from the same suite, ``--seed`` and one attempt per place
 ``PYTHONPATH``): attempt ``a`` of task ``k`` then starts from the same placement and pace in both, and a demo that did
 not change is identical to the action. Each kept demo records its attempt (the ``attempt`` attribute).
 
-Usage:  python benchmarks/compare_demos.py OLD_DIR NEW_DIR [--attempts N] [--json OUT]
+Usage:  python tools/compare_demos.py OLD_DIR NEW_DIR [--attempts N] [--json OUT]
 """
 
 from __future__ import annotations

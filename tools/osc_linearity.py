@@ -1,6 +1,6 @@
 """Is LIBERO's OSC controller linear enough for an open-loop re-timed replay? (issue 15, item 3)
 
-    python benchmarks/osc_linearity.py [--suite libero_object] [--task 4]
+    python tools/osc_linearity.py [--suite libero_object] [--task 4]
 
 An open-loop replay at speed s sends about s times each 1x command in 1/s of the steps. If the controller's realised
 displacement is linear in the command, the hand ends where the 1x replay ended (the sum of the commands is kept). This

@@ -7,7 +7,7 @@ Reads the per-episode records of ``tempovla eval`` (``--json`` files or ``.episo
 first action (libero_10 task 8's stove starts on) is not progress: records made before ``goal_initial`` was written
 get it from the simulator (the episode's initial state, then LIBERO's settle steps), one env per task.
 
-Usage:  python benchmarks/goal_progress.py runs/eval.json[:POLICY] [more.json ...] [--condition fixed:1]
+Usage:  python tools/goal_progress.py runs/eval.json[:POLICY] [more.json ...] [--condition fixed:1]
             [--plot out.png]
 """
 

@@ -1,6 +1,6 @@
 """Where an expert episode's steps go: each skill and primitive call of ``run_expert``, with its first step and length.
 
-    python benchmarks/trace_steps.py --suite libero_goal --task 3 --seed 61 --attempts 2 24 [--max-steps 1200]
+    python tools/trace_steps.py --suite libero_goal --task 3 --seed 61 --attempts 2 24 [--max-steps 1200]
 
 Attempt ``a`` of ``--seed`` starts from the same fresh placement and pace as attempt ``a`` of ``tempovla generate
 --seed``, so a failed attempt of a generate run is traced here step for step (``--max-steps`` above the suite's cap

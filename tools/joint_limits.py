@@ -1,6 +1,6 @@
 """Which demos drive the arm into a joint limit, and how do they replay re-timed? (issue 15, Table 1)
 
-    python benchmarks/joint_limits.py DATASET [--replay REPLAY.json] [--margin 0.03] [--json OUT]
+    python tools/joint_limits.py DATASET [--replay REPLAY.json] [--margin 0.03] [--json OUT]
 
 Each demo is replayed once at 1x (as ``tempovla replay`` starts it) and, per step, every arm joint within ``--margin``
 rad of its range is counted. OSC_POSE controls the hand's six coordinates only: at a joint limit the seventh degree

@@ -1,0 +1,197 @@
+"""The package's layers import only downward: retime < data < sim < expert < policy < control < eval < serve.
+
+A pure parse of ``src/tempovla/**/*.py`` (nothing is imported or run): every ``import`` and ``from ... import`` counts,
+the lazy ones inside functions too, relative ones resolved, and ``importlib.import_module("tempovla....")`` with a
+literal name. The top-level modules ``common.py``, ``quiet.py`` and the package's ``__init__.py`` lie below every
+folder; ``cli.py``, the ``tempovla`` command that composes the stages, lies above them all. A folder may import its own
+modules and any layer below it, never one above.
+"""
+
+from __future__ import annotations
+
+import ast
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "src" / "tempovla"
+
+#: The folders of ``src/tempovla``, lowest first.
+ORDER = ("retime", "data", "sim", "expert", "policy", "control", "eval", "serve")
+#: Top-level modules below every folder (``__init__``: the package itself, its ``__version__``).
+BOTTOM = ("__init__", "common", "quiet")
+#: Top-level modules above every folder.
+TOP = ("cli",)
+
+#: Upward imports known today, each ``(file relative to src/tempovla, imported module)``, with the note of who removes
+#: it. Empty: the one found when this test was written (``data/cli.py`` reading the simulator's task table for
+#: ``export --format libero``) is now injected by ``tempovla.cli``. An entry here that no longer occurs fails the test,
+#: so the list only shrinks.
+KNOWN_UPWARD: frozenset[tuple[str, str]] = frozenset()
+
+
+def rank(layer: str) -> int:
+    """The layer's height: -1 for the bottom modules, ``len(ORDER)`` for the top ones."""
+    if layer in BOTTOM:
+        return -1
+    if layer in TOP:
+        return len(ORDER)
+    if layer in ORDER:
+        return ORDER.index(layer)
+    raise ValueError(f"{layer!r} is in no layer: add it to ORDER, BOTTOM or TOP in tests/test_layers.py")
+
+
+def layer_of(relative: Path) -> str:
+    """``data/cli.py`` -> ``data``; ``common.py`` -> ``common``."""
+    return relative.parts[0] if len(relative.parts) > 1 else relative.stem
+
+
+@dataclass(frozen=True)
+class Upward:
+    """One import of a higher layer."""
+
+    file: str  # relative to src/tempovla, with "/"
+    line: int
+    module: str
+    source: str  # the importing file's layer
+    target: str  # the imported module's layer
+
+    def __str__(self) -> str:
+        return (
+            f"{self.file}:{self.line}: {self.source} imports {self.module} ({self.target} is above {self.source} in "
+            f"{' < '.join(ORDER)})"
+        )
+
+
+def imported_modules(tree: ast.AST, package: tuple[str, ...]) -> list[tuple[int, str]]:
+    """``(line, dotted name)`` of every module the tree imports, anywhere in it; ``package`` is the dotted package of
+    the file (``("tempovla", "data")`` for ``tempovla/data/cli.py``), for relative imports."""
+    out: list[tuple[int, str]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parent = package[: len(package) - node.level + 1]
+                base = ".".join([*parent, *([node.module] if node.module else [])])
+            # ``from tempovla import data`` imports the subpackage; ``from tempovla.data import x`` the package data
+            if base == "tempovla":
+                out += [(node.lineno, f"tempovla.{alias.name}") for alias in node.names]
+            else:
+                out.append((node.lineno, base))
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute | ast.Name)
+            and (node.func.attr if isinstance(node.func, ast.Attribute) else node.func.id) == "import_module"
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+        ):
+            out.append((node.lineno, node.args[0].value))
+    return out
+
+
+def target_layer(module: str) -> str | None:
+    """The layer of a dotted module name, None outside tempovla; ``tempovla`` itself and its attributes
+    (``tempovla.__version__``) are the package's ``__init__``."""
+    parts = module.split(".")
+    if parts[0] != "tempovla":
+        return None
+    if len(parts) == 1 or parts[1] not in (*ORDER, *BOTTOM, *TOP):
+        return "__init__"
+    return parts[1]
+
+
+def check_source(source: str, relative: Path) -> list[Upward]:
+    """The upward imports of one file's source; ``relative`` is its path under ``src/tempovla``."""
+    tree = ast.parse(source, filename=str(relative))
+    package = ("tempovla", *relative.parts[:-1])  # a package's __init__.py and its modules alike
+    source_layer = layer_of(relative)
+    out = []
+    for line, module in imported_modules(tree, package):
+        target = target_layer(module)
+        if target is not None and rank(target) > rank(source_layer):
+            out.append(Upward(relative.as_posix(), line, module, source_layer, target))
+    return out
+
+
+def upward_imports(package_root: Path) -> list[Upward]:
+    """Every upward import under ``package_root`` (a ``tempovla`` package folder), in file and line order."""
+    out: list[Upward] = []
+    for path in sorted(package_root.rglob("*.py")):
+        out += check_source(path.read_text(encoding="utf-8"), path.relative_to(package_root))
+    return out
+
+
+def unexpected(package_root: Path) -> list[str]:
+    """What the layer check reports for a package folder: its upward imports not in :data:`KNOWN_UPWARD`."""
+    return [str(u) for u in upward_imports(package_root) if (u.file, u.module) not in KNOWN_UPWARD]
+
+
+def test_the_package_imports_only_downward() -> None:
+    found = unexpected(PACKAGE)
+    assert not found, "upward imports:\n" + "\n".join(found)
+    gone = KNOWN_UPWARD - {(u.file, u.module) for u in upward_imports(PACKAGE)}
+    assert not gone, f"KNOWN_UPWARD lists imports that no longer occur, remove them: {sorted(gone)}"
+
+
+def test_every_folder_and_top_level_module_has_a_layer() -> None:
+    for path in PACKAGE.rglob("*.py"):
+        rank(layer_of(path.relative_to(PACKAGE)))  # raises naming the unplaced folder
+
+
+def test_a_planted_upward_import_fails_naming_file_line_and_layers(tmp_path: Path) -> None:
+    copy = tmp_path / "tempovla"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__", "assets"))
+    before = upward_imports(copy)
+    target = copy / "data" / "episodes.py"
+    lines = target.read_text(encoding="utf-8").splitlines()
+    # a lazy import inside a function, the kind that hides best
+    lines += [
+        "",
+        "",
+        "def _planted():",
+        "    from tempovla.policy.train import load_policy",
+        "",
+        "    return load_policy",
+    ]
+    target.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    planted = [u for u in upward_imports(copy) if u not in before]
+    assert len(planted) == 1
+    u = planted[0]
+    line = len(lines) - 2  # the import's line, 1-based
+    assert (u.file, u.line, u.source, u.target) == ("data/episodes.py", line, "data", "policy")
+    # what the check reports: the file and line, what it imports, and the two layers
+    assert f"data/episodes.py:{line}: data imports tempovla.policy.train (policy is above data in retime < " in (
+        "\n".join(unexpected(copy))
+    )
+
+
+@pytest.mark.parametrize(
+    ("relative", "source", "expected"),
+    [
+        # relative imports resolve against the file's package
+        ("retime/core.py", "def f():\n    from ..sim import env\n", [(2, "tempovla.sim", "retime", "sim")]),
+        ("retime/core.py", "from . import layout\nfrom .segment import x\n", []),
+        ("sim/env.py", "import tempovla.eval.metrics as m\n", [(1, "tempovla.eval.metrics", "sim", "eval")]),
+        ("sim/env.py", "from tempovla import eval\n", [(1, "tempovla.eval", "sim", "eval")]),
+        (
+            "sim/env.py",
+            "import importlib\nimportlib.import_module('tempovla.policy.model')\n",
+            [(2, "tempovla.policy.model", "sim", "policy")],
+        ),
+        # the bottom modules reach nothing above them; the package's __version__ is bottom; cli.py may import all
+        ("common.py", "from tempovla.retime import retime\n", [(1, "tempovla.retime", "common", "retime")]),
+        ("serve/server.py", "from tempovla import __version__\nfrom tempovla.common import x\n", []),
+        ("cli.py", "from tempovla.serve import server\nfrom tempovla.sim.env import task_info\n", []),
+        # downward and sideways within a folder are fine; other packages are not ours to check
+        ("eval/cli.py", "from tempovla.sim.env import task_info\nfrom tempovla.eval import jobs\nimport numpy\n", []),
+    ],
+)
+def test_the_checker_on_synthetic_sources(relative: str, source: str, expected: list[tuple]) -> None:
+    found = check_source(source, Path(relative))
+    assert [(u.line, u.module, u.source, u.target) for u in found] == expected
