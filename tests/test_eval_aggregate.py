@@ -88,7 +88,8 @@ def test_model_ratio_is_steps_at_1x_over_steps_at_s_on_successes():
     table = markdown_table({"results": rows})
     lo, hi = wilson_interval(2, 3)
     assert (
-        f"| a | 1.5x | 66.7 [{100 * lo:.0f}, {100 * hi:.0f}] | 3 | 95 | 280 | 1.68 (+0.19) | 1.50 (1) | 1.49 |" in table
+        f"| a | - | 1.5x | 66.7 [{100 * lo:.0f}, {100 * hi:.0f}] | 3 | 95 | 280 | 1.68 (+0.19) | 1.50 (1) | 1.49 |"
+        in table
     )
     assert "realised speed-up 1.42x over its 1x row (paired, 1 initial states)" in table
 
@@ -100,7 +101,7 @@ def test_rows_record_their_budget_and_overlap_with_the_training_data():
     ]
     (row,) = aggregate(eps, ["a"], [0.75], [])
     assert row["budget"] == 374 and row["train_eval_overlap"] == 1
-    assert "| a | 0.75x * |" in markdown_table({"results": [row]})
+    assert "| a | - | 0.75x * |" in markdown_table({"results": [row]})
     assert "not held out: a fixed:0.75: 1 of 2 episodes" in markdown_table({"results": [row]})
     unknown = aggregate([{**eps[0], "seen_in_training": None}], ["a"], [0.75], [])[0]
     assert unknown["train_eval_overlap"] is None
@@ -117,7 +118,7 @@ def test_episodes_that_raised_are_marked_and_named():
     (row,) = aggregate(eps, ["a"], [1.0], [])
     assert row["errors"] == 2 and row["first_error"].startswith("TypeError")
     table = markdown_table({"results": [row]})
-    assert "| a | 1x ! | 33.3" in table
+    assert "| a | - | 1x ! | 33.3" in table
     assert "a fixed:1: 2 of 3 (the first: TypeError: reshape() takes exactly 1 argument)" in table
     clean = markdown_table({"results": aggregate([eps[2]], ["a"], [1.0], [])})
     assert "!" not in clean
@@ -308,3 +309,15 @@ def test_goal_progress_counts_the_predicates_held_at_the_end_and_the_part_way_fa
     # one-predicate goals never fail part-way: no table either
     (whole,) = aggregate([{**eps[2], "goal_final": [False]}], ["a"], [1.0], [])
     assert whole["goal_progress"] == 0.0 and "Goal progress" not in markdown_table({"results": [whole]})
+
+
+def test_each_row_says_what_its_policy_read():
+    (row,) = aggregate([ep("a", "fixed:1", True, 100, episode=0)], ["a"], [1.0], [])
+    row["inputs"] = {
+        "cameras": ["agentview_rgb", "eye_in_hand_rgb"],
+        "state_keys": ["robot0_eef_pos"],
+        "privileged": False,
+    }
+    assert "| a | 2 cameras + proprio | 1x |" in markdown_table({"results": [row]})
+    row["inputs"] = {"cameras": [], "state_keys": ["state"], "privileged": True}
+    assert "| a | sim state (privileged) | 1x |" in markdown_table({"results": [row]})

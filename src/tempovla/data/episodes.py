@@ -151,7 +151,7 @@ def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
                 states = np.asarray(grp["states"][()]) if "states" in grp else None
                 obs = {}
                 if load_obs and "obs" in grp:
-                    obs = {k: np.asarray(v[()]) for k, v in grp["obs"].items()}
+                    obs = _datasets(grp["obs"])
                 extras = {k: np.asarray(grp[k][()]) for k in extra_keys if k in grp}
             except (OSError, KeyError) as exc:
                 raise ValueError(f"{path}: data/{name} is truncated or corrupt ({exc})") from None
@@ -159,6 +159,18 @@ def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
             _check_lengths(path, name, actions, states, obs)
             episodes.append(Episode(name, actions, obs, states, attrs, extras))
     return episodes
+
+
+def _datasets(group: Any, prefix: str = "") -> dict[str, np.ndarray]:
+    """Every dataset under an HDF5 group, by its path below it (``view/agentview``: a key with a slash is a
+    nested group in HDF5)."""
+    out: dict[str, np.ndarray] = {}
+    for key, item in group.items():
+        if hasattr(item, "keys"):
+            out.update(_datasets(item, f"{prefix}{key}/"))
+        else:
+            out[prefix + key] = np.asarray(item[()])
+    return out
 
 
 def _read_npz(path: Path, load_obs: bool) -> list[Episode]:

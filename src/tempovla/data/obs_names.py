@@ -21,7 +21,7 @@ schedulers and the controller read them; a policy reads only its own keys.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -49,6 +49,14 @@ DEFAULT_STATE_KEYS = {
     "lerobot": ("observation.state",),
 }
 LEROBOT_STATE = "observation.state"
+#: The robot's own state under each naming (proprioception: what a real robot reads of itself). A policy whose state
+#: reads anything else (object poses, the goal's slots or progress, the flat ``state`` of the simulator) is
+#: privileged: a testbed, not a policy a robot could run.
+PROPRIOCEPTION = {
+    "tempovla": ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "robot0_joint_pos"),
+    "libero": ("ee_pos", "ee_ori", "ee_states", "gripper_states", "joint_states"),
+    "lerobot": (LEROBOT_STATE,),
+}
 #: Widths of the state keys of the released and LeRobot namings (a served policy announces its state keys with them).
 KEY_WIDTHS = {
     "ee_pos": 3,
@@ -158,3 +166,23 @@ def raw_from_tempovla(obs: Mapping[str, Any]) -> dict[str, Any]:
         if key in obs:
             raw[raw_key] = flip_vertical(obs[key])
     return raw
+
+
+def policy_inputs(cameras: Sequence[str], state_keys: Sequence[str], naming: str = "tempovla") -> dict[str, Any]:
+    """What a policy reads, for every result it appears in: ``{"cameras", "state_keys", "privileged"}``.
+
+    ``state_keys`` empty means the naming's default state (:data:`DEFAULT_STATE_KEYS`: under ``tempovla`` the flat
+    ``state``, which lists every object's pose). ``privileged`` is True where any state key is not the robot's own
+    (:data:`PROPRIOCEPTION`).
+    """
+    keys = tuple(state_keys) or DEFAULT_STATE_KEYS[check_obs_names(naming)]
+    own = set(PROPRIOCEPTION[naming])
+    return {"cameras": list(cameras), "state_keys": list(keys), "privileged": any(k not in own for k in keys)}
+
+
+def inputs_text(inputs: Mapping[str, Any]) -> str:
+    """A short label of :func:`policy_inputs` for a table: ``2 cameras + proprio`` or ``sim state (privileged)``."""
+    n = len(inputs["cameras"])
+    parts = [f"{n} camera{'s' if n != 1 else ''}"] if n else []
+    parts.append("sim state (privileged)" if inputs["privileged"] else "proprio")
+    return " + ".join(parts)

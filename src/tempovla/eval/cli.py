@@ -174,7 +174,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from tempovla.eval.demo import DemoConfig, run_demo
 
     out = args.out or ("runs/demo_quick" if args.quick else "runs/demo")
+    if args.out is None and args.vision:
+        out = out.replace("runs/demo", "runs/demo_vision")
     cfg = DemoConfig(out=out, workers=args.workers, seed=args.seed)
+    cfg = cfg.with_vision() if args.vision else cfg
     cfg = cfg.quick() if args.quick else cfg
     run_demo(replace(cfg, budget=args.budget) if args.budget else cfg)
     return 0
@@ -231,6 +234,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     d.add_argument("--out", help="output folder (default runs/demo, with --quick runs/demo_quick)")
     d.add_argument("--quick", action="store_true", help="a smaller budget (a few minutes)")
+    d.add_argument(
+        "--vision",
+        action="store_true",
+        help="policies on the two cameras and proprioception only (about 30 minutes; default: the state policy)",
+    )
     d.add_argument("--workers", type=int, default=2, help="processes for generation and evaluation (default 2)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument(
@@ -359,3 +367,145 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--per-episode", action="store_true", help="with --json, include the per-episode rows")
     r.add_argument("--no-progress", action="store_true")
     r.set_defaults(func=run_replay)
+
+    _register_compare(sub)
+    _register_study(sub)
+
+
+# --------------------------------------------------------------------------- tempovla compare, tempovla study
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from tempovla.eval.compare import run
+
+    print("\n".join(run(args.a, args.b, args.condition, args.within)))
+    return 0
+
+
+def _register_compare(sub: argparse._SubParsersAction) -> None:
+    c = sub.add_parser(
+        "compare",
+        help="two arms' held-out episodes pair by pair: paired difference, exact McNemar p, paired speed ratio",
+        description="Compare two arms (a policy at a condition: FILE[,FILE...]:POLICY[@CONDITION], the results JSON "
+        "or episodes log of tempovla eval) on the episodes both ran: each arm's success with its Wilson interval, the "
+        "paired difference with its 95%% interval, the discordant pairs and the exact McNemar p-value, and B's "
+        "realised speed relative to A on the pairs both succeed. Replicates pool as ARM+ARM; @* pairs every "
+        "condition, @fixed:* every fixed speed.",
+    )
+    c.add_argument("a", help="FILE[,FILE...]:POLICY (several files: their episodes together)")
+    c.add_argument("b", help="FILE[,FILE...]:POLICY")
+    c.add_argument("--condition", default="fixed:1", help="the arms' condition where they name none (* for all)")
+    c.add_argument("--within", default="", help="also compare within these budgets (comma-separated steps)")
+    c.set_defaults(func=_cmd_compare)
+
+
+def _cmd_study_run(args: argparse.Namespace) -> int:
+    from tempovla.eval.study import run_study
+
+    try:
+        run_study(args, " ".join(["tempovla", *sys.argv[1:]]))
+    except RuntimeError as exc:  # a failed stage: its name, its log and the log's tail, without a traceback
+        print(exc, file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_study_table(args: argparse.Namespace) -> int:
+    from tempovla.eval.study import folder_table
+
+    print(folder_table(Path(args.folder), args.policies.split(",") if args.policies else None))
+    return 0
+
+
+def _cmd_study_table1(args: argparse.Namespace) -> int:
+    from tempovla.eval.table1 import run_table1
+
+    run_table1(args.replays, plot_path=args.plot, json_path=args.json, tasks=args.per_task)
+    return 0
+
+
+def _register_study(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser(
+        "study",
+        help="the paper's tables: run the LIBERO study (Tables 2, 3, 6), lay out a block, pool Table 1",
+        description="The paper's tables on this machine: `study run` generates, trains and evaluates each block's "
+        "policies (resumable) and writes OUT/STUDY.md; `study table` lays one block's results out; `study table1` "
+        "pools tempovla replay results over suites against the paper's Table 1.",
+    )
+    steps = s.add_subparsers(dest="study_command", metavar="STEP", required=True)
+    r = steps.add_parser(
+        "run",
+        help="Tables 2, 3, 6 and the phase scheduler: generate, train, evaluate, STUDY.md",
+        description="The paper's LIBERO study on this machine: Table 2 (speed-integration schemes), Table 3 "
+        "(training speed ranges), Table 6 (extreme speeds), and the phase scheduler against fixed speeds. Each "
+        "block is one tempovla generate, one tempovla train per policy and one tempovla eval per policy at its "
+        "training speeds, results in OUT/<block>/<policy>.json and OUT/STUDY.md; finished work is reused.",
+    )
+    r.add_argument("--blocks", default="table2", help="comma-separated, of table2, table3, table6, cotune")
+    r.add_argument(
+        "--suite",
+        default="libero_object",
+        help="a suite, several comma-separated, or all (libero_spatial, libero_object, libero_goal, libero_10)",
+    )
+    r.add_argument("--budget", default="libero", choices=("libero", "data"), help="1x step budget rule of the evals")
+    r.add_argument("--tasks", default="0,1,2,3,4")
+    r.add_argument("--demos", type=int, default=10, help="generated demonstrations per task")
+    r.add_argument("--max-attempts", type=int, help="generation attempts per task (default: generate's)")
+    r.add_argument(
+        "--state-keys",
+        default="auto",
+        help="policy state: auto (the goal state in every suite), flat (the flat scene state), goal, or train's "
+        "comma-separated keys",
+    )
+    r.add_argument("--preset", default="tiny")
+    r.add_argument("--steps", type=int, default=4000, help="training steps per policy")
+    r.add_argument("--episodes", type=int, default=4, help="evaluation episodes per task and speed")
+    r.add_argument(
+        "--policies",
+        help="comma-separated policy names of the blocks to run (default: all; e.g. to leave out one whose "
+        "configuration another block already measured)",
+    )
+    r.add_argument("--phase", action="store_true", help="also evaluate each policy with the phase scheduler")
+    r.add_argument("--controller", default="default", help="execution-side controller preset for the evals")
+    r.add_argument("--parallel", type=int, default=2, help="trainings / evals run side by side")
+    r.add_argument(
+        "--backend",
+        default="process",
+        choices=("process", "ray"),
+        help="where the evals' episodes run (tempovla eval --backend); with ray, --ray-address joins a cluster",
+    )
+    r.add_argument("--ray-address", help="an existing Ray cluster for the evals (with --backend ray)")
+    r.add_argument("--seed", type=int, default=0, help="training and evaluation seed")
+    r.add_argument(
+        "--data-seed",
+        type=int,
+        help="generation seed (default: --seed); keep it at the first study's value to train a second seed on the "
+        "same demos (its data folders linked into the new --out)",
+    )
+    r.add_argument("--out", default="runs/study")
+    r.add_argument(
+        "--pool",
+        help="comma-separated other studies of the same blocks (other training seeds, evaluated on the same "
+        "episodes): also lay each block out over --out's and their episodes together, in OUT/STUDY_pooled.md",
+    )
+    r.set_defaults(func=_cmd_study_run)
+    t = steps.add_parser(
+        "table",
+        help="one markdown table of a study block from its results JSONs",
+        description="One markdown table of a study block (OUT/<block>, as study run writes it): per policy and "
+        "speed, success with its Wilson 95%% interval, steps, the paper's Model Ratio, the paired one, Data Ratio, "
+        "budget.",
+    )
+    t.add_argument("folder", help="a study block's folder, e.g. runs/study/table3")
+    t.add_argument("--policies", help="comma-separated, in this order (default: every results JSON, sorted)")
+    t.set_defaults(func=_cmd_study_table)
+    one = steps.add_parser(
+        "table1",
+        help="the paper's Table 1 for our data: tempovla replay results pooled over suites, against the paper",
+        description="Several `tempovla replay --json` results side by side (one per suite), pooled as the paper "
+        "pools its four suites, against the paper's Table 1: success (%%) with Wilson 95%% intervals per suite and "
+        "speed. Every file must hold the same speeds, re-timing mode and seed.",
+    )
+    one.add_argument("replays", nargs="+", help="tempovla replay --json outputs, one per suite")
+    one.add_argument("--plot", default=None, help="write the success-vs-speed figure here (needs the plot extra)")
+    one.add_argument("--json", default=None, help="write the table as JSON here")
+    one.add_argument("--per-task", action="store_true", help="also each file's successes per task and speed")
+    one.set_defaults(func=_cmd_study_table1)

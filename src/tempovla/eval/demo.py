@@ -23,6 +23,11 @@ from tempovla.common import format_speed, unknown_choice
 
 #: The demo's step-budget rules (:attr:`DemoConfig.budget`).
 BUDGETS = ("data", "libero")
+#: What the vision demo's policies read: LIBERO's two cameras and the robot's own hand pose and gripper.
+VISION_CAMERAS = ("agentview_rgb", "eye_in_hand_rgb")
+VISION_STATE_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+#: Training steps of each vision demo policy.
+VISION_TRAIN_STEPS = 3000
 
 
 @dataclass(frozen=True)
@@ -45,10 +50,17 @@ class DemoConfig:
     #: ones (:func:`~tempovla.eval.config.pace_matched_budget`); ``"libero"``: LIBERO's own budget. Either way the
     #: results also give the success within LIBERO's own budget, from the same episodes.
     budget: str = "data"
+    #: a policy on the two cameras and proprioception (:data:`VISION_STATE_KEYS`), the ``vision`` preset, instead of
+    #: the state policy that reads the simulator's object poses
+    vision: bool = False
 
     def __post_init__(self) -> None:
         if self.budget not in BUDGETS:
             raise unknown_choice(self.budget, BUDGETS, "demo budget")
+
+    def with_vision(self) -> DemoConfig:
+        """The vision demo's budgets (<= 30 minutes on 2 cores): the cameras cost every stage more."""
+        return replace(self, vision=True, preset="vision", train_steps=VISION_TRAIN_STEPS)
 
     def quick(self) -> DemoConfig:
         return replace(
@@ -105,6 +117,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     print(f"[1/3] generating {cfg.demos_per_task} demos x {len(cfg.tasks)} tasks of {cfg.suite} into {data}")
     gen = ["generate", "--suite", cfg.suite, "--episodes-per-task", str(cfg.demos_per_task), "--tasks", tasks]
     gen += ["--out", str(data), "--workers", str(cfg.workers), "--seed", str(cfg.seed)]
+    gen += ["--images"] if cfg.vision else []
     log = out / "logs" / "generate.log"
     wait_all({"generate": (run_cli(gen, log), log)})
     timings["generate_s"] = time.perf_counter() - t0
@@ -124,6 +137,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         cmd = ["train", "--preset", cfg.preset, "--data", str(data), "--speeds", speed_sets[name]]
         cmd += ["--conditioning", cfg.conditioning, "--threads", "1", "--no-progress", "--steps", str(cfg.train_steps)]
         cmd += ["--batch-size", str(cfg.batch_size), "--seed", str(cfg.seed), "--out", str(run)]
+        if cfg.vision:
+            cmd += ["--image-keys", ",".join(VISION_CAMERAS), "--state-keys", ",".join(VISION_STATE_KEYS)]
         log = out / "logs" / f"train_{name}.log"
         procs[name] = (run_cli(cmd, log), log)
     wait_all(procs)
@@ -211,8 +226,12 @@ def target_checks(results: dict, cfg: DemoConfig, total_s: float, budget_s: floa
     one = rows.get(("tempo", 1.0))
     rate = one["success_rate"] if one else 0.0
     ci = one["success_ci"] if one else (0.0, 0.0)
+    target = 0.70 if cfg.vision else 0.75
     checks.append(
-        (f"success at 1x {100 * rate:.0f}% [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}] (target >= 75%)", rate >= 0.75)
+        (
+            f"success at 1x {100 * rate:.0f}% [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}] (target >= {100 * target:.0f}%)",
+            rate >= target,
+        )
     )
     for s in cfg.speeds:
         r = rows.get(("tempo", s))
@@ -274,8 +293,9 @@ def _budget_text(results: dict, cfg: DemoConfig) -> str:
 def summary_markdown(results: dict, cfg: DemoConfig, timings: dict) -> str:
     from tempovla.eval.report import markdown_table
 
-    quick = cfg.train_steps < DemoConfig().train_steps
-    budget_s = 300.0 if quick else 1200.0
+    full = DemoConfig().with_vision() if cfg.vision else DemoConfig()
+    quick = cfg.train_steps < full.train_steps
+    budget_s = (600.0 if quick else 1800.0) if cfg.vision else (300.0 if quick else 1200.0)
     checks = target_checks(results, cfg, timings["total_s"], budget_s)
     rows = {(r["policy"], r["speed"]): r for r in results["results"]}
     base = rows.get(("baseline", 1.0))
@@ -288,7 +308,12 @@ def summary_markdown(results: dict, cfg: DemoConfig, timings: dict) -> str:
         f"0-{cfg.eval_episodes_per_task - 1} (the demos start from fresh placements; 10 settle steps first). "
         f"Wall time {timings['total_s']:.0f} s (generate {timings['generate_s']:.0f} s, "
         f"train {timings['train_s']:.0f} s, eval {timings['eval_s']:.0f} s). "
-        f"Command: `tempovla demo{' --quick' if quick else ''}`.",
+        f"Command: `tempovla demo{' --vision' if cfg.vision else ''}{' --quick' if quick else ''}`. "
+        + (
+            "The policies read the two cameras and the robot's hand pose and gripper only."
+            if cfg.vision
+            else "The policies read the simulator's object poses (a testbed, not a policy a robot could run)."
+        ),
         "",
         _budget_text(results, cfg),
         "",

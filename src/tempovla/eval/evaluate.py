@@ -81,14 +81,16 @@ def evaluate(
         seen = held_out[e["policy"]]
         e["seen_in_training"] = None if seen is None else bool(seen[e["task"]][e["init_state_index"]])
     ratios = {name: f["data_ratio"] for name, f in facts.items()}
+    rows = aggregate(per_episode, list(policies), config.speeds, config.schedulers, ratios, reference_budgets(config))
+    for row in rows:  # every figure says what its policy read
+        row["inputs"] = policy[row["policy"]]["inputs"]
+        row["privileged"] = row["inputs"]["privileged"]
     return {
         "format": RESULTS_FORMAT,
         "version": RESULTS_VERSION,
         "config": header["config"],
         "protocol": protocol(config),
-        "results": aggregate(
-            per_episode, list(policies), config.speeds, config.schedulers, ratios, reference_budgets(config)
-        ),
+        "results": rows,
         "per_episode": per_episode,
     }
 

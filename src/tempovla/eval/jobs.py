@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from tempovla.common import format_speed
+from tempovla.data.obs_names import policy_inputs
 from tempovla.eval.config import EvalConfig
 from tempovla.policy.adapter import is_served
 from tempovla.sim.goal_state import owner
@@ -58,7 +59,8 @@ def observed_object_keys(names: Sequence[str], movable: Collection[str]) -> list
 
 
 def policy_facts(run: str | os.PathLike) -> dict[str, Any]:
-    """What the evaluator needs to know of a policy: ``training_speeds``, ``image_keys``, ``image_size``,
+    """What the evaluator needs to know of a policy: ``training_speeds``, ``image_keys``, ``inputs`` (what it reads:
+    :func:`~tempovla.data.obs_names.policy_inputs`), ``image_size``,
     ``speed_range``, ``out_of_range``, ``obs_names`` (the observation naming it was trained on) and, for a served
     policy, ``checkpoint`` (the fingerprint of its weights), from a
     run's config or, for a served policy (``ws://HOST:PORT``), from the metadata its server reports."""
@@ -69,14 +71,16 @@ def policy_facts(run: str | os.PathLike) -> dict[str, Any]:
         missing = [k for k in ("training_speeds", "image_keys", "speed_range") if k not in meta]
         if missing:
             raise ValueError(f"the server at {run} does not report {missing[0]!r} (an older tempovla serve?)")
+        naming = meta.get("obs_names") or "tempovla"
         return {
             "training_speeds": tuple(meta["training_speeds"]),
             "image_keys": tuple(meta["image_keys"]),
+            "inputs": policy_inputs(meta["image_keys"], [k for k, _ in meta.get("state_keys") or ()], naming),
             "image_size": meta.get("image_size"),
             "speed_range": tuple(meta["speed_range"]),
             "out_of_range": meta.get("out_of_range", "error"),
             "checkpoint": meta.get("checkpoint") or f"served:{meta.get('run')}",
-            "obs_names": meta.get("obs_names") or "tempovla",
+            "obs_names": naming,
         }
     from tempovla.policy.train import run_config
 
@@ -84,6 +88,7 @@ def policy_facts(run: str | os.PathLike) -> dict[str, Any]:
     return {
         "training_speeds": tuple(tcfg.speeds),
         "image_keys": tuple(mcfg.image_keys),
+        "inputs": policy_inputs(mcfg.image_keys, mcfg.state_keys, mcfg.obs_names),
         "image_size": mcfg.image_size or None,  # None: LIBERO's 128
         "speed_range": mcfg.speed_range,
         "out_of_range": mcfg.out_of_range,

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from tempovla.common import atomic_path, format_speed, write_json_atomic  # noqa: F401 - write_json_atomic re-exported
+from tempovla.data.obs_names import inputs_text
 
 
 def _fmt(value, spec: str = ".2f", none: str = "-") -> str:
@@ -25,9 +27,9 @@ def markdown_table(results: dict) -> str:
     (with the number of pairs), Data Ratio, controller gap; dynamic rows show the realised (paired) speed-up and the
     scheduler's faults. Rows with episodes whose initial state a training demonstration started from are marked."""
     lines = [
-        "| policy | speed | success (%) [95% CI] | episodes | steps | budget | Model Ratio | paired (pairs) "
+        "| policy | inputs | speed | success (%) [95% CI] | episodes | steps | budget | Model Ratio | paired (pairs) "
         "| Data Ratio | gap pos (m) | gap rot (rad) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     overlapping, raised = [], []
     for r in results["results"]:
@@ -46,7 +48,8 @@ def markdown_table(results: dict) -> str:
             raised.append(r)
             speed += " !"
         lines.append(
-            f"| {r['policy']} | {speed} | {100 * r['success_rate']:.1f}{_ci_text(r)} | {r['episodes']} "
+            f"| {r['policy']} | {inputs_text(r['inputs']) if r.get('inputs') else '-'} | {speed} "
+            f"| {100 * r['success_rate']:.1f}{_ci_text(r)} | {r['episodes']} "
             f"| {_fmt(r['steps'], '.0f')} | {_fmt(r.get('budget'), 'd')} | {mr_text} | {paired_text} | {_fmt(dr)} "
             f"| {_fmt(r['controller_gap_pos'], '.4f')} | {_fmt(r['controller_gap_rot'], '.4f')} |"
         )
@@ -130,6 +133,16 @@ def _time_at_speed_text(shares: dict[str, float] | None) -> str:
     return " Time at each speed: " + ", ".join(f"{s}x {100 * v:.0f}%" for s, v in shares.items()) + "."
 
 
+def error_bars(values: Sequence[float], lows: Sequence[float], highs: Sequence[float]) -> list[list[float]]:
+    """matplotlib's ``yerr`` of an interval around each value: ``[below, above]``, never negative. At 0 or n successes
+    round-off can put a Wilson bound a hair past the point (0 of 3: low 5.6e-17; 10 of 10: high 0.99...9), and
+    matplotlib refuses a negative bar."""
+    return [
+        [max(0.0, v - lo) for v, lo in zip(values, lows, strict=True)],
+        [max(0.0, hi - v) for v, hi in zip(values, highs, strict=True)],
+    ]
+
+
 def plot_speed_curves(results: dict, path: str | os.PathLike) -> Path:
     """Success rate (with its 95% interval) and Model Ratio (the paper's and the paired one) against the commanded
     speed, one line per policy, with the ideal diagonal."""
@@ -145,10 +158,7 @@ def plot_speed_curves(results: dict, path: str | os.PathLike) -> Path:
         sr = [100 * r["success_rate"] for r in rows]
         # the Wilson 95% interval as error bars: with 20 episodes a cell's interval spans some 40 points
         cis = [r.get("success_ci") or (r["success_rate"], r["success_rate"]) for r in rows]
-        err = [
-            [v - 100 * lo for v, (lo, _) in zip(sr, cis, strict=True)],
-            [100 * hi - v for v, (_, hi) in zip(sr, cis, strict=True)],
-        ]
+        err = error_bars(sr, [100 * lo for lo, _ in cis], [100 * hi for _, hi in cis])
         ax_sr.errorbar(s, sr, yerr=err, fmt="o-", capsize=3, label=f"{name} (95% interval)")
         mr = [(r["speed"], r["model_ratio"]) for r in rows if r["model_ratio"] is not None]
         if mr:

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from tempovla.common import atomic_path, write_json_atomic
+from tempovla.data.obs_names import SCENE_VIEW
 from tempovla.expert.primitives import SUCCESS_HOLD, THROWN_REASON
 
 FORMAT_VERSION = 1
@@ -139,8 +140,15 @@ def placement_seed(seed: int, task: int, attempt: int) -> int:
 
 # ------------------------------------------------------------------------------------------------------------ shards
 def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    # camera frames compress about 3x; a state-only shard stays an uncompressed npz, as before
+    save = np.savez_compressed if any(is_camera(a) for a in arrays.values()) else np.savez
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+        save(f, **arrays)
+
+
+def is_camera(array: np.ndarray) -> bool:
+    """Whether a recorded array is a camera's frames, ``(T, H, W, 3)`` uint8."""
+    return array.dtype == np.uint8 and array.ndim == 4 and array.shape[-1] == 3
 
 
 def _shard_arrays(
@@ -160,6 +168,8 @@ def _shard_arrays(
         arrays["states"] = result.states
         arrays["rewards"] = result.rewards
         for key in result.obs[0]:
+            if key == SCENE_VIEW:  # the scene view for videos and a VLM: agentview_rgb again, not data
+                continue
             arrays[f"obs__{key}"] = np.stack([o[key] for o in result.obs])
     return arrays
 
@@ -295,7 +305,13 @@ def _assemble(
                 g.create_dataset("dones", data=dones, track_times=False)
                 obs = g.create_group("obs", track_order=True)
                 for key in sorted(k for k in z.files if k.startswith("obs__")):
-                    obs.create_dataset(key[5:], data=z[key], track_times=False)
+                    arr = z[key]
+                    if is_camera(arr):  # compressed, one chunk a frame: a training sample reads one frame
+                        obs.create_dataset(
+                            key[5:], data=arr, chunks=(1, *arr.shape[1:]), compression="gzip", track_times=False
+                        )
+                    else:
+                        obs.create_dataset(key[5:], data=arr, track_times=False)
                 g.attrs["num_samples"] = n
                 g.attrs["attempt"] = int(attempt)
                 g.attrs["init_state_index"] = int(z["init_index"])

@@ -59,6 +59,9 @@ _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
         "comma-separated camera keys (default none: a state-only policy; LIBERO's released files: agentview_rgb,"
         "eye_in_hand_rgb)",
     ),
+    ("--image-encoder", "model", "image_encoder", str, "camera encoder: cnn (default) or resnet (preset vision)"),
+    ("--encoder-size", "model", "encoder_size", int, "side the resnet encoder sees (preset vision: 64, from 128)"),
+    ("--image-shift", "model", "image_shift", int, "random shift in training, pixels (preset vision: 4)"),
     ("--d-model", "model", "d_model", int, "token width"),
     ("--horizon", "model", "horizon", int, "actions per chunk (default 10)"),
     ("--time-sampling", "model", "time_sampling", str, "flow time distribution: beta (default) or uniform"),
@@ -78,7 +81,7 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``tempovla train`` (shared with ``python -m tempovla.policy.train``)."""
     parser.add_argument("--out", help="run directory to create (checkpoints, config.json, log.jsonl)")
     parser.add_argument("--resume", metavar="RUN", help="continue this run from its latest checkpoint, bit-exactly")
-    parser.add_argument("--preset", default="small", help="tiny, small (default) or paper")
+    parser.add_argument("--preset", default="small", help="tiny, small (default), vision or paper")
     for flag, _, _, typ, text in _OPTIONS:
         parser.add_argument(flag, type=typ, default=None, help=text)
     parser.add_argument("--stop-after", type=int, default=None, help="stop (and checkpoint) after this step")

@@ -21,6 +21,8 @@ OUT_OF_RANGE = ("error", "clamp")
 #: Relative slack at both ends of the training range, so a float round-off of an end speed is not "outside".
 SPEED_TOLERANCE = 1e-6
 TIME_SAMPLINGS = ("beta", "uniform")
+#: The camera encoders (:mod:`tempovla.policy.vision`).
+IMAGE_ENCODERS = ("cnn", "resnet")
 #: Bumped whenever the checkpoint layout changes; a checkpoint of another version is refused.
 CHECKPOINT_VERSION = 1
 
@@ -71,6 +73,10 @@ class ModelConfig:
         image_size: the side of the square camera images it was trained on (filled in by ``train`` from the data):
             ``tempovla eval`` renders the simulator's cameras at that size; 0 = no images, or a run from before it
             was recorded (eval then renders LIBERO's 128).
+        image_encoder: the camera encoder, one of :data:`IMAGE_ENCODERS` (``cnn``: four
+            strided convolutions; ``resnet``: a GroupNorm ResNet with spatial-softmax keypoints).
+        encoder_size: the side the ``resnet`` encoder sees, the camera area-downsampled to it (0: the camera's own).
+        image_shift: DrQ's random shift in training, in pixels at the encoder's resolution (0: none).
         state_keys: the observation keys the state input is composed of, concatenated in this order (filled in by
             ``train`` from the data); empty = the observation's own ``state``.
         obs_names: the naming of the observation the policy was trained on (:mod:`tempovla.data.obs_names`:
@@ -104,6 +110,9 @@ class ModelConfig:
     max_text_tokens: int = 32
     image_keys: tuple[str, ...] = ()
     image_size: int = 0
+    image_encoder: str = "cnn"
+    encoder_size: int = 0
+    image_shift: int = 0
     state_keys: tuple[str, ...] = ()
     obs_names: str = "tempovla"
     conditioning: str = "text"
@@ -137,7 +146,17 @@ class ModelConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("state_dim", "image_size", "prefix_layers", "expert_layers", "history_lag"):
+        if self.image_encoder not in IMAGE_ENCODERS:
+            raise unknown_choice(self.image_encoder, IMAGE_ENCODERS, "image encoder")
+        for name in (
+            "state_dim",
+            "image_size",
+            "encoder_size",
+            "image_shift",
+            "prefix_layers",
+            "expert_layers",
+            "history_lag",
+        ):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.d_model % self.num_heads:
@@ -284,6 +303,13 @@ PRESETS: dict[str, Preset] = {
     ),
     # The default: minutes on 2 cores, >= 200 samples/s at batch 64.
     "small": Preset("CPU training (the default)", {}, {}),
+    # Cameras and proprioception (tempovla train --preset vision --image-keys ... --state-keys robot0_...): the
+    # GroupNorm ResNet with spatial-softmax keypoints on both cameras, area-downsampled 128 -> 64, random shift 4 px.
+    "vision": Preset(
+        "a policy on pixels and proprioception (CPU)",
+        dict(image_encoder="resnet", encoder_size=64, image_shift=4),
+        dict(steps=4000, batch_size=64),
+    ),
     # The paper's LIBERO recipe (Table 4): batch 512, 30k iterations, 1k warm-up, lr 5e-5 -> 5e-7. Needs accelerators.
     "paper": Preset(
         "TempoVLA Table 4 recipe",

@@ -178,7 +178,8 @@ class VSTADataset(torch.utils.data.Dataset):
             the current one (:func:`past_frame`), so ``state`` is ``(2 S,)``.
 
     Each item: ``state (S,) float32``, ``actions (H, D) float32``, ``action_mask (H,) bool``, ``speed () float32``,
-    ``instruction str``, ``noise (H, D) float32``, ``time () float32``, ``images/<key> (H, W, 3) uint8``, and
+    ``instruction str``, ``noise (H, D) float32``, ``time () float32``, ``images/<key> (H, W, 3) uint8`` and, with
+    cameras, ``shift (cameras, 2) float32`` (uniform draws of the random shift's offsets), and
     ``demo () int64`` (which demonstration), ``source () int64`` (which frame).
     """
 
@@ -230,7 +231,7 @@ class VSTADataset(torch.utils.data.Dataset):
         mask[:n] = True
         src = int(r.source[j])
         past = past_frame(r.time, j, self.history_lag, len(demo.actions)) if self.history_lag else None
-        return {
+        item = {
             **demo.inputs(src, past),
             "actions": target,
             "action_mask": mask,
@@ -240,6 +241,9 @@ class VSTADataset(torch.utils.data.Dataset):
             "demo": np.int64(e),
             "source": np.int64(src),
         }
+        if demo.images:  # drawn last, so a state-only sample's draws are what they always were
+            item["shift"] = rng.random((len(demo.images), 2)).astype(np.float32)
+        return item
 
 
 class StepBatchSampler(torch.utils.data.Sampler[list[int]]):

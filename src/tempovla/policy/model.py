@@ -35,6 +35,7 @@ from tempovla.policy.conditioning import (
 from tempovla.policy.config import ModelConfig, resolve_speed
 from tempovla.policy.text import TextEncoder
 from tempovla.policy.transforms import camera_images
+from tempovla.policy.vision import ImageEncoder
 
 log = logging.getLogger(__name__)
 
@@ -151,27 +152,6 @@ class ExpertBlock(nn.Module):
         return x + gate * self.mlp(h)
 
 
-class ImageEncoder(nn.Module):
-    """A small CNN trained from scratch: a uint8 ``(B, H, W, 3)`` image -> ``(B, 16, d)`` tokens (a 4 x 4 grid)."""
-
-    def __init__(self, d: int) -> None:
-        super().__init__()
-        self.net = nn.Sequential(
-            nn.Conv2d(3, 32, 5, stride=2, padding=2),
-            nn.SiLU(),
-            nn.Conv2d(32, 64, 3, stride=2, padding=1),
-            nn.SiLU(),
-            nn.Conv2d(64, 64, 3, stride=2, padding=1),
-            nn.SiLU(),
-            nn.Conv2d(64, d, 3, stride=2, padding=1),
-            nn.AdaptiveAvgPool2d(4),
-        )
-
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        x = image.permute(0, 3, 1, 2).float() / 255.0 - 0.5
-        return self.net(x).flatten(2).transpose(1, 2)
-
-
 class TempoPolicy(nn.Module):
     """A speed-conditioned flow-matching policy predicting chunks of H actions.
 
@@ -196,7 +176,9 @@ class TempoPolicy(nn.Module):
 
         self.state_proj = nn.Linear(c.state_input_dim, c.state_tokens * d)
         self.state_pos = nn.Parameter(torch.randn(c.state_tokens, d) * 0.02)
-        self.image_encoder = ImageEncoder(d) if c.image_keys else None
+        self.image_encoder = (
+            ImageEncoder(d, c.image_encoder, encoder_size=c.encoder_size, shift=c.image_shift) if c.image_keys else None
+        )
         self.camera_embed = nn.Parameter(torch.randn(len(c.image_keys), 1, d) * 0.02) if c.image_keys else None
         self.text_proj = nn.Linear(c.text_dim, d)
         self.text_pos = nn.Parameter(torch.randn(c.max_text_tokens, d) * 0.02)
@@ -239,6 +221,9 @@ class TempoPolicy(nn.Module):
         instructions: Sequence[str],
         speed: torch.Tensor,
         images: Mapping[str, torch.Tensor] | None = None,
+        *,
+        generator: torch.Generator | None = None,
+        shift: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Encode the prefix.
 
@@ -247,6 +232,8 @@ class TempoPolicy(nn.Module):
             instructions: B task instructions.
             speed: ``(B,)`` commanded speeds.
             images: ``{key: (B, H, W, 3) uint8}`` for every ``config.image_keys``.
+            generator: the random shift's draws in training (:mod:`tempovla.policy.vision`), unless ``shift``
+                ``(B, cameras, 2)`` gives them (uniform in ``[0, 1)``, drawn per sample by the dataset).
 
         Returns:
             ``(B, L, d)`` encoded prefix and ``(B, L)`` bool mask (True = a real token).
@@ -259,8 +246,11 @@ class TempoPolicy(nn.Module):
             missing = [k for k in c.image_keys if k not in images]
             if missing:
                 raise ValueError(f"observation is missing image {missing[0]!r}")
-            for i, key in enumerate(c.image_keys):
-                tokens.append(self.image_encoder(images[key]) + self.camera_embed[i])
+            # one encoder call for every camera (one batch of B * cameras images: fewer, larger convolutions)
+            frames = torch.cat([images[key] for key in c.image_keys], dim=0)
+            draws = None if shift is None else shift.transpose(0, 1).reshape(-1, 2)  # camera-major, as the frames
+            per_camera = self.image_encoder(frames, generator=generator, shift=draws).chunk(len(c.image_keys), dim=0)
+            tokens.extend(t + self.camera_embed[i] for i, t in enumerate(per_camera))
         before_language = torch.cat(tokens, dim=1)
         feats, text_mask = self.text_encoder.encode(self.prompts(instructions, speed))
         language = self.text_proj(feats.to(state.device)) + self.text_pos
@@ -343,7 +333,8 @@ class TempoPolicy(nn.Module):
         t = flow.sample_time(actions.shape[0], c.time_sampling, generator=generator) if t is None else t
         t = t.to(actions)
         images = camera_images(batch, c.image_keys)
-        prefix, pmask = self.embed_prefix(state, batch["instruction"], speed, images)
+        shift = batch.get("shift")
+        prefix, pmask = self.embed_prefix(state, batch["instruction"], speed, images, generator=generator, shift=shift)
         kv, attn_mask = self._expert_inputs(prefix, pmask)
         pred = self.velocity(flow.interpolate(noise, actions, t), self.modulations(t, speed), kv, attn_mask)
         return flow.masked_mse(pred, flow.target_velocity(noise, actions), mask)
