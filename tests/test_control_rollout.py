@@ -124,3 +124,136 @@ def test_a_failing_scheduler_never_stops_the_loop(libero_object_env):
     assert out["scheduler_errors"] == 3 and out["error"] is None
     assert out["scheduler_first_error"] == "RuntimeError: planner down"  # why, not only how often
     assert out["chunk_speeds"] == [0.75, 0.75, 0.75] and out["steps"] == 14  # budget ceil(10 / 0.75)
+
+
+# ----------------------------------------------------------------------------------- against the env protocol alone
+class PointEnv:
+    """Exactly the :class:`~tempovla.control.rollout.RolloutEnv` protocol and nothing more: a hand that realises half
+    of each requested displacement (5 cm per unit), fingers that move 2 cm a step towards the commanded side, success
+    once the hand is ``floor`` (m) down."""
+
+    language_instruction = "reach down"
+
+    def __init__(self, floor=1.0):
+        self.resets, self.floor = [], floor
+
+    def reset(self, init_state, *, settle_steps=0):
+        self.resets.append(settle_steps)
+        self.pos, self.width = np.asarray(init_state[:3], dtype=float).copy(), 0.08
+        for _ in range(settle_steps):
+            self.step(np.array([0.0] * 6 + [-1.0]))
+        return self.obs()
+
+    def step(self, action):
+        a = np.asarray(action, dtype=float)
+        self.pos = self.pos + 0.5 * 0.05 * np.clip(a[:3], -1, 1)
+        self.width = float(np.clip(self.width - 0.02 * np.sign(a[6]), 0.0, 0.08))
+        return self.obs(), 0.0, False, {}
+
+    def check_success(self):
+        return bool(self.pos[2] <= -self.floor)
+
+    def obs(self):
+        return {
+            "robot0_eef_pos": self.pos.copy(),
+            "robot0_eef_quat": np.array([0.0, 0.0, 0.0, 1.0]),
+            "robot0_gripper_qpos": np.array([self.width / 2, -self.width / 2]),
+        }
+
+
+class TargetEnv(PointEnv):
+    """A PointEnv that takes absolute targets (``action_mode``): the hand goes half-way to the target each step."""
+
+    action_mode = "absolute"
+
+    def action_limit(self):
+        return float("inf")
+
+    def set_speed(self, speed):
+        self.speed = speed
+
+    def step(self, action):
+        a = np.asarray(action, dtype=float)
+        self.pos = self.pos + 0.5 * (a[:3] - self.pos)
+        return self.obs(), 0.0, False, {}
+
+
+class WatchingScheduler(FixedScheduler):
+    """Records what it is shown: the contexts, and the policy it is bound to (and when)."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.events = []
+
+    def reset(self):
+        self.events.append("reset")
+
+    def bind(self, policy):
+        self.events.append(("bind", policy))
+
+    def speed(self, ctx):
+        self.events.append(ctx)
+        return self.value
+
+
+def test_the_rollout_drives_any_env_of_the_protocol():
+    env, policy = PointEnv(), DownPolicy()
+    out = rollout(env, policy, np.zeros(3), scheduler=FixedScheduler(1.0), config=RolloutConfig(4, 12))
+    assert out["error"] is None and out["success"] is False and out["steps"] == 12 and env.resets == [10]
+    # each step requests 0.3 x 5 cm = 15 mm down and realises half: a gap of exactly 7.5 mm
+    assert out["controller_gap_pos"] == pytest.approx(0.0075, rel=1e-9) and out["controller_gap_rot"] == 0.0
+    assert np.array(out["path"])[-1, 2] == pytest.approx(-12 * 0.0075)
+    assert "goal_final" not in out  # an env without goal_progress records none
+    # at 2x each step goes 15 mm down: the 3 cm line is reached at the second step, which ends the episode
+    env.floor = 0.03
+    out = rollout(
+        env, DownPolicy(), np.zeros(3), scheduler=FixedScheduler(2.0), config=RolloutConfig(5, 20, settle_steps=0)
+    )
+    assert out["success"] is True and out["steps"] == 2 and env.resets[-1] == 0
+
+
+def test_a_scheduler_is_bound_to_the_policy_and_shown_the_last_chunks_actions():
+    env, policy, sched = PointEnv(), DownPolicy(), WatchingScheduler(1.0)
+    out = rollout(env, policy, np.zeros(3), scheduler=sched, config=RolloutConfig(4, 10))
+    assert sched.events[:2] == ["reset", ("bind", policy)]
+    contexts = sched.events[2:]
+    assert [c.step for c in contexts] == [0, 4, 8] and out["steps"] == 10
+    assert contexts[0].last_actions is None
+    chunk = policy(None, "", 1.0)
+    for c in contexts[1:]:
+        np.testing.assert_array_equal(c.last_actions, chunk[:4])  # the 4 executed, not the 10 predicted
+
+
+def test_an_env_of_absolute_targets_measures_the_distance_left():
+    class TargetPolicy:
+        def __call__(self, obs, instruction, speed):  # 4 cm below the hand, for every step of the chunk
+            return np.tile(np.r_[obs["robot0_eef_pos"] + [0.0, 0.0, -0.04], [0, 0, 0, -1.0]], (10, 1))
+
+    env = TargetEnv(floor=0.037)
+    out = rollout(
+        env, TargetPolicy(), np.zeros(3), scheduler=FixedScheduler(1.5), config=RolloutConfig(5, 5, settle_steps=0)
+    )
+    # the target 4 cm down is approached half-way a step: 2, 1, 0.5 and 0.25 cm are left (success at -3.75 cm)
+    assert out["steps"] == 4 and out["success"] is True and env.speed == 1.5
+    assert out["controller_gap_pos"] == pytest.approx(np.mean([0.02, 0.01, 0.005, 0.0025]), rel=1e-9)
+    assert out["clipped_fraction"] == 0.0  # absolute targets beyond |a| = 1 are poses, not clipped increments
+
+
+def test_the_safe_and_uncertainty_schedulers_run_a_rollout_and_report_time_per_speed():
+    from tempovla.control.safe_speed import SafeSpeedScheduler
+    from tempovla.control.uncertainty import UncertaintyScheduler
+    from tempovla.eval.metrics import time_at_speed
+
+    class RangedDown(DownPolicy):
+        speed_range = (0.5, 2.0)
+
+    # the hand goes down 7.5 mm a step at 1x: below the start height and at transit pace, open: transit at the top
+    out = rollout(PointEnv(), RangedDown(), np.zeros(3), scheduler=SafeSpeedScheduler(), config=RolloutConfig(2, 20))
+    assert out["error"] is None and out["scheduler_errors"] == 0
+    assert out["scheduler"]["phases"][:2] == ["transit", "transit"] and out["chunk_speeds"][:2] == [2.0, 2.0]
+    assert time_at_speed([out]) == {"2": 1.0}
+    # a policy the uncertainty scheduler cannot sample: every chunk at the fallback, counted, the episode unharmed
+    out = rollout(PointEnv(), RangedDown(), np.zeros(3), scheduler=UncertaintyScheduler(), config=RolloutConfig(4, 12))
+    assert out["error"] is None and out["steps"] == 12 and out["chunk_speeds"] == [1.0, 1.0, 1.0]
+    assert out["scheduler"]["fault_count"] == 3 and out["scheduler"]["faults"]["no_sampler"] == 3
+    assert out["scheduler_errors"] == 0  # counted by the scheduler, not raised into the loop

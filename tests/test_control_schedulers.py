@@ -103,3 +103,23 @@ def test_phase_pinched_slows_the_carry_of_an_object_held_thin_only():
 def test_bad_specs_are_named(spec, message):
     with pytest.raises(ValueError, match=message):
         make_scheduler(spec)
+
+
+def test_the_finger_rules_are_shared_and_every_kind_is_named():
+    from tempovla.control.safe_speed import SafeSpeedScheduler
+    from tempovla.control.schedulers import GRIP_EPS, SCHEDULER_KINDS, finger_width, fingers_moved
+
+    assert finger_width({"robot0_gripper_qpos": np.array([0.039, -0.0395])}) == pytest.approx(0.0785, rel=1e-12)
+    assert not fingers_moved(0.05, None) and not fingers_moved(0.05, 0.05 + 0.99 * GRIP_EPS)
+    assert fingers_moved(0.05, 0.0521) and fingers_moved(0.0521, 0.05)
+    phase, safe = PhaseScheduler(), SafeSpeedScheduler()
+    assert (phase.grip_eps, phase.open_width, phase.pinched_width) == (
+        safe.grip_eps,
+        safe.open_width,
+        safe.pinched_width,
+    )
+    assert SCHEDULER_KINDS == ("fixed", "piecewise", "phase", "safe", "uncertainty", "vlm")
+    with pytest.raises(ValueError, match="expected one of fixed:S, piecewise:RANGES, phase, safe, uncertainty, vlm"):
+        make_scheduler("quick")
+    # a context carries the executed actions of the last chunk; older callers that do not pass them get None
+    assert at().last_actions is None

@@ -5,10 +5,14 @@ actions (k = 5 in simulation; the paper re-queries every 10 steps on its real ro
 change at every re-query. The step budget follows one rule (:func:`step_budget`): a fixed speed s < 1 gets
 ``ceil(B / s)`` (the paper's rule), a fixed s >= 1 and every dynamic schedule the 1x budget B, so a scheduler is never
 compared with a 1x row on more steps than that row had. Before the first policy step the episode runs LIBERO's 10
-no-op settle steps (:data:`~tempovla.sim.env.SETTLE_STEPS`, as openpi and LeRobot do); they are not counted.
+no-op settle steps (:data:`~tempovla.sim.controller.SETTLE_STEPS`, as openpi and LeRobot do); they are not counted.
+
+The loop drives any env with the few methods of :class:`RolloutEnv` (and uses those of :class:`GoalProgressEnv` and
+:class:`ControlledRolloutEnv` when it has them); it never imports the simulator.
 
 Per step the loop also measures the controller gap of the paper's Table 6: the distance between the end-effector
-motion requested of the OSC_POSE controller (action x 5 cm / 0.5 rad) and the motion realised in that step.
+motion requested of the OSC_POSE controller (action x 5 cm / 0.5 rad) and the motion realised in that step; for an
+env that takes absolute targets (``action_mode == "absolute"``), the distance left to the target.
 
 Nothing a scheduler does can crash the loop: an exception is counted and the scheduler's fallback speed is used.
 A simulator error ends the episode as a failure with its reason.
@@ -28,8 +32,7 @@ import numpy as np
 from tempovla.common import check_at_least
 from tempovla.control.schedulers import ChunkContext, FixedScheduler, Scheduler
 from tempovla.retime.rotations import quat_to_matrix
-from tempovla.sim.controller import step_gap
-from tempovla.sim.env import SETTLE_STEPS
+from tempovla.sim.controller import SETTLE_STEPS, step_gap, target_gap
 
 #: The step-budget rule, as recorded in results beside each row's budget.
 BUDGET_RULE = "fixed s < 1: ceil(B / s); fixed s >= 1 and dynamic schedules: B"
@@ -43,6 +46,52 @@ class ChunkPolicy(Protocol):
     def __call__(self, obs: Mapping[str, np.ndarray], instruction: str, speed: float) -> np.ndarray: ...
 
 
+class RolloutEnv(Protocol):
+    """What :func:`rollout` needs of an environment (:class:`tempovla.sim.env.LiberoEnv` and
+    :class:`tempovla.sim.controller.ControlledEnv` are ones).
+
+    Observations are mappings that carry ``robot0_eef_pos`` ``(3,)`` and ``robot0_eef_quat`` ``(4,)`` (x, y, z, w),
+    plus whatever the policy and the scheduler read.
+    """
+
+    @property
+    def language_instruction(self) -> str:
+        """The task's instruction (read only when :func:`rollout` is not given one)."""
+        ...
+
+    def reset(self, init_state: np.ndarray, *, settle_steps: int = 0) -> Mapping[str, Any]:
+        """Set the stored state, run ``settle_steps`` no-op steps, return the observation (called as
+        ``reset(init_state)`` when the rollout's ``settle_steps`` is 0)."""
+        ...
+
+    def step(self, action: np.ndarray) -> tuple[Mapping[str, Any], float, bool, Any]:
+        """Apply one ``(D,)`` action: ``(obs, reward, done, info)``."""
+        ...
+
+    def check_success(self) -> bool: ...
+
+
+class GoalProgressEnv(RolloutEnv, Protocol):
+    """An env that also says which of its goal's predicates hold (recorded per chunk)."""
+
+    def goal_progress(self) -> tuple[bool, ...]: ...
+
+
+class ControlledRolloutEnv(RolloutEnv, Protocol):
+    """An env run under a controller preset: told the commanded speed of the coming steps, asked the admissible |a|
+    (actions beyond it count as clipped) and, optionally, whether its actions are ``"delta"`` or ``"absolute"``
+    targets (``action_mode``; ``"delta"`` when absent). Under absolute targets the gap is measured against
+    ``eef_pose()`` when the env has it: the pose of the controller's own frame, the one targets are given in."""
+
+    def set_speed(self, speed: float) -> None: ...
+
+    def action_limit(self) -> float: ...
+
+    def eef_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The end effector's position ``(3,)`` and rotation matrix ``(3, 3)`` in the controller's frame."""
+        ...
+
+
 @dataclass(frozen=True)
 class RolloutConfig:
     """How an episode is executed.
@@ -52,7 +101,8 @@ class RolloutConfig:
         max_steps: step budget B at 1x.
         scale_budget: apply :func:`step_budget` (a fixed speed s < 1 gets ``ceil(B / s)``); False: B for everything.
         record_path: keep the end-effector path and per-step speeds (for plots and motion trails).
-        settle_steps: LIBERO's no-op settle steps after the reset, before the first policy step (not counted).
+        settle_steps: no-op settle steps after the reset, before the first policy step (not counted); LIBERO's 10
+            (:data:`~tempovla.sim.controller.SETTLE_STEPS`) by default.
     """
 
     execute_steps: int = 5
@@ -88,7 +138,7 @@ def budget(config: RolloutConfig, scheduler: Scheduler) -> int:
 
 
 def rollout(
-    env: Any,
+    env: RolloutEnv,
     policy: ChunkPolicy,
     init_state: np.ndarray,
     *,
@@ -98,13 +148,15 @@ def rollout(
 ) -> dict:
     """Run one episode; returns a plain dict (JSON-ready except ``path``, a list of lists).
 
-    ``env`` needs ``reset(init_state, settle_steps=n) -> obs`` (``reset(init_state)`` when ``config.settle_steps`` is
-    0), ``step(action) -> (obs, reward, done, info)``, ``check_success()`` and ``language_instruction``; observations
-    carry ``robot0_eef_pos`` and ``robot0_eef_quat``.
+    ``env`` is a :class:`RolloutEnv` (``goal_progress``, ``set_speed``, ``action_limit``, ``action_mode`` and, for
+    absolute targets, ``eef_pose`` are used when it has them). A scheduler with ``bind(policy)`` (one that reads the
+    policy itself, :class:`~tempovla.control.uncertainty.UncertaintyScheduler`) is given the episode's policy after
+    its ``reset()``.
     """
     instruction = instruction if instruction is not None else env.language_instruction
     scheduler.reset()
     episode = _Episode(env, policy, scheduler, instruction, config, budget(config, scheduler))
+    episode.bind_scheduler()
     try:
         episode.run(init_state)
     except Exception as exc:  # noqa: BLE001 - a simulator crash is this episode's failure, not the run's
@@ -117,7 +169,13 @@ class _Episode:
     """One episode as it runs: the chunk loop in named steps, and everything it measures on the way."""
 
     def __init__(
-        self, env: Any, policy: ChunkPolicy, scheduler: Scheduler, instruction: str, config: RolloutConfig, budget: int
+        self,
+        env: RolloutEnv,
+        policy: ChunkPolicy,
+        scheduler: Scheduler,
+        instruction: str,
+        config: RolloutConfig,
+        budget: int,
     ) -> None:
         self.env, self.policy, self.scheduler, self.instruction = env, policy, scheduler, instruction
         self.config, self.max_steps = config, budget
@@ -127,6 +185,9 @@ class _Episode:
         self.gaps_pos: list[float] = []
         self.gaps_rot: list[float] = []
         self.clipped = self.scheduler_errors = self.step = 0
+        #: the actions executed of the last chunk, ``(k, D)`` (None before the first): what a scheduler reads of the
+        #: commanded gripper
+        self.last_actions: np.ndarray | None = None
         #: the first scheduler failure as one line (type and message): the loop carries on at the fallback speed,
         #: and a count alone would not say why
         self.scheduler_first_error: str | None = None
@@ -140,6 +201,19 @@ class _Episode:
         self.goal_first_step: list[int | None] | None = None
         self.goal_final: tuple[bool, ...] | None = None
         self.goal_initial: tuple[bool, ...] | None = None
+
+    def bind_scheduler(self) -> None:
+        """Give a scheduler that reads the policy (``bind``) this episode's policy; a failure is a scheduler fault."""
+        if hasattr(self.scheduler, "bind"):
+            try:
+                self.scheduler.bind(self.policy)
+            except Exception as exc:  # noqa: BLE001 - a failing scheduler must never stop the robot loop
+                self.scheduler_fault(exc)
+
+    def scheduler_fault(self, exc: Exception) -> None:
+        self.scheduler_errors += 1
+        if self.scheduler_first_error is None:
+            self.scheduler_first_error = f"{type(exc).__name__}: {exc}"
 
     def run(self, init_state: np.ndarray) -> None:
         settle = self.config.settle_steps
@@ -177,24 +251,26 @@ class _Episode:
         """The scheduler's speed for the next chunk, or its fallback when it fails (counted): never a crash."""
         ts = time.perf_counter()
         try:
-            context = ChunkContext(self.step, len(self.chunk_speeds), obs, self.instruction, tuple(self.chunk_speeds))
+            context = ChunkContext(
+                self.step, len(self.chunk_speeds), obs, self.instruction, tuple(self.chunk_speeds), self.last_actions
+            )
             speed = float(self.scheduler.speed(context))
             if not (speed > 0 and math.isfinite(speed)):
                 raise ValueError(f"scheduler returned speed {speed!r}")
         except Exception as exc:  # noqa: BLE001 - a failing scheduler must never stop the robot loop
-            self.scheduler_errors += 1
-            if self.scheduler_first_error is None:
-                self.scheduler_first_error = f"{type(exc).__name__}: {exc}"
+            self.scheduler_fault(exc)
             speed = float(self.scheduler.fallback)
         self.t_sched += time.perf_counter() - ts
         return speed
 
     def execute(self, chunk: np.ndarray, obs: Mapping[str, Any], speed: float) -> Mapping[str, Any]:
         """Execute the chunk's first k actions (fewer at success or the budget), measuring each step; the last obs."""
-        env = self.env
+        env: Any = self.env
         if hasattr(env, "set_speed"):  # a speed-matched controller preset follows the commanded speed
             env.set_speed(speed)
         limit = env.action_limit() if hasattr(env, "action_limit") else 1.0
+        absolute = getattr(env, "action_mode", "delta") == "absolute"
+        start = self.step
         for action in chunk[: self.config.execute_steps]:
             self.clipped += int(np.sum(np.abs(action[:6]) > limit))
             pos0, quat0 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
@@ -202,7 +278,12 @@ class _Episode:
             self.step += 1
             self.observe(obs)
             pos1, quat1 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
-            g_pos, g_rot = quat_gap(action, pos0, quat0, pos1, quat1, action_range=limit)
+            if absolute:  # a target is a pose of the controller's frame, which eef_pose reports (the obs quat is the
+                # hand body's, turned from it)
+                reached = env.eef_pose() if hasattr(env, "eef_pose") else (pos1, quat_to_matrix(quat1))
+                g_pos, g_rot = target_gap(action, *reached)
+            else:
+                g_pos, g_rot = quat_gap(action, pos0, quat0, pos1, quat1, action_range=limit)
             self.gaps_pos.append(g_pos)
             self.gaps_rot.append(g_rot)
             self.step_speeds.append(speed)
@@ -212,6 +293,7 @@ class _Episode:
                 break
             if self.step >= self.max_steps:
                 break
+        self.last_actions = chunk[: self.step - start]
         return obs
 
     def observe(self, obs: Mapping[str, Any]) -> None:

@@ -12,8 +12,15 @@ Specs accepted by :func:`make_scheduler` (and ``--scheduler`` on the command lin
 ``phase``                   rule-based phase awareness from the state: fast in free space, slow near contact;
                             ``phase:fast=2,medium=1.25,slow=0.75`` sets its speeds (``carry`` / ``pinched``: a
                             held object's; ``far`` / ``near``: the distances, m)
+``safe``                    free space fast, contact slow, from the robot's own state only (no object poses):
+                            ``safe:fast=3,slow=1`` (:mod:`tempovla.control.safe_speed`)
+``uncertainty``             slow where K flow-matching samples of the next chunk disagree:
+                            ``uncertainty:k=4,fast=2`` (:mod:`tempovla.control.uncertainty`)
 ``vlm``                     a vision-language model over an OpenAI-compatible API (:mod:`tempovla.control.vlm`)
 ==========================  ========================================================================================
+
+A scheduler that reads the policy itself (``uncertainty``, and ``safe`` for the policy's speed range) has
+``bind(policy)``, which the rollout calls at every episode's start, after ``reset()``.
 """
 
 from __future__ import annotations
@@ -26,7 +33,25 @@ import numpy as np
 
 from tempovla.common import check_speed, did_you_mean, format_speed
 
-SCHEDULER_KINDS = ("fixed", "piecewise", "phase", "vlm")
+SCHEDULER_KINDS = ("fixed", "piecewise", "phase", "safe", "uncertainty", "vlm")
+
+#: The finger-width rules the state-reading schedulers share (m; the width is the sum of ``|robot0_gripper_qpos|``):
+#: a width that changed by more than GRIP_EPS between chunk boundaries is a gripper in motion (grasping, releasing);
+#: fingers narrower than OPEN_WIDTH are closed or closing on something; narrower than PINCHED_WIDTH, on a rim or a
+#: neck (a bowl, a bottle: the experts' weak-grip line), the hold a fast carry loses.
+GRIP_EPS = 0.002
+OPEN_WIDTH = 0.07
+PINCHED_WIDTH = 0.02
+
+
+def finger_width(obs: Mapping[str, np.ndarray]) -> float:
+    """The gripper's opening (m): the sum of ``|robot0_gripper_qpos|`` (about 0.08 open, 0 closed on nothing)."""
+    return float(np.sum(np.abs(obs["robot0_gripper_qpos"])))
+
+
+def fingers_moved(width: float, last: float | None, eps: float = GRIP_EPS) -> bool:
+    """Whether the fingers moved by more than ``eps`` since the ``last`` width (False at an episode's first look)."""
+    return last is not None and abs(width - last) > eps
 
 
 @dataclass(frozen=True)
@@ -39,6 +64,8 @@ class ChunkContext:
         obs: the current observation (``state``, raw keys, camera images when rendered).
         instruction: the task's language instruction.
         history: the speeds of the chunks executed so far.
+        last_actions: the actions executed of the last chunk, ``(k, D)`` (the gripper command last); None before the
+            first chunk.
     """
 
     step: int
@@ -46,6 +73,7 @@ class ChunkContext:
     obs: Mapping[str, np.ndarray]
     instruction: str
     history: tuple[float, ...] = ()
+    last_actions: np.ndarray | None = None
 
 
 class Scheduler(Protocol):
@@ -153,11 +181,11 @@ class PhaseScheduler:
     slow: float = 0.75
     far: float = 0.15
     near: float = 0.07
-    grip_eps: float = 0.002
-    open_width: float = 0.07
+    grip_eps: float = GRIP_EPS
+    open_width: float = OPEN_WIDTH
     carry: float | None = None
     pinched: float | None = None
-    pinched_width: float = 0.02
+    pinched_width: float = PINCHED_WIDTH
     object_keys: tuple[str, ...] = ()
     name: str = "phase"
     _last_grip: float | None = field(default=None, init=False, repr=False)
@@ -181,8 +209,8 @@ class PhaseScheduler:
     def speed(self, ctx: ChunkContext) -> float:
         obs = ctx.obs
         eef = np.asarray(obs["robot0_eef_pos"], dtype=np.float64)
-        grip = float(np.sum(np.abs(obs["robot0_gripper_qpos"])))
-        moving_grip = self._last_grip is not None and abs(grip - self._last_grip) > self.grip_eps
+        grip = finger_width(obs)
+        moving_grip = fingers_moved(grip, self._last_grip, self.grip_eps)
         self._last_grip = grip
         keys = self.object_keys or tuple(
             k for k in obs if k.endswith("_pos") and not k.startswith("robot") and not k.endswith("_to_eef_pos")
@@ -234,21 +262,27 @@ def parse_piecewise(text: str) -> PiecewiseScheduler:
 PHASE_OPTIONS = ("fast", "medium", "slow", "carry", "pinched", "far", "near")
 
 
-def parse_phase_options(text: str, spec: str) -> dict[str, float]:
-    """``"fast=2.5,medium=1.5,slow=1"`` -> ``{"fast": 2.5, ...}``; unknown keys and bad numbers are named."""
+def parse_options(text: str, spec: str, kind: str, keys: Sequence[str], example: str) -> dict[str, float]:
+    """``"fast=2.5,slow=1"`` -> ``{"fast": 2.5, "slow": 1.0}`` for a ``kind:key=value,...`` spec; a key not among
+    ``keys`` and a bad number are named, with ``example``."""
     options: dict[str, float] = {}
     for token in filter(None, (t.strip() for t in text.split(","))):
         key, sep, value = token.partition("=")
-        if not sep or key not in PHASE_OPTIONS:
+        if not sep or key not in keys:
             raise ValueError(
-                f"bad phase option {token!r} in scheduler {spec!r}: expected key=value with key one of "
-                f"{', '.join(PHASE_OPTIONS)}, e.g. 'phase:fast=2,medium=1.25,slow=0.75'"
+                f"bad {kind} option {token!r} in scheduler {spec!r}: expected key=value with key one of "
+                f"{', '.join(keys)}, e.g. {example!r}"
             )
         try:
             options[key] = float(value)
         except ValueError:
-            raise ValueError(f"bad number {value!r} for phase option {key!r} in scheduler {spec!r}") from None
+            raise ValueError(f"bad number {value!r} for {kind} option {key!r} in scheduler {spec!r}") from None
     return options
+
+
+def parse_phase_options(text: str, spec: str) -> dict[str, float]:
+    """``"fast=2.5,medium=1.5,slow=1"`` -> ``{"fast": 2.5, ...}``; unknown keys and bad numbers are named."""
+    return parse_options(text, spec, "phase", PHASE_OPTIONS, "phase:fast=2,medium=1.25,slow=0.75")
 
 
 def make_scheduler(spec: str, *, object_keys: Sequence[str] = (), **vlm_options) -> Scheduler:
@@ -264,9 +298,21 @@ def make_scheduler(spec: str, *, object_keys: Sequence[str] = (), **vlm_options)
         return parse_piecewise(arg)
     if kind == "phase":
         return PhaseScheduler(object_keys=tuple(object_keys), name=spec, **parse_phase_options(arg, spec))
+    if kind == "safe":
+        from tempovla.control.safe_speed import SAFE_OPTIONS, SafeSpeedScheduler
+
+        example = "safe:fast=3,slow=1"
+        return SafeSpeedScheduler(name=spec, **parse_options(arg, spec, kind, SAFE_OPTIONS, example))
+    if kind == "uncertainty":
+        from tempovla.control.uncertainty import UNCERTAINTY_OPTIONS, UncertaintyScheduler
+
+        options = parse_options(arg, spec, kind, UNCERTAINTY_OPTIONS, "uncertainty:k=4,fast=2,slow=1")
+        return UncertaintyScheduler(name=spec, **options)
     if kind == "vlm":
         from tempovla.control.vlm import VLMScheduler
 
         return VLMScheduler(**vlm_options)
     hint = did_you_mean(kind, SCHEDULER_KINDS)
-    raise ValueError(f"unknown scheduler {spec!r}{hint}; expected one of fixed:S, piecewise:RANGES, phase, vlm")
+    raise ValueError(
+        f"unknown scheduler {spec!r}{hint}; expected one of fixed:S, piecewise:RANGES, phase, safe, uncertainty, vlm"
+    )

@@ -2,7 +2,7 @@
 
 The paper's realised speed saturates near 1.6x however fast the policy is told to go, because the fixed OSC_POSE
 controller at 20 Hz cannot realise large per-step targets in one control interval. This module changes only the
-execution side (the policy and its training data are untouched) with four knobs, each off by default and always
+execution side (the policy and its training data are untouched) with five knobs, each off by default and always
 reported in results:
 
 * ``substeps``: each policy action is executed as ``n`` controller steps at ``n x 20`` Hz, each requesting ``1/n`` of
@@ -14,6 +14,15 @@ reported in results:
 * ``action_range``: the admissible ``|a|`` per translation / rotation dimension, in unchanged units (1 = 5 cm /
   0.5 rad per policy step), so a re-timed 2x action that exceeds 1 is no longer clipped.
 * ``kp`` / ``damping_ratio``: OSC gains (robosuite's default: 150, critically damped).
+* ``absolute``: position-target OSC. The arm part of an action is the end-effector target itself (world-frame
+  position in m, axis-angle orientation in rad), not an increment from wherever the hand happens to be, so a lag is
+  not integrated into the path: the hand converges on the target the policy names. The ``track``, ``track2`` and
+  ``track3`` presets add gains chosen for tracking, one per speed family: a target moving at ``s`` times the
+  demonstrations' transit pace (6 mm per policy step at 1x) is followed about one 1x step behind along the path, so
+  the time lag shrinks as ``1 / s`` (a PD loop's ``2 zeta / sqrt(kp)``: ``kp`` grows with ``s``, until the Panda's
+  torque limits cap it near 3x), with a 5 cm step reached within 5 steps at under 5% overshoot. They need a policy
+  that predicts absolute targets: a target farther than :data:`MAX_TARGET_DISTANCE` from the hand (a delta action
+  read as a pose) is refused with a ``ValueError``, which ends a rollout's episode with that reason.
 
 The honest cost: ``substeps`` multiplies the simulator and controller work per policy step (``sim_steps`` counts it)
 and stiffer gains produce larger torques and jerk (:func:`jerk` measures it on a path).
@@ -21,19 +30,26 @@ and stiffer gains produce larger torques and jerk (:func:`jerk` measures it on a
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
 from tempovla.common import did_you_mean
-from tempovla.retime.rotations import matrix_to_quat, quat_to_rotvec
-from tempovla.sim.env import ACTION_POS_SCALE, ACTION_ROT_SCALE
+from tempovla.retime.rotations import matrix_to_quat, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
+from tempovla.sim import env as _env
 
-POS_SCALE = ACTION_POS_SCALE
-ROT_SCALE = ACTION_ROT_SCALE
+#: LIBERO's no-op settle steps before the first policy step (:data:`tempovla.sim.env.SETTLE_STEPS`): part of the
+#: execution protocol, named here for the layers that drive an env without building one (:mod:`tempovla.control`).
+SETTLE_STEPS = _env.SETTLE_STEPS
+POS_SCALE = _env.ACTION_POS_SCALE
+ROT_SCALE = _env.ACTION_ROT_SCALE
 BASE_FREQ = 20
 SIM_STEPS_PER_BASE_STEP = 25  # robosuite: 0.002 s simulation step, 0.05 s control step
+#: How far (m) an absolute target may lie from the hand: a path's next pose is centimetres away, a delta action read
+#: as a world-frame position (the origin, give or take 5 cm) is most of a metre away.
+MAX_TARGET_DISTANCE = 0.3
 
 
 @dataclass(frozen=True)
@@ -48,6 +64,8 @@ class ControllerPreset:
         action_range: admissible ``|a|`` per translation / rotation dimension (units unchanged).
         kp: OSC stiffness at 1x.
         damping_ratio: OSC damping ratio (1 = critical).
+        absolute: position-target OSC: the arm part of an action is the end-effector target (world-frame position,
+            m, and axis-angle orientation, rad), held for every sub-step; ``action_range`` does not apply to it.
     """
 
     name: str
@@ -56,6 +74,7 @@ class ControllerPreset:
     action_range: float = 1.0
     kp: float = 150.0
     damping_ratio: float = 1.0
+    absolute: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.substeps <= SIM_STEPS_PER_BASE_STEP:
@@ -84,8 +103,21 @@ CONTROLLER_PRESETS: dict[str, ControllerPreset] = {
         ControllerPreset("stiff", kp=600.0, action_range=4.0),
         ControllerPreset("substep", substeps=4, action_range=4.0),
         ControllerPreset("matched", speed_matched=True, action_range=4.0),
+        # position-target OSC, one per speed family: the stiffness that keeps the hand about one 1x step behind a
+        # target moving at that family's pace, damped past critical where the arm's coupled x axis overshoots
+        ControllerPreset("track", kp=1200.0, damping_ratio=1.3, absolute=True),
+        ControllerPreset("track2", kp=2400.0, damping_ratio=1.3, absolute=True),
+        ControllerPreset("track3", kp=3600.0, damping_ratio=1.4, absolute=True),
     )
 }
+#: The tracking presets by the speed family they are tuned for.
+TRACKING_PRESETS = {1.0: "track", 2.0: "track2", 3.0: "track3"}
+
+
+def tracking_preset(speed: float) -> ControllerPreset:
+    """The tracking preset of ``speed``'s family: the slowest family at least as fast (``track3`` above 3x)."""
+    family = next((f for f in sorted(TRACKING_PRESETS) if speed <= f + 1e-9), max(TRACKING_PRESETS))
+    return CONTROLLER_PRESETS[TRACKING_PRESETS[family]]
 
 
 def controller_preset(name: str | ControllerPreset) -> ControllerPreset:
@@ -104,7 +136,9 @@ class ControlledEnv:
     policy action and returns after the whole 0.05 s policy step, whatever the number of controller sub-steps.
     ``set_speed`` tells a speed-matched preset the commanded speed of the coming steps. The controller gap per
     *controller* step (the target sent in one control interval vs the motion realised in it, the paper's definition)
-    is accumulated in ``control_gap`` (sums and count), beside the per-policy-step gap a rollout measures.
+    is accumulated in ``control_gap`` (sums and count), beside the per-policy-step gap a rollout measures. Under an
+    absolute preset (:attr:`action_mode` ``"absolute"``) the arm part of an action is the end-effector target, held
+    for every sub-step, and the gap is the distance left to it (:func:`target_gap`).
     """
 
     def __init__(self, env: Any, preset: str | ControllerPreset = "default") -> None:
@@ -118,8 +152,16 @@ class ControlledEnv:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.env, name)
 
+    @property
+    def action_mode(self) -> str:
+        """``"absolute"`` (the arm part of an action is the end-effector target) or ``"delta"`` (an increment)."""
+        return "absolute" if self.preset.absolute else "delta"
+
     def action_limit(self) -> float:
-        """The largest |a| per translation / rotation dimension a policy step admits at the current speed."""
+        """The largest |a| per translation / rotation dimension a policy step admits at the current speed (no limit
+        for absolute targets: they are poses, not increments)."""
+        if self.preset.absolute:
+            return math.inf
         return self.preset.at_speed(self.speed)[0] * self.preset.action_range
 
     def set_speed(self, speed: float) -> None:
@@ -133,6 +175,7 @@ class ControlledEnv:
         ctrl = self.env.raw.robots[0].controller
         ctrl.kp = np.full(6, kp)
         ctrl.kd = np.full(6, kd)
+        ctrl.use_delta = not p.absolute
         r = p.action_range
         ctrl.input_max, ctrl.input_min = np.full(6, r), np.full(6, -r)
         scale = np.array([POS_SCALE] * 3 + [ROT_SCALE] * 3)
@@ -150,7 +193,16 @@ class ControlledEnv:
         p = self.preset
         a = np.asarray(action, dtype=np.float64).copy()
         n, _, _ = p.at_speed(self.speed)
-        a[:6] = np.clip(a[:6], -n * p.action_range, n * p.action_range) / n
+        if not p.absolute:  # an increment is split over the sub-steps; an absolute target is held through them
+            a[:6] = np.clip(a[:6], -n * p.action_range, n * p.action_range) / n
+        else:
+            far = float(np.linalg.norm(a[:3] - self.env.eef_pose()[0]))
+            if not far <= MAX_TARGET_DISTANCE:
+                raise ValueError(
+                    f"controller preset {p.name!r} takes absolute end-effector targets, got one {far:.2f} m from the "
+                    f"hand (more than {MAX_TARGET_DISTANCE} m): a delta action? Run delta-action policies on a delta "
+                    "preset (default, wide, stiff, substep, matched)"
+                )
         raw = self.env.raw
         self.policy_steps += 1
         # Split the 25 simulation steps of a policy step as evenly as possible over the n controller steps.
@@ -169,7 +221,10 @@ class ControlledEnv:
         return out
 
     def _gap(self, a, pos0, rot0, pos1, rot1) -> None:
-        g_pos, g_rot = step_gap(a, pos0, rot0, pos1, rot1, action_range=self.preset.action_range)
+        if self.preset.absolute:
+            g_pos, g_rot = target_gap(a, pos1, rot1)
+        else:
+            g_pos, g_rot = step_gap(a, pos0, rot0, pos1, rot1, action_range=self.preset.action_range)
         self.control_gap["pos"] += g_pos
         self.control_gap["rot"] += g_rot
         self.control_gap["n"] += 1
@@ -208,6 +263,17 @@ def step_gap(
     pos_gap = float(np.linalg.norm(a[:3] * POS_SCALE - (np.asarray(pos1) - np.asarray(pos0))))
     realised = quat_to_rotvec(matrix_to_quat(np.asarray(rot1) @ np.asarray(rot0).T))
     rot_gap = float(np.linalg.norm(a[3:6] * ROT_SCALE - realised))
+    return pos_gap, rot_gap
+
+
+def target_gap(action: np.ndarray, pos1: np.ndarray, rot1: np.ndarray) -> tuple[float, float]:
+    """Controller gap of one control step towards an absolute target: |target - reached| end-effector position (m)
+    and the angle (rad) between the target orientation (the action's axis-angle ``[3:6]``, world frame) and the
+    reached rotation ``(3, 3)``."""
+    a = np.asarray(action, dtype=np.float64)
+    pos_gap = float(np.linalg.norm(a[:3] - np.asarray(pos1, dtype=np.float64)))
+    target = quat_to_matrix(rotvec_to_quat(a[3:6]))
+    rot_gap = float(np.linalg.norm(quat_to_rotvec(matrix_to_quat(target @ np.asarray(rot1, dtype=np.float64).T))))
     return pos_gap, rot_gap
 
 
