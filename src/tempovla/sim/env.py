@@ -168,6 +168,8 @@ class LiberoEnv:
     def __init__(self, config: EnvConfig) -> None:
         self.config = config
         self.info = task_info(config.suite, config.task_index)
+        if config.images:
+            ensure_gl_backend()
         from libero.libero.envs.env_wrapper import ControlEnv
 
         cams = ["agentview", "robot0_eye_in_hand"]
@@ -200,6 +202,11 @@ class LiberoEnv:
         self.goal_entities = entities
         self._pin_fixtures()
         self._fast_physics()  # robosuite's repeated sub-step physics taken away; results bit for bit the same
+        if config.images:
+            from tempovla.sim.render import fast_offscreen
+
+            # the cheap offscreen settings, for training data and rollouts alike (tempovla.sim.render)
+            fast_offscreen(self.raw, config.camera_size)
 
     # --------------------------------------------------------------------------------------------------- properties
     @property
@@ -481,6 +488,24 @@ class LiberoEnv:
             fresh = True
 
         sim.forward, sim.step, raw._pre_action = forward, step, _pre_action
+
+
+def ensure_gl_backend() -> str:
+    """The offscreen OpenGL backend cameras render with: ``$MUJOCO_GL`` when it is ``egl`` or ``osmesa``, else the
+    first that works, set in the environment before robosuite reads it (:func:`tempovla.sim.render.pick_gl_backend`;
+    a one-line ``RuntimeError`` naming the missing library when neither does)."""
+    import sys
+
+    current = os.environ.get("MUJOCO_GL", "").lower()
+    if current in ("egl", "osmesa"):
+        return current
+    if "robosuite" in sys.modules:
+        raise RuntimeError(
+            "cameras need MUJOCO_GL=egl or MUJOCO_GL=osmesa set before the simulator is first imported in this process"
+        )
+    from tempovla.sim.render import pick_gl_backend
+
+    return pick_gl_backend(apply=True)
 
 
 def make_env(
