@@ -88,3 +88,17 @@ def test_length_mismatch_and_unknown_suffix(tmp_path):
     (tmp_path / "x.csv").write_text("1")
     with pytest.raises(ValueError, match=r"unsupported file type '\.csv'"):
         read_episodes(tmp_path / "x.csv")
+
+
+def test_an_observation_key_with_a_slash_reads_back_from_its_nested_group(tmp_path):
+    # h5py stores obs/view/agentview as a group "view" holding "agentview"; reading it must not trip on the group
+    frames = np.arange(3 * 4 * 4 * 3, dtype=np.uint8).reshape(3, 4, 4, 3)
+    with h5py.File(tmp_path / "d.hdf5", "w") as f:
+        g = f.create_group("data/demo_0")
+        g["actions"] = np.zeros((3, 7))
+        g.create_dataset("obs/agentview_rgb", data=frames, chunks=(1, 4, 4, 3), compression="gzip")
+        g["obs/view/agentview"] = frames[:, ::-1]
+    (ep,) = read_episodes(tmp_path / "d.hdf5")
+    assert sorted(ep.obs) == ["agentview_rgb", "view/agentview"]
+    np.testing.assert_array_equal(ep.obs["agentview_rgb"], frames)
+    np.testing.assert_array_equal(ep.obs["view/agentview"], frames[:, ::-1])

@@ -155,3 +155,17 @@ def test_policy_inputs_mark_simulator_state_as_privileged() -> None:
     assert policy_inputs((), ("robot0_eef_pos", "akita_black_bowl_1_pos"))["privileged"]
     assert policy_inputs(("observation.images.image",), (), "lerobot")["privileged"] is False
     assert policy_inputs((), (), "libero")["privileged"] is False  # ee_pos, ee_ori, gripper_states
+
+
+def test_the_vision_preset_is_a_resnet_on_64_pixel_cameras() -> None:
+    from tempovla.policy.config import preset
+
+    cfg = ModelConfig(**preset("vision").model, state_dim=9, image_keys=("agentview_rgb",))
+    assert (cfg.image_encoder, cfg.encoder_size, cfg.image_shift) == ("resnet", 64, 4)
+
+
+def test_the_generator_stores_camera_frames_only_compressed() -> None:
+    from tempovla.expert.generate import is_camera
+
+    assert is_camera(np.zeros((5, 128, 128, 3), np.uint8))
+    assert not is_camera(np.zeros((5, 128, 128, 3), np.float32)) and not is_camera(np.zeros((5, 9), np.uint8))

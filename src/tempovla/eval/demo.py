@@ -27,7 +27,7 @@ BUDGETS = ("data", "libero")
 VISION_CAMERAS = ("agentview_rgb", "eye_in_hand_rgb")
 VISION_STATE_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 #: Training steps of each vision demo policy.
-VISION_TRAIN_STEPS = 3000
+VISION_TRAIN_STEPS = 1500
 
 
 @dataclass(frozen=True)

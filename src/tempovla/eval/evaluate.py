@@ -114,12 +114,27 @@ def check_request(
             raise ValueError(f"run {str(run)!r} of policy {name!r} has no config.json (is it a tempovla train run?)")
     if resume and episodes_log is None:
         raise ValueError("resume needs an episodes log to resume from")
+    check_renderer(policies, config)
     count = n_tasks(config.suite)  # builds LIBERO's benchmark object: once, not per task
     tasks = config.tasks if config.tasks is not None else tuple(range(count))
     for t in tasks:
         if not 0 <= t < count:
             raise ValueError(f"task index {t} is out of range for {config.suite} (0..{count - 1})")
     return tuple(tasks)
+
+
+def check_renderer(policies: dict[str, str], config: EvalConfig) -> None:
+    """Where a policy reads cameras (or a VLM scheduler looks), an offscreen renderer must work here: checked (and
+    the GL backend chosen) before the simulator is imported, else one line naming the missing library."""
+    from tempovla.eval.jobs import needs_camera
+    from tempovla.sim.env import ensure_gl_backend
+
+    facts = [policy_facts(run) for run in policies.values()]
+    if any(needs_camera(f["image_keys"], cond) for f in facts for cond in config.conditions):
+        try:
+            ensure_gl_backend()
+        except RuntimeError as exc:
+            raise ValueError(f"the cameras cannot be rendered here: {exc}") from None
 
 
 def run_sweep(jobs: list[dict], config: EvalConfig, log: EpisodesLog, progress: bool, *, initial: int) -> list[dict]:

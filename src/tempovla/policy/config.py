@@ -304,10 +304,20 @@ PRESETS: dict[str, Preset] = {
     # The default: minutes on 2 cores, >= 200 samples/s at batch 64.
     "small": Preset("CPU training (the default)", {}, {}),
     # Cameras and proprioception (tempovla train --preset vision --image-keys ... --state-keys robot0_...): the
-    # GroupNorm ResNet with spatial-softmax keypoints on both cameras, area-downsampled 128 -> 64, random shift 4 px.
+    # GroupNorm ResNet with spatial-softmax keypoints on both cameras, area-downsampled 128 -> 64, random shift 4 px;
+    # tiny's transformer, so that the encoder gets the CPU (125 samples per CPU-second against 86 with small's).
     "vision": Preset(
         "a policy on pixels and proprioception (CPU)",
-        dict(image_encoder="resnet", encoder_size=64, image_shift=4),
+        dict(
+            d_model=64,
+            num_heads=4,
+            prefix_layers=1,
+            expert_layers=2,
+            mod_hidden=64,
+            image_encoder="resnet",
+            encoder_size=64,
+            image_shift=4,
+        ),
         dict(steps=4000, batch_size=64),
     ),
     # The paper's LIBERO recipe (Table 4): batch 512, 30k iterations, 1k warm-up, lr 5e-5 -> 5e-7. Needs accelerators.
