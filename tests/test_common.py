@@ -260,3 +260,22 @@ def test_weights_fingerprint_ignores_header_order_and_sees_every_byte(tmp_path):
     bad.write_bytes(b"\x05\x00")
     with pytest.raises(ValueError, match=r"bad.safetensors: not a readable safetensors file"):
         weights_fingerprint(bad)
+
+
+def test_config_from_args_takes_the_fields_a_command_has_and_refuses_an_unknown_one():
+    import argparse
+    from dataclasses import dataclass
+
+    from tempovla.common import config_from_args
+
+    @dataclass(frozen=True)
+    class Cfg:
+        suite: str
+        workers: int = 1
+        seed: int = 0
+
+    args = argparse.Namespace(suite="libero_object", workers=2, no_progress=True)
+    assert config_from_args(Cfg, args) == Cfg("libero_object", 2, 0)
+    assert config_from_args(Cfg, args, suite="libero_10", seed=3) == Cfg("libero_10", 2, 3)
+    with pytest.raises(TypeError, match="Cfg has no field 'suites'"):
+        config_from_args(Cfg, args, suites="x")

@@ -79,6 +79,19 @@ def check_at_least(config: Any, **minimums: int) -> None:
             raise ValueError(f"{name} must be >= {minimum}, got {value}")
 
 
+def config_from_args(cls: type, args: Any, **given: Any) -> Any:
+    """A frozen dataclass config from a parsed command line: each field from the argparse attribute of the same name
+    where the command has one, ``given`` (values the command converts or renames) over them, the rest the defaults."""
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(given) - names)
+    if unknown:
+        raise TypeError(f"{cls.__name__} has no field {unknown[0]!r}")
+    taken = {n: getattr(args, n) for n in names if hasattr(args, n) and n not in given}
+    return cls(**taken, **given)
+
+
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
     """``" (did you mean 'libero'?)"`` for the closest of ``choices`` (difflib), or ``""`` when none is close."""
     import difflib  # only on an error path: not paid at import

@@ -32,7 +32,7 @@ def _policies(runs: list[str], served: list[str] | None = None) -> dict[str, str
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from tempovla.common import parse_speeds, write_json_atomic
+    from tempovla.common import config_from_args, parse_speeds, write_json_atomic
     from tempovla.eval.evaluate import EvalConfig, evaluate
     from tempovla.eval.report import (
         markdown_table,
@@ -42,25 +42,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     )
 
     tasks = tuple(int(t) for t in args.tasks.split(",")) if args.tasks else None
-    config = EvalConfig(
-        suite=args.suite,
+    config = config_from_args(
+        EvalConfig,
+        args,
         speeds=parse_speeds(args.speeds) if args.speeds else (),
         schedulers=tuple(args.scheduler or ()),
-        episodes_per_task=args.episodes_per_task,
-        first_episode=args.first_episode,
         tasks=tasks,
-        execute_steps=args.execute_steps,
         num_inference_steps=args.inference_steps,
-        max_steps=args.max_steps,
-        workers=args.workers,
-        seed=args.seed,
         vlm_options=_vlm_options(args),
-        controller=args.controller,
-        single_speed_everywhere=args.single_speed_everywhere,
-        settle_steps=args.settle_steps,
-        backend=args.backend,
-        ray_address=args.ray_address,
-        obs_names=args.obs_names,
     )
     out = Path(args.json)
     log = episodes_log_path(out)

@@ -53,21 +53,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_generate(args: argparse.Namespace) -> int:
+    from tempovla.common import config_from_args
     from tempovla.expert.generate import GenerateConfig, generate, generate_suites, parse_suites
 
     suites = parse_suites(args.suite)
-    cfg = GenerateConfig(
-        suite=suites[0],
-        episodes_per_task=args.episodes_per_task,
-        out=args.out,
-        tasks=args.tasks,
-        images=args.images,
-        workers=args.workers,
-        seed=args.seed,
-        max_attempts=args.max_attempts,
-        max_steps=args.max_steps,
-        init_states=args.init_states,
-    )
+    cfg = config_from_args(GenerateConfig, args, suite=suites[0])
     if len(suites) == 1:
         summaries = generate(cfg, show_progress=not args.no_progress)
     else:
