@@ -15,7 +15,7 @@ demonstrations with uneven pace, hesitation and corrections. This module gives t
   or the fingers' own time plus a reaction time (:meth:`EpisodePace.dwell`);
 * a per-axis cap on the translation command (:meth:`EpisodePace.cap`), which leaves re-timing headroom (below).
 
-Why the dwells and the caps (issue 15, traced with ``benchmarks/trace_replay.py``; numbers in docs/testbed.md):
+Why the dwells and the caps (the traces and numbers: docs/notes/2026-12-24-testbed-measurements.md):
 
 * re-timing at speed s multiplies a step's command by about s and the OSC controller clips each component at 1, so
   every 1x component above 1/s loses motion that an open-loop replay never makes up: demos that cruised at 0.55 to

@@ -1,5 +1,5 @@
 """The wire format of ``tempovla serve``: :mod:`tempovla_client.protocol`, re-exported (one copy, in the
-``tempovla-client`` distribution under ``clients/python``, which tempovla ships too)."""
+``tempovla-client`` distribution under ``clients/python``, which tempovla's ``serve`` extra installs)."""
 
 from tempovla_client.protocol import (  # noqa: F401 - re-exported
     ERROR_CODES,
