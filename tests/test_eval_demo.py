@@ -105,3 +105,21 @@ def test_wait_all_dates_each_process_by_its_own_end_and_names_a_failure(tmp_path
     with pytest.raises(RuntimeError, match="stage 'bad' failed") as err:
         wait_all({"bad": failing}, 0.05)
     assert "bad value 7" in str(err.value)
+
+
+def test_the_vision_demo_reads_cameras_and_proprioception_and_targets_70_percent():
+    from tempovla.eval.demo import VISION_CAMERAS, VISION_STATE_KEYS
+
+    cfg = DemoConfig(speeds=(0.5, 1.0, 1.5)).with_vision()
+    assert cfg.vision and cfg.preset == "vision" and cfg.train_steps == 1500
+    assert VISION_CAMERAS == ("agentview_rgb", "eye_in_hand_rgb") and all(
+        k.startswith("robot0_") for k in VISION_STATE_KEYS
+    )
+    three = results(140)
+    one = next(r for r in three["results"] if r["policy"] == "tempo" and r["speed"] == 1.0)
+    one.update(success_rate=0.72, success_ci=[0.6, 0.85])
+    checks = dict(target_checks(three, cfg, 900, 1800))
+    assert checks["success at 1x 72% [60, 85] (target >= 70%)"] is True
+    text = summary_markdown(three, cfg, {"total_s": 900, "generate_s": 1, "train_s": 2, "eval_s": 3})
+    assert "`tempovla demo --vision`" in text and "two cameras and the robot's hand pose and gripper only" in text
+    assert "wall time 15.0 min (target <= 30 min)" in text
