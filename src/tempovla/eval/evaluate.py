@@ -33,6 +33,7 @@ metrics (:mod:`~tempovla.eval.metrics`); :func:`evaluate` here is the sweep that
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -67,11 +68,10 @@ def evaluate(
         resume: skip the episodes already in ``episodes_log`` (written under the same configuration; another one is
             refused with the differing field named). Without it an existing log is started over.
     """
-    tasks = check_request(policies, config, episodes_log, resume)
+    tasks, policy = check_request(policies, config, episodes_log, resume)
     # what the training data tells, known before the sweep: a leaky evaluation is warned about first
     facts = {name: training_facts(run, config.speeds) for name, run in policies.items()}
     held_out = check_held_out(policies, config, tasks, {name: f["start_states"] for name, f in facts.items()})
-    policy = {name: policy_facts(run) for name, run in policies.items()}
     header = log_header(policies, config, policy)
     done = read_log(episodes_log, header) if resume else {}
     jobs = build_jobs(policies, config, tasks, done, policy)
@@ -97,8 +97,9 @@ def evaluate(
 
 def check_request(
     policies: dict[str, str], config: EvalConfig, episodes_log: str | os.PathLike | None, resume: bool
-) -> tuple[int, ...]:
-    """Refuse what cannot be evaluated, before anything runs; returns the evaluated task indices."""
+) -> tuple[tuple[int, ...], dict[str, dict[str, Any]]]:
+    """Refuse what cannot be evaluated, before anything runs; returns the evaluated task indices and each policy's
+    :func:`~tempovla.eval.jobs.policy_facts` (read once, here)."""
     from tempovla.sim.env import check_suite, n_tasks
 
     check_suite(config.suite)
@@ -114,22 +115,22 @@ def check_request(
             raise ValueError(f"run {str(run)!r} of policy {name!r} has no config.json (is it a tempovla train run?)")
     if resume and episodes_log is None:
         raise ValueError("resume needs an episodes log to resume from")
-    check_renderer(policies, config)
+    facts = {name: policy_facts(run) for name, run in policies.items()}
+    check_renderer(facts.values(), config)
     count = n_tasks(config.suite)  # builds LIBERO's benchmark object: once, not per task
     tasks = config.tasks if config.tasks is not None else tuple(range(count))
     for t in tasks:
         if not 0 <= t < count:
             raise ValueError(f"task index {t} is out of range for {config.suite} (0..{count - 1})")
-    return tuple(tasks)
+    return tuple(tasks), facts
 
 
-def check_renderer(policies: dict[str, str], config: EvalConfig) -> None:
+def check_renderer(facts: Iterable[dict[str, Any]], config: EvalConfig) -> None:
     """Where a policy reads cameras (or a VLM scheduler looks), an offscreen renderer must work here: checked (and
     the GL backend chosen) before the simulator is imported, else one line naming the missing library."""
     from tempovla.eval.jobs import needs_camera
     from tempovla.sim.env import ensure_gl_backend
 
-    facts = [policy_facts(run) for run in policies.values()]
     if any(needs_camera(f["image_keys"], cond) for f in facts for cond in config.conditions):
         try:
             ensure_gl_backend()
