@@ -20,6 +20,7 @@ Each worker owns what it keeps between jobs (its loaded policies, one simulator,
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import multiprocessing as mp
@@ -37,7 +38,7 @@ import numpy as np
 
 from tempovla.common import atomic_path
 from tempovla.eval.config import BACKENDS  # noqa: F401 - the backends here, named once in the config
-from tempovla.eval.jobs import episode_seed
+from tempovla.eval.jobs import EpisodeJob, episode_seed
 from tempovla.policy.adapter import ServedChunkPolicy, TorchChunkPolicy, is_served
 
 RAY_INSTALL_HINT = "the ray backend needs Ray: pip install -e '.[ray]'"
@@ -102,48 +103,41 @@ class EpisodeWorker:
             self.states[(suite, task)] = init_states(suite, task)
         return self.states[(suite, task)]
 
-    def run(self, job: dict) -> list[dict]:
+    def run(self, job: EpisodeJob) -> list[dict]:
         """Run the episodes of one job; one record per episode (the rollout's, plus where it ran)."""
         from tempovla.control.rollout import RolloutConfig, rollout
         from tempovla.control.schedulers import make_scheduler
 
-        policy = self.policy(job["run"], job["num_inference_steps"], job.get("out_of_range"))
-        env = self.simulator(
-            job["suite"],
-            job["task"],
-            job["images"],
-            job["controller"],
-            job.get("camera_size"),
-            job.get("obs_names", "tempovla"),
-        )
-        states = self.init_states(job["suite"], job["task"])
-        scheduler = make_scheduler(job["condition"], object_keys=job["object_keys"], **job["vlm_options"])
+        policy = self.policy(job.run, job.num_inference_steps, job.out_of_range)
+        env = self.simulator(job.suite, job.task, job.images, job.controller, job.camera_size, job.obs_names)
+        states = self.init_states(job.suite, job.task)
+        scheduler = make_scheduler(job.condition, object_keys=list(job.object_keys), **job.vlm_options)
         cfg = RolloutConfig(
-            execute_steps=job["execute_steps"],
-            max_steps=job["budget"],
+            execute_steps=job.execute_steps,
+            max_steps=job.budget,
             scale_budget=False,  # the job carries its budget, decided once by the evaluator's rule
-            settle_steps=job["settle_steps"],
+            settle_steps=job.settle_steps,
         )
         out = []
         try:
-            for ep in job["episodes"]:
-                noise_seed = episode_seed(job["seed"], job["task"], ep)
+            for ep in job.episodes:
+                noise_seed = episode_seed(job.seed, job.task, ep)
                 policy.reseed(noise_seed)
                 index = ep % len(states)
                 rec = rollout(env, policy, states[index], scheduler=scheduler, config=cfg)
                 rec.update(
                     {
-                        "policy": job["policy"],
-                        "run": job["run_label"],
-                        "condition": job["condition"],
-                        "suite": job["suite"],
-                        "task": job["task"],
+                        "policy": job.policy,
+                        "run": job.run_label,
+                        "condition": job.condition,
+                        "suite": job.suite,
+                        "task": job.task,
                         "episode": ep,
                         "init_state_index": index,
-                        "seed": job["seed"],
+                        "seed": job.seed,
                         "noise_seed": noise_seed,
-                        "controller": job["controller"],
-                        "obs_names": job.get("obs_names", "tempovla"),
+                        "controller": job.controller,
+                        "obs_names": job.obs_names,
                     }
                 )
                 out.append(rec)
@@ -166,9 +160,9 @@ class EpisodeWorker:
 
 
 # ------------------------------------------------------------------------------------------------- process backend
-def single_episode_jobs(jobs: Iterable[dict]) -> list[dict]:
+def single_episode_jobs(jobs: Iterable[EpisodeJob]) -> list[EpisodeJob]:
     """One job per episode, so every record reaches the caller (and the resume log) when its episode ends."""
-    return [{**job, "episodes": [ep]} for job in jobs for ep in job["episodes"]]
+    return [job.with_episodes([ep]) for job in jobs for ep in job.episodes]
 
 
 def _process_worker(jobs: Any, results: Any) -> None:
@@ -199,7 +193,7 @@ def _next_answer(results: Any, procs: Sequence[Any]) -> tuple[bool, Any]:
                 raise RuntimeError(f"an evaluation worker died (exit code {dead[0].exitcode})") from None
 
 
-def run_process(jobs: Sequence[dict], workers: int, on_records: Callable[[list[dict]], None]) -> None:
+def run_process(jobs: Sequence[EpisodeJob], workers: int, on_records: Callable[[list[dict]], None]) -> None:
     """Run ``jobs`` in ``workers`` processes (in this one when ``workers == 1``), calling ``on_records`` as they end;
     the first job that fails raises its exception here."""
     jobs = single_episode_jobs(jobs)
@@ -275,12 +269,12 @@ def unpack_run(blob: bytes, root: str | os.PathLike | None = None) -> str:
     return str(final)
 
 
-def chunked_jobs(jobs: Iterable[dict], chunk: int) -> list[dict]:
+def chunked_jobs(jobs: Iterable[EpisodeJob], chunk: int) -> list[EpisodeJob]:
     """Split each job's episodes into chunks of at most ``chunk`` (one Ray task each)."""
     out = []
     for job in jobs:
-        eps = list(job["episodes"])
-        out += [{**job, "episodes": eps[i : i + chunk]} for i in range(0, len(eps), chunk)]
+        eps = job.episodes
+        out += [job.with_episodes(eps[i : i + chunk]) for i in range(0, len(eps), chunk)]
     return out
 
 
@@ -290,12 +284,12 @@ class _RayWorker:
     def __init__(self) -> None:
         self.worker = EpisodeWorker()
 
-    def run(self, job: dict, blob: bytes) -> list[dict]:
-        return self.worker.run({**job, "run": unpack_run(blob)})
+    def run(self, job: EpisodeJob, blob: bytes) -> list[dict]:
+        return self.worker.run(dataclasses.replace(job, run=unpack_run(blob)))
 
 
 def run_ray(
-    jobs: Sequence[dict],
+    jobs: Sequence[EpisodeJob],
     workers: int,
     on_records: Callable[[list[dict]], None],
     *,
@@ -318,7 +312,7 @@ def run_ray(
     actors: list[Any] = []
     try:
         chunks = chunked_jobs(jobs, chunk)
-        blobs = {run: ray.put(pack_run(run)) for run in dict.fromkeys(job["run"] for job in chunks)}
+        blobs = {run: ray.put(pack_run(run)) for run in dict.fromkeys(job.run for job in chunks)}
         # a dead actor is restarted and its job retried, up to twice (what a task's max_retries=2 was)
         actor_class = ray.remote(num_cpus=1, max_restarts=2, max_task_retries=2)(_RayWorker)
         cpus = max(1, int(ray.cluster_resources().get("CPU", workers)))
@@ -329,7 +323,7 @@ def run_ray(
         def feed(actor: Any) -> None:
             job = next(todo, None)
             if job is not None:
-                pending[actor.run.remote(job, blobs[job["run"]])] = actor
+                pending[actor.run.remote(job, blobs[job.run])] = actor
 
         for actor in actors:
             feed(actor)

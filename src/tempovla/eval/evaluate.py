@@ -40,7 +40,7 @@ from typing import Any
 from tempovla.eval.config import RESULTS_FORMAT, RESULTS_VERSION, EvalConfig, protocol, reference_budgets
 from tempovla.eval.episodes_log import EpisodesLog, log_header, read_log
 from tempovla.eval.held_out import check_held_out, training_facts
-from tempovla.eval.jobs import build_jobs, policy_facts
+from tempovla.eval.jobs import EpisodeJob, build_jobs, policy_facts
 from tempovla.eval.metrics import aggregate
 from tempovla.policy.adapter import is_served
 
@@ -138,13 +138,15 @@ def check_renderer(facts: Iterable[dict[str, Any]], config: EvalConfig) -> None:
             raise ValueError(f"the cameras cannot be rendered here: {exc}") from None
 
 
-def run_sweep(jobs: list[dict], config: EvalConfig, log: EpisodesLog, progress: bool, *, initial: int) -> list[dict]:
+def run_sweep(
+    jobs: list[EpisodeJob], config: EvalConfig, log: EpisodesLog, progress: bool, *, initial: int
+) -> list[dict]:
     """Run the jobs on the configured backend, each record logged as it comes; returns the new records."""
     from tqdm import tqdm
 
     from tempovla.eval.backends import run_process, run_ray
 
-    total = sum(len(j["episodes"]) for j in jobs) + initial
+    total = sum(len(j.episodes) for j in jobs) + initial
     bar = tqdm(total=total, initial=initial, desc=f"eval {config.suite}", unit="ep", disable=not progress)
     new: list[dict] = []
 

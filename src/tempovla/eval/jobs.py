@@ -1,13 +1,16 @@
-"""The jobs of a sweep: what each policy is evaluated under, and one plain-dict job per (task, policy, condition).
+"""The jobs of a sweep: what each policy is evaluated under, and one :class:`EpisodeJob` per (task, policy,
+condition).
 
 A job carries everything a worker needs to run its episodes (:class:`~tempovla.eval.backends.EpisodeWorker`), so it
-can travel to another process or machine as it is.
+can travel to another process or machine as it is (it pickles).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +19,41 @@ from tempovla.data.obs_names import policy_inputs
 from tempovla.eval.config import EvalConfig
 from tempovla.policy.adapter import is_served
 from tempovla.sim.goal_state import owner
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    """The episodes of one (task, policy, condition) and everything a worker needs to run them."""
+
+    policy: str  #: the policy's name in the sweep (its rows' label)
+    run: str  #: where the worker loads it: a run folder, or ``ws://HOST:PORT`` for a served policy
+    suite: str
+    task: int
+    condition: str  #: ``fixed:<speed>`` or a scheduler spec (:func:`~tempovla.control.schedulers.make_scheduler`)
+    episodes: tuple[int, ...]  #: episode indices; episode ``e`` starts from the suite's fixed state ``e mod 50``
+    budget: int  #: the episode's step cap, decided once by the evaluator's budget rule
+    seed: int = 0  #: the sweep's seed (with task and episode: the policy's noise seed, :func:`episode_seed`)
+    execute_steps: int | None = None  #: actions executed per chunk (None: the policy's own)
+    settle_steps: int = 10  #: no-op steps after the initial state is set (LIBERO's evaluation runs 10)
+    images: bool = False  #: render the cameras (an image policy or a VLM scheduler looks)
+    camera_size: int | None = None  #: the policy's camera side (None: LIBERO's 128)
+    num_inference_steps: int | None = None  #: flow-matching steps per chunk (None: the run's own)
+    out_of_range: str | None = None  #: the speed-range rule (:func:`speed_rule`; None: the run's own)
+    object_keys: tuple[str, ...] = ()  #: the objects the phase scheduler watches
+    vlm_options: dict[str, Any] = field(default_factory=dict)  #: options of a VLM scheduler
+    controller: str = "default"  #: the controller preset (:mod:`tempovla.sim.controller`)
+    obs_names: str = "tempovla"  #: the observation naming the policy was trained on
+    run_label: str = ""  #: the run as the records name it (the run folder before a Ray node unpacked it)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "episodes", tuple(int(e) for e in self.episodes))
+        object.__setattr__(self, "object_keys", tuple(self.object_keys))
+        if not self.run_label:
+            object.__setattr__(self, "run_label", self.run)
+
+    def with_episodes(self, episodes: Sequence[int]) -> EpisodeJob:
+        """This job for other episodes only."""
+        return dataclasses.replace(self, episodes=tuple(episodes))
 
 
 def episode_seed(seed: int, task: int, episode: int) -> int:
@@ -119,7 +157,7 @@ def build_jobs(
     tasks: Sequence[int],
     done: dict[tuple, dict] | None = None,
     facts: dict[str, dict[str, Any]] | None = None,
-) -> list[dict]:
+) -> list[EpisodeJob]:
     """The jobs of a sweep, one per (task, policy, condition), each with the episodes not yet ``done``; in task order,
     so that a worker keeps its simulator across the policies and conditions of one task."""
     done = done or {}
@@ -135,27 +173,26 @@ def build_jobs(
                 todo = [ep for ep in episodes if episode_key(name, cond, task, ep, config.seed) not in done]
                 if todo:
                     jobs.append(
-                        {
-                            "policy": name,
-                            "run": str(run),
-                            "run_label": str(run),
-                            "suite": config.suite,
-                            "task": task,
-                            "condition": cond,
-                            "episodes": todo,
-                            "execute_steps": config.execute_steps,
-                            "budget": config.budget(cond),
-                            "settle_steps": config.settle_steps,
-                            "seed": config.seed,
-                            "images": needs_camera(facts[name]["image_keys"], cond),
-                            "camera_size": facts[name]["image_size"],
-                            "num_inference_steps": config.num_inference_steps,
-                            "out_of_range": out_of_range[name],
-                            "object_keys": object_keys[task],
-                            "vlm_options": dict(config.vlm_options),
-                            "controller": config.controller,
-                            "obs_names": config.obs_names or facts[name].get("obs_names", "tempovla"),
-                        }
+                        EpisodeJob(
+                            policy=name,
+                            run=str(run),
+                            suite=config.suite,
+                            task=task,
+                            condition=cond,
+                            episodes=tuple(todo),
+                            budget=config.budget(cond),
+                            seed=config.seed,
+                            execute_steps=config.execute_steps,
+                            settle_steps=config.settle_steps,
+                            images=needs_camera(facts[name]["image_keys"], cond),
+                            camera_size=facts[name]["image_size"],
+                            num_inference_steps=config.num_inference_steps,
+                            out_of_range=out_of_range[name],
+                            object_keys=tuple(object_keys[task]),
+                            vlm_options=dict(config.vlm_options),
+                            controller=config.controller,
+                            obs_names=config.obs_names or facts[name].get("obs_names", "tempovla"),
+                        )
                     )
     return jobs
 
