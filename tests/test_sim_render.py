@@ -3,6 +3,7 @@ simulator) a LIBERO env rendering through them, across a hard reset too."""
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
@@ -86,6 +87,14 @@ def test_clustering_drops_triangles_and_moves_no_vertex_beyond_its_cell(sphere) 
     assert np.linalg.norm(moved, axis=-1).max() <= cell * np.sqrt(3) + 1e-9
 
 
+def test_the_settings_record_is_plain_json() -> None:
+    settings = render.FastSettings(96, 0.01, True, 0, ("robot0_eye_in_hand",))
+    record = json.loads(json.dumps(settings.record()))
+    assert record["offscreen_size"] == 96 and record["mesh_cell_m"] == 0.01 and record["shadowsize"] == 0
+    assert record["near_cell_scale"] == render.NEAR_CELL and record["near_cameras"] == ["robot0_eye_in_hand"]
+    assert render.FastSettings(96, None, False, 4).record()["near_cell_scale"] is None  # no clustering, no finer cell
+
+
 def test_the_render_model_is_a_simplified_copy(sphere) -> None:
     option = mujoco.MjvOption()  # geom groups 0-2 visible, as robosuite's render context has them
     copy = render_model(sphere, option, 0.01)
@@ -128,6 +137,9 @@ def test_a_fast_libero_env_renders_upright_cameras_and_culling_changes_no_pixel(
     with make_env("libero_object", 0, images=True) as env:
         render.fast_offscreen(env)
         assert offscreen_settings(env.sim.model) == CHEAP
+        record = env.env_args()["render"]  # what the data files say about how their images were made
+        assert (record["offscreen_size"], record["offsamples"], record["mesh_cell_m"]) == (128, 0, render.DEFAULT_CELL)
+        assert record["frustum_cull"] and "robot0_eye_in_hand" in record["near_cameras"]
         ctx = env.sim._render_context_offscreen
         assert (ctx.con.offWidth, ctx.con.offHeight, ctx.con.offSamples) == (128, 128, 0)
         before, after = ctx._tempovla_triangles

@@ -220,7 +220,7 @@ class LiberoEnv:
     def env_args(self) -> dict[str, Any]:
         """robomimic-style ``env_args`` metadata for the files this env's episodes are written to."""
         kw = {k: v for k, v in self._kwargs.items() if k != "bddl_file_name"}
-        return {
+        args: dict[str, Any] = {
             "env_name": self.info.name,
             "type": 1,
             "env_kwargs": {
@@ -232,6 +232,12 @@ class LiberoEnv:
                 "task_index": self.info.index,
             },
         }
+        if self.config.images:
+            from tempovla.sim.render import render_record
+
+            # how the images were rendered (tempovla.sim.render's cheap settings), so a reader can match them
+            args["render"] = render_record(self.raw)
+        return args
 
     # ---------------------------------------------------------------------------------------------------- episodes
     def reset(self, init_state: np.ndarray, *, settle_steps: int = 0) -> dict[str, np.ndarray]:
@@ -405,8 +411,8 @@ class LiberoEnv:
         a drawer) at the fixture's sampled pose plus the site's position read from the simulator, which is the site's
         offset in the fixture's frame only while the fixture stands where the freshly loaded model has it: true after
         LIBERO's default hard reset, which reloads the model every time, not after the soft reset this wrapper uses,
-        where the fixture still stands at its last placement and the offset counts it twice (libero_spatial task 7's
-        bowl "on the stove" was sampled 1 m above the floor beside the table and fell onto the floor)."""
+        where the fixture still stands at its last placement and the offset counts it twice (a bowl "on the stove" is
+        then sampled in the air beside the table and falls onto the floor)."""
         import xml.etree.ElementTree as ET
 
         root = ET.fromstring(self.raw.model.get_xml())

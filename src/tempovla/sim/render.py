@@ -13,14 +13,13 @@ mesh triangles a frame (scanned objects, the Panda's visual meshes).
 * ``offsamples = 0`` (edges lose their anti-aliasing: a mean absolute difference of about 2/255 from robosuite's
   image), ``offwidth`` / ``offheight`` = the camera size, ``shadowsize = 0``;
 * the visual meshes drawn from a copy of the model whose triangles are simplified by vertex clustering
-  (:func:`cluster_faces`; libero_object task 0: 308,617 triangles a frame -> 21,921 with the default 12 mm cell), the
+  (:func:`cluster_faces`; the default 12 mm cell leaves a small fraction of a frame's triangles), the
   meshes a rendered camera carries (the gripper, a few centimetres from the wrist camera) with a 4x finer cell; the
   physics keeps the original model;
 * geoms wholly outside a camera's view frustum skipped before they are drawn (the same image, bit for bit).
 
-``benchmarks/bench_render.py`` measures it (libero_object task 0, two 128x128 cameras, 2 shared cores): 105 to 150 ms
-of rendering per env step with robosuite's settings, 9 to 13 ms with these, images within about 3/255 of robosuite's
-(mean absolute difference), in the same orientation.
+``benchmarks/bench_render.py`` measures it: the rendering time per env step with robosuite's settings and with these,
+and how far the images are from robosuite's (mean absolute difference), in the same orientation.
 :func:`pick_gl_backend` chooses EGL or OSMesa by opening a tiny context in a subprocess. Only numpy and mujoco are
 imported here; robosuite's and LIBERO's objects are handled, never imported.
 """
@@ -349,6 +348,19 @@ class FastSettings:
     #: cameras whose carried meshes get the finer cell (:func:`carried_meshes`, :data:`NEAR_CELL`)
     cameras: tuple[str, ...] = ()
 
+    def record(self) -> dict[str, Any]:
+        """The settings as plain JSON values, for the ``env_args`` of the files whose images they rendered."""
+        return {
+            "offscreen_size": self.size,
+            "offsamples": self.samples,
+            "shadowsize": 0,
+            "mesh_cell_m": self.cell,
+            "near_cell_scale": NEAR_CELL if self.cell else None,
+            "near_cameras": list(self.cameras),
+            "frustum_cull": self.cull,
+            "gl": os.environ.get("MUJOCO_GL"),
+        }
+
 
 def _apply(sim: Any, settings: FastSettings) -> None:
     """Put the cheap settings into ``sim``'s model and rebuild its offscreen context from them (once per context)."""
@@ -442,3 +454,10 @@ def fast_offscreen(
         raw._reset_internal = _reset_internal
     raw._tempovla_fast_offscreen = settings
     _apply(raw.sim, settings)
+
+
+def render_record(env: Any) -> dict[str, Any] | None:
+    """What :func:`fast_offscreen` set on ``env`` (:meth:`FastSettings.record`), or ``None`` where it was not applied
+    (robosuite's own settings)."""
+    settings = getattr(_robosuite_env(env), "_tempovla_fast_offscreen", None)
+    return None if settings is None else settings.record()
