@@ -4,7 +4,9 @@ A pure parse of ``src/tempovla/**/*.py`` (nothing is imported or run): every ``i
 the lazy ones inside functions too, relative ones resolved, and ``importlib.import_module("tempovla....")`` with a
 literal name. The top-level modules ``common.py``, ``quiet.py`` and the package's ``__init__.py`` lie below every
 folder; ``cli.py``, the ``tempovla`` command that composes the stages, lies above them all. A folder may import its own
-modules and any layer below it, never one above.
+modules and any layer below it, never one above. No two modules import each other, directly or through others, lazily
+or not (an import under ``if __name__ == "__main__":`` runs in a script, where the module is ``__main__``, and does not
+count).
 """
 
 from __future__ import annotations
@@ -195,3 +197,129 @@ def test_a_planted_upward_import_fails_naming_file_line_and_layers(tmp_path: Pat
 def test_the_checker_on_synthetic_sources(relative: str, source: str, expected: list[tuple]) -> None:
     found = check_source(source, Path(relative))
     assert [(u.line, u.module, u.source, u.target) for u in found] == expected
+
+
+def _outside_main_guard(tree: ast.Module) -> ast.Module:
+    """The module without its ``if __name__ == "__main__":`` blocks."""
+
+    def is_main_guard(node: ast.stmt) -> bool:
+        test = node.test if isinstance(node, ast.If) else None
+        return (
+            isinstance(test, ast.Compare)
+            and isinstance(test.left, ast.Name)
+            and test.left.id == "__name__"
+            and any(isinstance(c, ast.Constant) and c.value == "__main__" for c in test.comparators)
+        )
+
+    return ast.Module(body=[n for n in tree.body if not is_main_guard(n)], type_ignores=[])
+
+
+def module_name(relative: Path) -> str:
+    """``data/episodes.py`` -> ``tempovla.data.episodes``; ``data/__init__.py`` -> ``tempovla.data``."""
+    parts = ["tempovla", *relative.parts[:-1]]
+    return ".".join(parts if relative.stem == "__init__" else [*parts, relative.stem])
+
+
+def import_graph(package_root: Path) -> dict[str, dict[str, int]]:
+    """``{module: {imported tempovla module: line}}`` over the package's files; an import of a name that is no module
+    of the package (``from tempovla.data.episodes import Episode``) is an import of the module that holds it."""
+    files = {module_name(p.relative_to(package_root)): p for p in sorted(package_root.rglob("*.py"))}
+    graph: dict[str, dict[str, int]] = {}
+    for name, path in files.items():
+        relative = path.relative_to(package_root)
+        package = tuple(name.split(".")) if relative.stem == "__init__" else tuple(name.split(".")[:-1])
+        tree = _outside_main_guard(ast.parse(path.read_text(encoding="utf-8"), filename=str(relative)))
+        edges: dict[str, int] = {}
+        for line, module in imported_modules(tree, package):
+            while module and module not in files:
+                module = module.rpartition(".")[0]
+            if module and module != name and module != "tempovla":
+                edges.setdefault(module, line)
+        graph[name] = edges
+    return graph
+
+
+def import_cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """One circle per strongly connected group of modules (Tarjan's algorithm), each as the path that closes it."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    groups: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for nxt in graph.get(node, {}):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            group = []
+            while True:
+                member = stack.pop()
+                group.append(member)
+                if member == node:
+                    break
+            if len(group) > 1:
+                groups.append(sorted(group))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    cycles = []
+    for group in groups:  # a path inside the group from its first member back to it
+        members, start = set(group), group[0]
+        path, seen = [start], {start}
+        while True:
+            nxt = next(m for m in graph[path[-1]] if m in members and (m == start or m not in seen))
+            if nxt == start:
+                break
+            path.append(nxt)
+            seen.add(nxt)
+        cycles.append([*path, start])
+    return cycles
+
+
+def describe_cycle(cycle: list[str], graph: dict[str, dict[str, int]]) -> str:
+    return " -> ".join(f"{a} (line {graph[a][b]})" for a, b in zip(cycle, cycle[1:])) + f" -> {cycle[-1]}"
+
+
+def test_no_module_imports_itself_through_others() -> None:
+    graph = import_graph(PACKAGE)
+    found = [describe_cycle(c, graph) for c in import_cycles(graph)]
+    assert not found, "import circles:\n" + "\n".join(found)
+
+
+def test_a_planted_lazy_circle_is_found_naming_its_path(tmp_path: Path) -> None:
+    copy = tmp_path / "tempovla"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__", "assets"))
+    target = copy / "retime" / "layout.py"
+    source = target.read_text(encoding="utf-8")
+    # retime/segment.py imports retime/layout.py; a lazy import back closes a circle
+    assert "tempovla.retime.layout" in nx_reach(import_graph(copy), "tempovla.retime.segment")
+    target.write_text(source + "\n\ndef _planted():\n    from tempovla.retime.segment import segment\n\n    return segment\n")
+    cycles = import_cycles(import_graph(copy))
+    assert len(cycles) == 1 and {"tempovla.retime.layout", "tempovla.retime.segment"} <= set(cycles[0])
+    assert cycles[0][0] == cycles[0][-1]  # a closed path
+    # under a script's main guard the same import makes no circle
+    target.write_text(source + '\n\nif __name__ == "__main__":\n    from tempovla.retime.segment import segment\n')
+    assert import_cycles(import_graph(copy)) == []
+
+
+def nx_reach(graph: dict[str, dict[str, int]], start: str) -> set[str]:
+    """The modules ``start`` imports, directly or through others."""
+    seen, todo = set(), [start]
+    while todo:
+        for nxt in graph.get(todo.pop(), {}):
+            if nxt not in seen:
+                seen.add(nxt)
+                todo.append(nxt)
+    return seen
+
+
+def test_the_circle_finder_on_a_small_graph() -> None:
+    graph = {"a": {"b": 1}, "b": {"c": 2}, "c": {"a": 3, "d": 4}, "d": {}, "e": {"e": 5}}
+    assert import_cycles(graph) == [["a", "b", "c", "a"]]  # a self-import is no circle between modules
+    assert describe_cycle(["a", "b", "c", "a"], graph) == "a (line 1) -> b (line 2) -> c (line 3) -> a"

@@ -231,7 +231,7 @@ def test_cli_subprocess_trains_a_tiny_run(data, tmp_path):
 
 
 def test_the_entry_point_prints_one_line_and_exits_2_on_bad_input(data, tmp_path, capsys):
-    from tempovla.policy.train import main
+    from tempovla.policy.cli import train_main as main
 
     assert main(["--data", str(data), "--out", str(tmp_path / "b"), "--conditioning", "txt"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -8,7 +8,8 @@ import pytest
 pytest.importorskip("libero.libero", reason="needs the sim extra: pip install -e '.[sim]'")
 
 from tempovla.data.episodes import Episode
-from tempovla.sim.goal_state import GOAL_PROGRESS_KEY, progress_vector, with_goal_progress
+from tempovla.sim.goal_episodes import with_goal_progress
+from tempovla.sim.goal_state import GOAL_PROGRESS_KEY, progress_vector
 
 pytestmark = pytest.mark.sim
 

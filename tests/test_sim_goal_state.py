@@ -8,6 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from tempovla.sim.goal_episodes import with_goal_slots
 from tempovla.sim.goal_state import (
     GOAL_JOINT_SLOTS,
     GOAL_SLOTS,
@@ -16,7 +17,6 @@ from tempovla.sim.goal_state import (
     goal_entities,
     goal_slots,
     owner,
-    with_goal_slots,
 )
 
 HAS_LIBERO = importlib.util.find_spec("libero") is not None

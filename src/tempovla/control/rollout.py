@@ -30,7 +30,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from tempovla.common import check_at_least
-from tempovla.control.schedulers import ChunkContext, FixedScheduler, Scheduler
+from tempovla.control.context import ChunkContext, Scheduler
+from tempovla.control.schedulers import FixedScheduler
 from tempovla.retime.rotations import quat_to_matrix
 from tempovla.sim.controller import SETTLE_STEPS, step_gap, target_gap
 

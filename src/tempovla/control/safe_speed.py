@@ -26,7 +26,7 @@ its start height.
 
 The hand's pace is its travel per environment step over the last chunk divided by that chunk's commanded speed: the
 pace the policy moves at in 1x terms, so a fast chunk in free space does not read as more free. The finger rules
-(:data:`~tempovla.control.schedulers.GRIP_EPS`, ``OPEN_WIDTH``, ``PINCHED_WIDTH``, :func:`finger_width`) are the
+(:data:`~tempovla.control.context.GRIP_EPS`, ``OPEN_WIDTH``, ``PINCHED_WIDTH``, :func:`finger_width`) are the
 phase scheduler's. The defaults were read off the scripted experts' demonstrations of the four LIBERO suites at 1x:
 transit runs at 6-10 mm per step, the approach slows to 0-5; fingers closed on nothing measure under 2.5 mm, on a
 bowl's rim 3-5, on a can or a mug 20-65. Every speed is clamped into the policy's training range, and ``fast`` unset
@@ -41,14 +41,14 @@ from typing import Any
 import numpy as np
 
 from tempovla.common import check_speed
-from tempovla.control.policy_access import clamp_speed, policy_speed_range, speed_tiers
-from tempovla.control.schedulers import (
+from tempovla.control.context import (
     GRIP_EPS,
     OPEN_WIDTH,
     PINCHED_WIDTH,
     ChunkContext,
     finger_width,
 )
+from tempovla.control.policy_access import clamp_speed, policy_speed_range, speed_tiers
 
 #: Options of ``safe:key=value,...``.
 SAFE_OPTIONS = ("fast", "carry", "pinched", "medium", "slow", "pace", "high")

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from tempovla.common import check_speed
+from tempovla.control.context import ChunkContext
 from tempovla.control.policy_access import (
     ChunkSampler,
     chunk_sampler,
@@ -39,7 +40,6 @@ from tempovla.control.policy_access import (
     policy_speed_range,
     speed_tiers,
 )
-from tempovla.control.schedulers import ChunkContext
 
 #: Options of ``uncertainty:key=value,...``.
 UNCERTAINTY_OPTIONS = ("k", "fast", "medium", "slow", "fallback", "low", "high", "qlow", "qhigh", "warmup", "ref")

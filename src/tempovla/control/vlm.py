@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from tempovla.common import format_speed
-from tempovla.control.schedulers import ChunkContext
+from tempovla.control.context import ChunkContext
 
 DEFAULT_ALLOWED = (0.75, 1.0, 1.25, 1.5)
 FAULT_KINDS = ("timeout", "http_error", "connection_error", "refusal", "garbage")

@@ -23,40 +23,16 @@ import os
 import re
 import sys
 from collections.abc import Iterable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from tempovla.common import atomic_path
+from tempovla.data.episode import Episode
 from tempovla.data.libero_release import is_release_attrs, release_attrs
 
 EPISODE_SUFFIXES = (".hdf5", ".h5", ".npz")
-
-
-@dataclass(frozen=True)
-class Episode:
-    """One demonstration.
-
-    Attributes:
-        name: its key in the file (``demo_3``), prefixed with the file stem when read from a directory.
-        actions: ``(T, D)`` float64.
-        obs: observation arrays, each ``(T, ...)``.
-        states: ``(T, S)`` simulator states, or None.
-        attrs: file-level attributes merged with the episode's own (the episode's win).
-        extras: other per-step arrays (``rewards``, ``dones``).
-    """
-
-    name: str
-    actions: np.ndarray
-    obs: dict[str, np.ndarray] = field(default_factory=dict)
-    states: np.ndarray | None = None
-    attrs: dict[str, Any] = field(default_factory=dict)
-    extras: dict[str, np.ndarray] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return len(self.actions)
 
 
 def _natural_key(name: str) -> list:

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from tempovla.common import atomic_path
+from tempovla.data.episode import Episode
 
 CODEBASE_VERSION = "v3.0"
 #: Our sidecar file; bumped ``EXPORT_VERSION`` whenever its content changes meaning.
@@ -608,8 +609,6 @@ def _split_episodes(
     episodes_meta: list[dict[str, Any]],
 ) -> list[Any]:
     """The frames of the whole dataset as episodes, each in frame order, with its name and attributes."""
-    from tempovla.data.episodes import Episode
-
     episode_of = cat["episode_index"]
     order = np.lexsort((cat["frame_index"], episode_of))
     out = []

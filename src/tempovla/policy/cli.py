@@ -184,3 +184,26 @@ def register(subparsers: Any) -> None:
     )
     add_train_arguments(p)
     p.set_defaults(func=run_train)
+
+
+def train_main(argv: list[str] | None = None) -> int:
+    """``python -m tempovla.policy.train`` / ``torchrun ... -m tempovla.policy.train``: the same options as
+    ``tempovla train``; a bad input prints one line and exits 2."""
+    import sys
+
+    import torch
+
+    parser = argparse.ArgumentParser(
+        prog="python -m tempovla.policy.train",
+        description="Train a speed-conditioned policy with online VSTA (the options of tempovla train).",
+    )
+    add_train_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run_train(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()

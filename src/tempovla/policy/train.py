@@ -254,13 +254,8 @@ def read_training_episodes(train_cfg: TrainConfig) -> list:
 
     if not train_cfg.data:
         raise ValueError("no training data given (--data DIR)")
-    from tempovla.sim.goal_state import (
-        GOAL_PROGRESS_KEY,
-        GOAL_STATE_KEYS,
-        ROBOT_KEYS,
-        with_goal_progress,
-        with_goal_slots,
-    )
+    from tempovla.sim.goal_episodes import with_goal_progress, with_goal_slots
+    from tempovla.sim.goal_state import GOAL_PROGRESS_KEY, GOAL_STATE_KEYS, ROBOT_KEYS
 
     episodes = read_episodes(train_cfg.data)
     if set(train_cfg.state_keys) & (set(GOAL_STATE_KEYS) - set(ROBOT_KEYS)):
@@ -587,25 +582,7 @@ def _truncate_log(path: Path, step: int) -> None:
     path.write_text("".join(line + "\n" for line in kept))
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m tempovla.policy.train`` / ``torchrun ... -m tempovla.policy.train``: the same options as
-    ``tempovla train``."""
-    import argparse
+if __name__ == "__main__":  # run as a script this module is __main__: importing the CLI makes no circle
+    from tempovla.policy.cli import train_main
 
-    from tempovla.policy.cli import add_train_arguments, run_train
-
-    parser = argparse.ArgumentParser(prog="python -m tempovla.policy.train", description=__doc__.splitlines()[0])
-    add_train_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run_train(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if torch.distributed.is_initialized():
-            torch.distributed.destroy_process_group()
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(train_main())
