@@ -12,6 +12,7 @@ count).
 from __future__ import annotations
 
 import ast
+import itertools
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -283,7 +284,7 @@ def import_cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
 
 
 def describe_cycle(cycle: list[str], graph: dict[str, dict[str, int]]) -> str:
-    return " -> ".join(f"{a} (line {graph[a][b]})" for a, b in zip(cycle, cycle[1:])) + f" -> {cycle[-1]}"
+    return " -> ".join(f"{a} (line {graph[a][b]})" for a, b in itertools.pairwise(cycle)) + f" -> {cycle[-1]}"
 
 
 def test_no_module_imports_itself_through_others() -> None:
@@ -299,7 +300,9 @@ def test_a_planted_lazy_circle_is_found_naming_its_path(tmp_path: Path) -> None:
     source = target.read_text(encoding="utf-8")
     # retime/segment.py imports retime/layout.py; a lazy import back closes a circle
     assert "tempovla.retime.layout" in nx_reach(import_graph(copy), "tempovla.retime.segment")
-    target.write_text(source + "\n\ndef _planted():\n    from tempovla.retime.segment import segment\n\n    return segment\n")
+    target.write_text(
+        source + "\n\ndef _planted():\n    from tempovla.retime.segment import segment\n\n    return segment\n"
+    )
     cycles = import_cycles(import_graph(copy))
     assert len(cycles) == 1 and {"tempovla.retime.layout", "tempovla.retime.segment"} <= set(cycles[0])
     assert cycles[0][0] == cycles[0][-1]  # a closed path

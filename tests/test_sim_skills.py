@@ -192,14 +192,14 @@ def test_a_moka_pots_lid_knob_is_found_and_flat_tops_and_wide_shoulders_have_non
 def test_the_way_down_to_a_grasp_comes_in_above_a_carton_it_would_sweep_through_and_only_then() -> None:
     import numpy as np
 
-    from tempovla.expert.geometry import APPROACH_MARGIN, FINGERTIP_DROP, approach_height
+    from tempovla.expert.geometry import CLEARANCE, HAND, approach_height
 
     # libero_10 task 1 as traced (seed 1, attempt 1): the hand starts at its home pose and goes down diagonally to
     # hover over the cream cheese; the milk carton (12.5 cm tall) stands half way, and the fingers (1.3 cm below the
     # hand) pass it at 0.55-0.59 m, under its top (0.568): it fell onto the cream cheese
     start, hover = np.array([-0.058, 0.0, 0.681]), np.array([0.114, -0.187, 0.502])
     milk = (np.array([0.004, -0.151, 0.437]), np.array([0.057, -0.098, 0.568]))
-    assert np.isclose(approach_height(start, hover, [milk]), 0.568 + FINGERTIP_DROP + APPROACH_MARGIN)
+    assert np.isclose(approach_height(start, hover, [milk]), 0.568 + HAND.fingertip_drop + CLEARANCE.approach_margin)
     # the butter lying flat on the way (1.7 cm tall), or a carton 6 cm beside the path: the straight move
     butter = (np.array([0.022, -0.12, 0.437]), np.array([0.098, -0.08, 0.454]))
     aside = (milk[0] + [0.0, 0.16, 0.0], milk[1] + [0.0, 0.16, 0.0])
@@ -219,7 +219,7 @@ def test_the_way_down_to_a_grasp_comes_in_above_a_carton_it_would_sweep_through_
 def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then() -> None:
     import numpy as np
 
-    from tempovla.expert.geometry import HAND_HALF_LENGTH, HAND_HALF_WIDTH, SLIDE_PAST, overhang_slide
+    from tempovla.expert.geometry import CLEARANCE, HAND, overhang_slide
 
     # libero_goal task 3 as traced (seed 5, attempt 0): the bowl gripped by its robot-side rim, fingers along x
     # (yaw pi/2), the open top drawer's box 10 cm over the table reaching back to x -0.083 and out to y 0.023
@@ -229,16 +229,16 @@ def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then()
     wine = (np.array([-0.212, -0.072, 0.9]), np.array([-0.169, -0.027, 1.057]))  # standing right behind the bowl
     # alone: back toward the robot (-x) until the hand's far end (10.5 cm along the fingers) is 1 cm past x -0.083
     alone = overhang_slide(pt, yaw, [drawer], bowl, [], 0.35)
-    assert np.allclose(alone, [-0.083 - HAND_HALF_LENGTH - 0.01 - pt[0], 0.0, 0.0], atol=1e-9)
+    assert np.allclose(alone, [-0.083 - HAND.half_length - 0.01 - pt[0], 0.0, 0.0], atol=1e-9)
     # the wine bottle blocks that way: sideways (+y) until the hand's side (3.5 cm) is 1 cm past y 0.023
     side = overhang_slide(pt, yaw, [drawer], bowl, [wine], 0.35)
-    assert np.allclose(side, [0.0, 0.023 + HAND_HALF_WIDTH + 0.01 - pt[1], 0.0], atol=1e-9)
+    assert np.allclose(side, [0.0, 0.023 + HAND.half_width + 0.01 - pt[1], 0.0], atol=1e-9)
     # the cream cheese lying flat in that way (1.8 cm over the bowl's bottom) is nudged aside, not a wall (seed 61
     # attempt 2: with it counted, every way was blocked, the lift met the drawer and the bowl slipped out)
     cheese = (np.array([-0.088, 0.097, 0.9]), np.array([-0.007, 0.14, 0.918]))
     assert np.allclose(overhang_slide(pt, yaw, [drawer], bowl, [wine, cheese], 0.35), side, atol=1e-9)
-    # a box just over SLIDE_PAST above the bowl's bottom there is a wall: with the bottle behind, no way is left
-    box = (cheese[0], cheese[1] + [0.0, 0.0, 0.9 + SLIDE_PAST + 0.001 - 0.918])
+    # a box just over CLEARANCE.slide_past above the bowl's bottom is a wall: with the bottle behind, no way is left
+    box = (cheese[0], cheese[1] + [0.0, 0.0, 0.9 + CLEARANCE.slide_past + 0.001 - 0.918])
     assert overhang_slide(pt, yaw, [drawer], bowl, [wine, box], 0.35) is None
     # a drawer beyond the lift, or shut away from the hand's footprint: no slide
     high = (drawer[0] + [0, 0, 0.4], drawer[1] + [0, 0, 0.4])
@@ -253,20 +253,20 @@ def test_a_bowl_under_an_open_drawer_is_slid_out_before_the_lift_and_only_then()
 def test_what_stands_over_an_upright_hand_is_told_by_its_footprint_and_the_lift() -> None:
     import numpy as np
 
-    from tempovla.expert.geometry import HAND_HALF_LENGTH, HAND_HEIGHT, HAND_UNDERSIDE, overhanging
+    from tempovla.expert.geometry import HAND, overhanging
 
     # libero_goal task 3 as traced (seed 61 attempt 24): the rim gripped at x -0.115, fingers along x
     pt, yaw = np.array([-0.115, 0.0, 0.926]), np.pi / 2
     drawer = (np.array([-0.083, -0.213, 1.054]), np.array([0.136, -0.009, 1.122]))
-    (corners,) = overhanging(pt, yaw, [drawer], HAND_HEIGHT)
+    (corners,) = overhanging(pt, yaw, [drawer], HAND.height)
     assert np.allclose(corners.min(axis=0), [-0.083 + 0.115, -0.213])
     # the hand's far end (10.5 cm along the fingers) short of the drawer's front: nothing over it
-    clear = np.array([-0.083 - HAND_HALF_LENGTH - 0.001, 0.0, 0.926])
-    assert overhanging(clear, yaw, [drawer], HAND_HEIGHT) == []
+    clear = np.array([-0.083 - HAND.half_length - 0.001, 0.0, 0.926])
+    assert overhanging(clear, yaw, [drawer], HAND.height) == []
     # the same drawer more than the lift over the hand's underside, or under it: nothing over it
-    assert overhanging(pt, yaw, [drawer], 1.054 - 0.926 - HAND_UNDERSIDE - 0.001) == []
+    assert overhanging(pt, yaw, [drawer], 1.054 - 0.926 - HAND.underside - 0.001) == []
     low = (drawer[0] - [0, 0, 0.2], drawer[1] - [0, 0, 0.2])
-    assert overhanging(pt, yaw, [low], HAND_HEIGHT) == []
+    assert overhanging(pt, yaw, [low], HAND.height) == []
 
 
 def _box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> tuple[object, object]:
@@ -484,30 +484,34 @@ def test_a_bowl_that_slips_out_on_the_lift_is_not_carried_with_an_empty_hand(mon
     fingers on the lift to the carry height (the fingers then read 1.6 mm apart, closed on nothing). The place went
     on with the empty hand before, aiming from the bowl on the table (its lowering went up, to z 1.67); now no place
     starts without the bowl in the fingers, and the bowl is picked again. Traced while a slide out from under the
-    open drawer counted the flat cream cheese box as a wall (``SLIDE_PAST`` 1 cm): set back to that, the way out is
-    blocked again and the bowl slips as traced; at 3 cm it is slid out and does not slip (the next test)."""
-    from tempovla.expert import geometry, skills
-    from tempovla.expert.geometry import EMPTY_GRIP
+    open drawer counted the flat cream cheese box as a wall (``CLEARANCE.slide_past`` 1 cm): set back to that, the
+    way out is blocked again and the bowl slips as traced; at 3 cm it is slid out and does not slip (the next test)."""
+    import dataclasses
 
-    monkeypatch.setattr(geometry, "SLIDE_PAST", 0.01)
+    from tempovla.expert import geometry, skills
+    from tempovla.expert.geometry import GRIP, UPRIGHT, Grasp
+    from tempovla.expert.primitives import ALONE, PickResult
+
+    monkeypatch.setattr(geometry, "CLEARANCE", dataclasses.replace(geometry.CLEARANCE, slide_past=0.01))
 
     widths: list[float] = []
     picks: list[bool] = []
     place, pick = skills.SkillExpert.place, skills.SkillExpert.pick
 
-    def watched_place(self: skills.SkillExpert, obj: str, target: str) -> None:
+    def watched_place(self: skills.SkillExpert, obj: str, target: str, slot: tuple[int, int] = ALONE) -> None:
         widths.append(self.scene.gripper_width())
-        place(self, obj, target)
+        place(self, obj, target, slot)
 
-    def counted_pick(self: skills.SkillExpert, obj: str) -> bool:
-        picks.append(pick(self, obj))
-        return picks[-1]
+    def counted_pick(self: skills.SkillExpert, obj: str, grasp: Grasp = UPRIGHT) -> PickResult:
+        result = pick(self, obj, grasp)
+        picks.append(bool(result))
+        return result
 
     monkeypatch.setattr(skills.SkillExpert, "place", watched_place)
     monkeypatch.setattr(skills.SkillExpert, "pick", counted_pick)
     _attempt("libero_goal", 3, 31, 11)
     assert picks[:1] == [True] and len(picks) >= 2  # lifted once, slipped, picked again
-    assert all(w > EMPTY_GRIP for w in widths)
+    assert all(w > GRIP.empty for w in widths)
 
 
 @needs_libero
@@ -519,6 +523,7 @@ def test_a_bowl_hemmed_in_by_a_bottle_is_slid_out_past_the_flat_cream_cheese(mon
     ran out of the 600 steps (627 with a longer cap). The flat box no longer blocks the slide: the first pick slides
     the bowl sideways past it, the first carry holds it, the demo ends well inside the cap."""
     from tempovla.expert import skills
+    from tempovla.expert.primitives import ALONE
 
     slides: list[object] = []
     places: list[str] = []
@@ -528,9 +533,9 @@ def test_a_bowl_hemmed_in_by_a_bottle_is_slid_out_past_the_flat_cream_cheese(mon
         slides.append(lift_clearance(self, obj, pt))  # type: ignore[arg-type]
         return slides[-1]
 
-    def counted_place(self: skills.SkillExpert, obj: str, target: str) -> None:
+    def counted_place(self: skills.SkillExpert, obj: str, target: str, slot: tuple[int, int] = ALONE) -> None:
         places.append(target)
-        place(self, obj, target)
+        place(self, obj, target, slot)
 
     monkeypatch.setattr(skills.SkillExpert, "lift_clearance", counted)
     monkeypatch.setattr(skills.SkillExpert, "place", counted_place)
@@ -548,20 +553,23 @@ def test_a_pick_stopped_on_the_open_drawer_gives_up_at_once_and_leans(monkeypatc
     straightened on the lift under the drawer and stalled, and the episode ran out of the 600 steps. Now the first
     pick gives up there, and the leaned retry stays leaned up to the carry height."""
     from tempovla.expert import skills
+    from tempovla.expert.geometry import UPRIGHT, Grasp
+    from tempovla.expert.primitives import PickResult
+    from tempovla.expert.skills.pick_place import PICK_PLACE
 
-    picks: list[tuple[bool, int, bool]] = []  # (leaned, steps, lifted)
+    picks: list[tuple[bool, int, PickResult]] = []  # (leaned, steps, lifted)
     lifts: list[bool] = []  # leaned on the lift to the carry height
     pick, move = skills.SkillExpert.pick, skills.SkillExpert.move
 
-    def counted_pick(self: skills.SkillExpert, obj: str) -> bool:
-        leaned, n0 = self.tilt is not None, len(self.rec.actions)
-        lifted = pick(self, obj)
+    def counted_pick(self: skills.SkillExpert, obj: str, grasp: Grasp = UPRIGHT) -> PickResult:
+        leaned, n0 = grasp.tilt is not None, len(self.rec.actions)
+        lifted = pick(self, obj, grasp)
         picks.append((leaned, len(self.rec.actions) - n0, lifted))
         return lifted
 
     def watched_move(self: skills.SkillExpert, target: object, **kwargs: object) -> None:
-        if kwargs.get("max_steps") == 100:  # pick_place's lift to the carry height
-            lifts.append(self.tilt is not None)
+        if kwargs.get("max_steps") == PICK_PLACE.carry_lift_steps:  # pick_place's lift to the carry height
+            lifts.append(kwargs.get("grasp", UPRIGHT).tilt is not None)  # type: ignore[union-attr]
         move(self, target, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(skills.SkillExpert, "pick", counted_pick)
@@ -659,7 +667,7 @@ def test_the_wine_bottle_goes_onto_the_rack_gripped_below_the_palm_and_set_down_
     the palm, tipped and pushed the hand aside, and every grasp closed on nothing; now it is gripped with its top
     clear of the palm, set down until it nearly touches the rack, and stays there."""
     from tempovla.expert.generate import episode_rng, placement_seed
-    from tempovla.expert.geometry import PALM_ABOVE_GRASP
+    from tempovla.expert.geometry import HAND
     from tempovla.expert.run import run_expert
     from tempovla.expert.skills import SkillExpert
     from tempovla.sim.env import make_env
@@ -673,7 +681,7 @@ def test_the_wine_bottle_goes_onto_the_rack_gripped_below_the_palm_and_set_down_
         result = run_expert(env, start, episode_rng(11, 9, 0), max_steps=600)
     finally:
         env.close()
-    assert top - pt[2] > PALM_ABOVE_GRASP
+    assert top - pt[2] > HAND.palm
     assert result.success and len(result.actions) < 400
 
 
@@ -727,7 +735,7 @@ def test_aligning_a_hand_asked_to_lean_turns_it_to_the_lean() -> None:
     import numpy as np
 
     from tempovla.expert.generate import episode_rng, placement_seed
-    from tempovla.expert.geometry import rotvec_of
+    from tempovla.expert.geometry import Grasp, rotvec_of
     from tempovla.expert.skills import SkillExpert
     from tempovla.sim.env import make_env
 
@@ -735,11 +743,11 @@ def test_aligning_a_hand_asked_to_lean_turns_it_to_the_lean() -> None:
     try:
         env.reset(env.sample_init_state(placement_seed(31, 9, 0)), settle_steps=10)
         expert = SkillExpert(env, episode_rng(31, 9, 0))
-        expert.tilt = expert._tilt_toward(expert.scene.site_pos("microwave_1_heating_region"), 0.6)
-        want = expert.tilt @ expert._down()
+        lean = Grasp(tilt=expert._tilt_toward(expert.scene.site_pos("microwave_1_heating_region"), 0.6))
+        want = lean.orientation(expert._down())
         _, r0 = env.eef_pose()
         assert np.linalg.norm(rotvec_of(want @ r0.T)) > 0.5  # the lean is a real turn from where the hand starts
-        expert._align(max_steps=80, tol=0.1)
+        expert._align(max_steps=80, tol=0.1, grasp=lean)
         _, r = env.eef_pose()
     finally:
         env.close()
@@ -757,7 +765,7 @@ def test_lining_up_a_hand_asked_to_lean_ends_once_it_leans() -> None:
     import numpy as np
 
     from tempovla.expert.generate import episode_rng, placement_seed
-    from tempovla.expert.geometry import rotvec_of
+    from tempovla.expert.geometry import Grasp, rotvec_of
     from tempovla.expert.skills import SkillExpert
     from tempovla.sim.env import make_env
 
@@ -766,12 +774,12 @@ def test_lining_up_a_hand_asked_to_lean_ends_once_it_leans() -> None:
         env.reset(env.sample_init_state(placement_seed(31, 3, 0)), settle_steps=10)
         expert = SkillExpert(env, episode_rng(31, 3, 0))
         pos, _ = env.eef_pose()
-        expert.tilt = expert._tilt_toward(pos + np.array([0.3, 0.0, 0.0]), 0.5)
-        want = expert.tilt @ expert._down()
-        expert.line_up(lambda: pos, max_steps=100)  # from top-down: turns to the lean
+        lean = Grasp(tilt=expert._tilt_toward(pos + np.array([0.3, 0.0, 0.0]), 0.5))
+        want = lean.orientation(expert._down())
+        expert.line_up(lambda: pos, max_steps=100, grasp=lean)  # from top-down: turns to the lean
         _, r = env.eef_pose()
         first = len(expert.rec.actions)
-        expert.line_up(lambda: pos, max_steps=100)  # already leaned: ends at once
+        expert.line_up(lambda: pos, max_steps=100, grasp=lean)  # already leaned: ends at once
         again = len(expert.rec.actions) - first
     finally:
         env.close()

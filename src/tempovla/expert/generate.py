@@ -51,7 +51,7 @@ INIT_STATE_SOURCES = ("sampled", "fixed")
 #: Step cap of one expert episode per suite (retries included). LIBERO's own libero_10 demos are about twice as long
 #: as the other suites' (openpi's budgets, set just above each suite's longest training demo: 220 / 280 / 300 steps,
 #: 520 for libero_10, whose longest demo has 505 steps), and a libero_10 task is two of the other suites' tasks in a
-#: row: it gets twice the cap. At 600 most libero_10 failures were two objects, each with a retry, out of steps.
+#: row (two objects, each possibly with a retry): it gets twice the cap.
 EXPERT_MAX_STEPS = {"libero_spatial": 600, "libero_object": 600, "libero_goal": 600, "libero_10": 1200}
 
 

@@ -6,6 +6,7 @@ simulator.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -13,65 +14,96 @@ import numpy as np
 #: z-axis pointing down. LIBERO's robot starts in (almost) this orientation.
 R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
-#: Finger opening (m) under which a grasp is weak: the Panda's fingers are position servos (kp 1000, at most 20 N)
-#: whose squeeze is proportional to how far they stand from closed, so a thin wall (a bowl's or a mug's rim, 4 to
-#: 16 mm) is held with 2 to 8 N and creeps out of the fingers, about 1 mm per step while it hangs (libero_goal task 3,
-#: traced); a can (6 cm) is squeezed at the 20 N limit.
-WEAK_GRIP = 0.02
-#: finger opening (m) at or under which the fingers closed on nothing (fully closed reads about 0.001)
-EMPTY_GRIP = 0.003
 
 
-#: Objects taller than this (m) are bottles and cartons, gripped by the neck near the top (they tip easily).
-TALL = 0.1
-#: How far (m) the Panda palm's underside, between the fingers, stands above the grasp point (the end-effector
-#: site): traced on libero_goal task 9, where the wine bottle's neck top first touched the hand at 3.1 cm (the
-#: hand's body reaches lower at its sides: ``skills.HAND_UNDERSIDE``).
-PALM_ABOVE_GRASP = 0.031
-#: What reaches into the palm narrower than this (m) is a bottle's neck (the wine bottle's: 1.4 cm).
-NECK_WIDTH = 0.03
-#: How far (m) the open fingertips hang below the grasp point (from the fingers' collision geometry).
-FINGERTIP_DROP = 0.013
-#: The open fingers' clear gap (m, between the pads: 7.8 cm measured, less a few millimetres of aim): an object
-#: wider than this across its short side cannot be gripped about its body (a moka pot's hexagon: 8.2 cm across
-#: its corners).
-OPEN_GAP = 0.075
-#: Orientation error (rad, 11.5 degrees) over which the hand is still turning at the hover point: the pick waits
-#: there until it is under (a person lines the fingers up before going down). A pick after the stove knob's turn
-#: started down with the hand 89 degrees short of its yaw and tilted 20 degrees, one finger 4 cm under the other
-#: (libero_10 task 2). At 0.1 rad, just over the rotation dead band, the residual of two in three ordinary picks
-#: waited too (libero_object: 33 of 50 demos changed, 2.5% longer).
-LINE_UP_TOL = 0.2
-#: A knob stands at least this far (m) above the rest of an object's top (a moka pot's lid knob: 1.9 cm).
-KNOB_RISE = 0.012
+@dataclass(frozen=True)
+class HandSize:
+    """The Panda hand around its grasp point (the end-effector site), in metres, from its collision geometry."""
+
+    half_length: float = 0.105  # half the hand body's length along the finger axis: its footprint over a grasp
+    half_width: float = 0.035  # half the hand body's width across the finger axis: its footprint over a grasp
+    underside: float = 0.024  # the hand body's underside over the grasp point (at its sides it reaches below the palm)
+    palm: float = 0.031  # the palm's underside, between the fingers, over the grasp point: the room for a neck's top
+    fingertip_drop: float = 0.013  # how far the open fingertips hang under the grasp point
+    finger_reach: float = 0.05  # how far the open fingers reach out from the grasp point (outer face, half width)
+    open_gap: float = 0.075  # the open fingers' clear gap, less some aim: a body wider across is not gripped about
+    open_fingers: float = 0.075  # the widest object (its smallest horizontal extent) that fits between open fingers
+    height: float = 0.15  # the hand and wrist over the grasp point: the room a hand needs under a fixture
 
 
-#: Objects lower than this (m) and wider than :data:`OPEN_FINGERS` every way are pushed onto a table region rather
-#: than grasped (a plate: 1.9 cm tall, 13.7 cm wide); a flat box that fits between the fingers (the chocolate
-#: pudding: 2.7 cm tall, 4.6 cm across) is picked and placed.
-FLAT_HEIGHT = 0.03
-#: The widest object (m, its smallest horizontal extent) that fits between the open fingers.
-OPEN_FINGERS = 0.075
-#: The Panda hand's body around the grasp point (m, measured from its collision geometry): half its length along
-#: the finger axis, half its width across it, and its underside above the grasp point (the fingertips reach 1.3 cm
-#: below the grasp point, the hand's body starts 2.4 cm above it).
-HAND_HALF_LENGTH, HAND_HALF_WIDTH, HAND_UNDERSIDE = 0.105, 0.035, 0.024
-#: The open fingers around the grasp point (m): how far they reach out (4.5 cm to an open finger's outer face, plus
-#: its half width), how far the fingertips hang below it, and how high an approach clears a neighbour's top.
-FINGER_REACH, APPROACH_MARGIN = 0.05, 0.02  # FINGERTIP_DROP: experts.FINGERTIP_DROP
-#: The hand and wrist above the grasp point (m): the room a hand needs under a fixture (a drawer's underside).
-HAND_HEIGHT = 0.15
-#: How high over the hand's underside (m) a fixture part counts as standing over a gripped object: the pick's
-#: lift and the carry above it (a drawer's top stands up to 30 cm over the table).
-OVERHANG_LIFT = 0.35
-#: The longest slide (m) along the table that :func:`overhang_slide` proposes (a person drags a bowl a hand's width).
-MAX_SLIDE = 0.12
-#: A neighbour whose top is less than this (m) over the slid object's bottom does not block its slide: the flat
-#: objects (:data:`FLAT_HEIGHT`: the cream cheese box lying flat, 1.8 cm, a plate) are met low on a bowl's sloped
-#: wall and nudged aside. At 1 cm the cream cheese beside the bowl and the wine bottle behind it blocked every way
-#: out from under the open drawer in 9 of libero_goal task 3's 17 failures on 150 placements (traced), the lift
-#: then met the drawer and the bowl slipped out or the pick failed.
-SLIDE_PAST = FLAT_HEIGHT
+#: The Panda hand's size.
+HAND = HandSize()
+
+
+@dataclass(frozen=True)
+class GripTuning:
+    """What the fingers' opening (m) after a close says about the grasp."""
+
+    weak: float = 0.02  # under this a thin wall (a rim) is squeezed weakly and creeps out: carry it without pauses
+    empty: float = 0.003  # at or under this the fingers closed on nothing (fully closed reads about 0.001)
+
+
+#: How the skills read a grasp from the fingers' opening.
+GRIP = GripTuning()
+
+
+@dataclass(frozen=True)
+class ShapeTuning:
+    """How the skills tell the kind of grasp an object needs from its collision boxes (m)."""
+
+    tall: float = 0.1  # taller: a bottle or carton, gripped by the neck near the top (it tips easily)
+    neck_width: float = 0.03  # narrower, of what reaches into the palm: a bottle's neck
+    knob_rise: float = 0.012  # a knob stands at least this far over the rest of an object's top
+    flat_height: float = 0.03  # lower, and wider than the open fingers every way: pushed onto a region, not grasped
+
+
+#: How the skills classify an object's shape.
+SHAPE = ShapeTuning()
+
+
+@dataclass(frozen=True)
+class ClearanceTuning:
+    """The room the hand keeps from what stands beside and over a grasp (m unless stated)."""
+
+    approach_margin: float = 0.02  # how high an approach from above clears a neighbour's top
+    approach_band: float = 0.01  # a neighbour whose top is within this under the fingertips is in an approach's way
+    approach_samples: int = 41  # points checked along the straight approach path
+    body_margin: float = 0.005  # how far a grasp shifted for the hand's body clears the neighbour
+    fingers_on_object: float = 0.015  # how much of the object stays between the fingers after that shift
+    overhang_lift: float = 0.35  # how high over the hand's underside a fixture part stands over a grasp (lift, carry)
+    max_slide: float = 0.12  # the longest slide along the table out from under a fixture (a hand's width)
+    slide_margin: float = 0.01  # how far the slid hand's trailing end clears the fixture's far side
+    slide_past: float = 0.03  # a neighbour lower than this over the slid object's bottom is nudged aside (flat_height)
+    handle_offset: float = 0.005  # a mug's box centre off its cup's centre by less than this: no handle
+    handle_cone: float = 60.0  # degrees: a rim side this near the handle is turned away from it
+    handle_turn: float = 70.0  # degrees: how far that rim side is turned away
+
+
+#: The clearances the grasp geometry keeps.
+CLEARANCE = ClearanceTuning()
+
+
+@dataclass(frozen=True, eq=False)
+class Grasp:
+    """The hand's variant for a pick or a move: the orientation its rotation commands turn to, and the side of a
+    rim-held object to grip. The default (:data:`UPRIGHT`) is the top-down hand, gripping a rim toward the robot."""
+
+    orient: np.ndarray | None = None  # an orientation held instead of the top-down one (a drawer handle's grip)
+    tilt: np.ndarray | None = None  # a world rotation applied to the top-down orientation (a lean into a doorway)
+    #: the side of a rim-held object to grip (a horizontal unit vector from its centre)
+    rim_side: np.ndarray | None = None
+
+    def orientation(self, target_r: np.ndarray) -> np.ndarray:
+        """The orientation the rotation commands turn to when asked for ``target_r``."""
+        if self.orient is not None:
+            return self.orient
+        if self.tilt is not None:
+            return self.tilt @ target_r
+        return target_r
+
+
+#: The upright, top-down hand.
+UPRIGHT = Grasp()
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -95,7 +127,7 @@ def rotvec_of(r: np.ndarray) -> np.ndarray:
 
 
 def top_knob(
-    boxes: list[tuple[np.ndarray, np.ndarray]], *, rise: float = KNOB_RISE, max_width: float = NECK_WIDTH
+    boxes: list[tuple[np.ndarray, np.ndarray]], *, rise: float = SHAPE.knob_rise, max_width: float = SHAPE.neck_width
 ) -> tuple[np.ndarray, float] | None:
     """A knob on an object's top, from its collision geoms' world boxes ``(lo, hi)``: the horizontal centre of what
     stands at least ``rise`` above the rest of the top, if that is narrower than ``max_width``, and the height of the
@@ -131,12 +163,12 @@ def rim_side_clear_of_handle(side: np.ndarray, handle: np.ndarray) -> np.ndarray
     70 degrees away from the handle. An offset under 5 mm is no handle."""
     u = unit(np.asarray(side, dtype=np.float64)[:2])
     handle = np.asarray(handle, dtype=np.float64)[:2]
-    if np.linalg.norm(handle) <= 0.005:
+    if np.linalg.norm(handle) <= CLEARANCE.handle_offset:
         return u
     h = unit(handle)
-    if float(u @ h) <= np.cos(np.radians(60.0)):
+    if float(u @ h) <= np.cos(np.radians(CLEARANCE.handle_cone)):
         return u
-    turn = np.radians(70.0) * (1.0 if float(u[0] * h[1] - u[1] * h[0]) < 0 else -1.0)
+    turn = np.radians(CLEARANCE.handle_turn) * (1.0 if float(u[0] * h[1] - u[1] * h[0]) < 0 else -1.0)
     c, s = np.cos(turn), np.sin(turn)
     return np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
 
@@ -160,8 +192,8 @@ def doorway_middle(
     ``z_hi``. A box across ``p`` itself (the floor, the top slab: outside those heights) does not count; 0 when
     either side has no box.
 
-    The microwave's heating region is centred 4 cm off the middle of its inside (libero_10 task 9), and a cup aimed
-    at the region's centre met the side wall's edge; along the way in, the open door's edge can stand nearer still."""
+    A region need not be centred in its doorway (the microwave's heating region is not): aimed along the middle of
+    what is free, a carried object clears the side wall's edge and the open door's edge beside the way in."""
     across = np.array([-inward[1], inward[0]])
     left, right = -np.inf, np.inf
     for lo, hi in boxes:
@@ -184,38 +216,38 @@ def hand_clearance_shift(
     pt: np.ndarray, yaw: float, boxes: Sequence[tuple[np.ndarray, np.ndarray]], reach: float
 ) -> np.ndarray:
     """How far to move a flat object's grasp across the finger axis, along the object, so that the hand's body
-    clears the tall neighbours it would come down on (a standing milk carton beside a cream cheese box lying flat;
-    traced on libero_10 task 1: the hand stopped on the carton's top and knocked it over).
+    clears the tall neighbours it would come down on (a standing milk carton beside a cream cheese box lying flat:
+    the hand would stop on the carton's top and knock it over).
 
     The hand is 21 cm long along the finger axis and 7 cm across it, its underside 2.4 cm above the grasp point
-    (:data:`HAND_HALF_LENGTH`, ...). A neighbour box ``(lo, hi)`` whose top is above that underside and which
+    (:data:`HAND`). A neighbour box ``(lo, hi)`` whose top is above that underside and which
     overlaps the footprint on one side of the grasp line is cleared by 5 mm; one that reaches across the grasp line
     (a basket the object lies by) cannot be cleared by a shift and is left; neighbours on both sides: no shift. The
     shift is at most ``reach - 1.5 cm`` (``reach``: how far the object extends across the fingers from the grasp),
     so the fingers stay on the object. Returns the world shift (3,)."""
     axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
     across = np.array([-axis[1], axis[0]])
-    underside = float(pt[2]) + HAND_UNDERSIDE
+    underside = float(pt[2]) + HAND.underside
     need = {1.0: 0.0, -1.0: 0.0}
     for lo, hi in boxes:
         if hi[2] < underside:
             continue  # lower than the hand's underside
         corners = corners_xy(lo, hi, pt)
         along, side = corners @ axis, corners @ across
-        if along.max() < -HAND_HALF_LENGTH or along.min() > HAND_HALF_LENGTH:
+        if along.max() < -HAND.half_length or along.min() > HAND.half_length:
             continue  # beyond the hand's ends
-        if side.max() < -HAND_HALF_WIDTH or side.min() > HAND_HALF_WIDTH:
+        if side.max() < -HAND.half_width or side.min() > HAND.half_width:
             continue  # clear of the hand already
         if side.min() < 0.0 < side.max():
             continue  # reaches across the grasp line: no shift clears it
         if side.min() >= 0.0:  # on the +across side: move the other way
-            need[-1.0] = max(need[-1.0], HAND_HALF_WIDTH - float(side.min()) + 0.005)
+            need[-1.0] = max(need[-1.0], HAND.half_width - float(side.min()) + CLEARANCE.body_margin)
         else:
-            need[1.0] = max(need[1.0], HAND_HALF_WIDTH + float(side.max()) + 0.005)
+            need[1.0] = max(need[1.0], HAND.half_width + float(side.max()) + CLEARANCE.body_margin)
     if need[1.0] > 0 and need[-1.0] > 0:
         return np.zeros(3)  # hemmed in on both sides: a shift would only trade one neighbour for the other
     sign = 1.0 if need[1.0] > 0 else -1.0
-    shift = min(need[sign], max(reach - 0.015, 0.0))
+    shift = min(need[sign], max(reach - CLEARANCE.fingers_on_object, 0.0))
     if shift <= 0:
         return np.zeros(3)
     return np.array([across[0] * shift * sign, across[1] * shift * sign, 0.0])
@@ -228,33 +260,32 @@ def approach_height(
     ceilings: Sequence[tuple[np.ndarray, np.ndarray]] = (),
 ) -> float | None:
     """The height to come in at before going down to a grasp's ``hover`` point, when the straight line from the hand's
-    ``start`` would sweep the open fingers through a neighbour standing beside the object (traced on libero_10 task 1:
-    the hand came down diagonally from its start toward the cream cheese and knocked the milk carton over onto it;
-    every later grasp closed on the carton).
+    ``start`` would sweep the open fingers through a neighbour standing beside the object (a hand coming down
+    diagonally toward the cream cheese knocks the milk carton beside it over onto it).
 
-    Along the straight path, the open fingers reach :data:`FINGER_REACH` from the hand's centre (either way: the wrist
-    is still turning) and :data:`FINGERTIP_DROP` below it. A ``boxes`` box ``(lo, hi)`` that this footprint meets
-    within 1 cm of its top is in the way. Returns the height that clears the tallest such box by
-    :data:`APPROACH_MARGIN` (the hand then goes down vertically onto ``hover``), None when the path is clear, the
+    Along the straight path, the open fingers reach ``HAND.finger_reach`` from the hand's centre (either way: the wrist
+    is still turning) and ``HAND.fingertip_drop`` below it. A ``boxes`` box ``(lo, hi)`` that this footprint meets
+    within ``CLEARANCE.approach_band`` of its top is in the way. Returns the height that clears the tallest such box by
+    ``CLEARANCE.approach_margin`` (the hand then goes down vertically onto ``hover``), None when the path is clear, the
     hover point is already that high, or one of the ``ceilings`` (an open drawer over the object) leaves no room up
-    there: its underside within :data:`HAND_HEIGHT` over that height and its footprint within the hand's half length
-    of the hover point (libero_goal task 3: the bowl under the open top drawer, a wine bottle beside it)."""
+    there: its underside within ``HAND.height`` over that height and its footprint within the hand's half length
+    of the hover point (a bowl under an open drawer, a wine bottle beside it)."""
     start, hover = np.asarray(start, dtype=np.float64), np.asarray(hover, dtype=np.float64)
     need = -np.inf
-    for t in np.linspace(0.0, 1.0, 41):
+    for t in np.linspace(0.0, 1.0, CLEARANCE.approach_samples):
         p = start + t * (hover - start)
-        tip = p[2] - FINGERTIP_DROP
+        tip = p[2] - HAND.fingertip_drop
         for lo, hi in boxes:
-            if hi[2] + 0.01 < tip:
+            if hi[2] + CLEARANCE.approach_band < tip:
                 continue  # the fingertips pass over it
             gap = np.maximum(np.maximum(lo[:2] - p[:2], p[:2] - hi[:2]), 0.0)  # from the hand to the box's footprint
-            if float(np.linalg.norm(gap)) < FINGER_REACH:
-                need = max(need, float(hi[2]) + FINGERTIP_DROP + APPROACH_MARGIN)
+            if float(np.linalg.norm(gap)) < HAND.finger_reach:
+                need = max(need, float(hi[2]) + HAND.fingertip_drop + CLEARANCE.approach_margin)
     if need <= hover[2]:
         return None
     for lo, hi in ceilings:
         gap = np.maximum(np.maximum(lo[:2] - hover[:2], hover[:2] - hi[:2]), 0.0)
-        if hover[2] < lo[2] < need + HAND_HEIGHT and float(np.linalg.norm(gap)) < HAND_HALF_LENGTH:
+        if hover[2] < lo[2] < need + HAND.height and float(np.linalg.norm(gap)) < HAND.half_length:
             return None
     return need
 
@@ -262,17 +293,17 @@ def approach_height(
 def _hand_frame(yaw: float) -> tuple[tuple[np.ndarray, float], tuple[np.ndarray, float]]:
     """The upright hand's footprint at ``yaw``: (unit axis, half extent) along the finger axis and across it."""
     axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the finger axis
-    return (axis, HAND_HALF_LENGTH), (np.array([-axis[1], axis[0]]), HAND_HALF_WIDTH)
+    return (axis, HAND.half_length), (np.array([-axis[1], axis[0]]), HAND.half_width)
 
 
 def overhanging(
     pt: np.ndarray, yaw: float, overhangs: Sequence[tuple[np.ndarray, np.ndarray]], lift: float
 ) -> list[np.ndarray]:
     """The ``overhangs`` boxes ``(lo, hi)`` over an upright hand gripping at ``pt`` with ``yaw``: their underside
-    less than ``lift`` m over the hand's underside, their footprint overlapping the hand's (:data:`HAND_HALF_LENGTH`
-    along the finger axis, :data:`HAND_HALF_WIDTH` across); each as its four horizontal corners relative to ``pt``."""
+    less than ``lift`` m over the hand's underside, their footprint overlapping the hand's (``HAND.half_length``
+    along the finger axis, ``HAND.half_width`` across); each as its four horizontal corners relative to ``pt``."""
     frame = _hand_frame(yaw)
-    underside = float(pt[2]) + HAND_UNDERSIDE
+    underside = float(pt[2]) + HAND.underside
     return [
         c
         for lo, hi in overhangs
@@ -291,16 +322,16 @@ def overhang_slide(
     lift: float,
 ) -> np.ndarray | None:
     """How far to slide a just-gripped object along the table before lifting it, so that the hand's body rises clear
-    of what stands over it (an open drawer above a bowl: libero_goal task 3, traced: the hand's body met the drawer's
-    underside 10 cm up and the lift stopped there, the bowl still on the table).
+    of what stands over it (an open drawer above a bowl: lifted straight up, the hand's body meets the drawer's
+    underside and the lift stops there, the bowl still on the table).
 
-    The hand's footprint (:data:`HAND_HALF_LENGTH` along the finger axis, :data:`HAND_HALF_WIDTH` across, around the
+    The hand's footprint (``HAND.half_length`` along the finger axis, ``HAND.half_width`` across, around the
     grasp point ``pt`` at ``yaw``) must clear every ``overhangs`` box ``(lo, hi)`` that it lies under and whose
     underside the hand's underside meets within ``lift`` m. Tried: the four directions of the hand's axes, each the
-    shortest travel that clears them all by 1 cm; a direction that needs more than :data:`MAX_SLIDE`, or drags the
-    ``held`` object's box through a ``neighbours`` box whose top stands :data:`SLIDE_PAST` or more over its bottom,
-    is out. Returns the shortest world shift (3,), zeros when nothing overhangs, None when every direction is
-    blocked."""
+    shortest travel that clears them all by ``CLEARANCE.slide_margin``; a direction that needs more than
+    ``CLEARANCE.max_slide``, or drags the ``held`` object's box through a ``neighbours`` box whose top stands
+    ``CLEARANCE.slide_past`` or more over its bottom, is out. Returns the shortest world shift (3,), zeros when
+    nothing overhangs, None when every direction is blocked."""
     frame = _hand_frame(yaw)
     over = overhanging(pt, yaw, overhangs, lift)
     if not over:
@@ -314,14 +345,16 @@ def overhang_slide(
     for u, h in frame:
         for d in (u, -u):
             # the hand's trailing end (h behind the grasp along d) must pass each box's far side along d
-            travel = max(float((c @ d).max()) + h + 0.01 for c in over)
-            if travel > MAX_SLIDE:
+            travel = max(float((c @ d).max()) + h + CLEARANCE.slide_margin for c in over)
+            if travel > CLEARANCE.max_slide:
                 continue
             shift = np.array([d[0] * travel, d[1] * travel, 0.0])
             # the box the held object sweeps on its way (its start and end boxes' hull)
             slo, shi = np.minimum(olo, olo + shift), np.maximum(ohi, ohi + shift)
             dragged_into = any(
-                nhi[2] > olo[2] + SLIDE_PAST and overlap(slo, shi, nlo, nhi) and not overlap(olo, ohi, nlo, nhi)
+                nhi[2] > olo[2] + CLEARANCE.slide_past
+                and overlap(slo, shi, nlo, nhi)
+                and not overlap(olo, ohi, nlo, nhi)
                 for nlo, nhi in neighbours
             )
             if not dragged_into and (best is None or travel < float(np.linalg.norm(best))):

@@ -18,15 +18,15 @@ demonstrations with uneven pace, hesitation and corrections. This module gives t
 Why the dwells and the caps (the traces and numbers: docs/notes/2026-12-24-testbed-measurements.md):
 
 * re-timing at speed s multiplies a step's command by about s and the OSC controller clips each component at 1, so
-  every 1x component above 1/s loses motion that an open-loop replay never makes up: demos that cruised at 0.55 to
-  0.95 closed their fingers a median 1.6 cm (1.5x) and 5.3 cm (2x) away from where their 1x replay closed them. A
-  per-axis cap of 0.5 keeps a 2x step inside the controller's range.
+  every 1x component above 1/s loses motion that an open-loop replay never makes up, and a re-timed copy closes its
+  fingers away from where the 1x demo closed them. A per-axis cap of 0.5 keeps a 2x step inside the controller's
+  range.
 * the fingers take their own time (the Panda gripper's command moves 0.01 per simulation step: 8 policy steps from
   open to closed) and the arm its own time to brake; a still time that they fill exactly at 1x is halved at 2x, and
   the hand lifts before the fingers have closed. A reaction time at least as long as theirs keeps a 2x grasp.
-* without any clipping, a wrist turn commanded at 0.35 while the hand translates (0.7 at 2x) still cost 1.4 to 3 cm
-  of the translation at 2x (the OSC's translation is linear in its command alone, not under a fast concurrent turn);
-  at 0.2 (0.4 at 2x) the loss is under 1 mm, hence ``rot_max`` 0.2.
+* even without clipping, a fast wrist turn while the hand translates costs part of the translation at 2x (the OSC's
+  translation is linear in its command alone, not under a fast concurrent turn); a turn commanded at 0.2 (0.4 at 2x)
+  keeps that loss negligible, hence ``rot_max`` 0.2.
 
 Everything is driven by one ``numpy.random.Generator``, so an episode is a pure function of its seed.
 

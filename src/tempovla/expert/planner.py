@@ -29,7 +29,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from tempovla.expert.geometry import FLAT_HEIGHT, OPEN_FINGERS
+from tempovla.expert.geometry import HAND, SHAPE
 
 #: Predicate heads that have a skill, with their arity (arguments after the head).
 SKILL_HEADS = {"in": 2, "on": 2, "open": 1, "close": 1, "turnon": 1, "turnoff": 1}
@@ -151,7 +151,7 @@ def plan(goal: Sequence[Sequence[str]], things: dict[str, Thing]) -> list[Step]:
             box = container_of(target, things)
             if box is not None:
                 steps.append(Step("open", (box,), ("open", box)))
-            flat = obj.height < FLAT_HEIGHT and obj.width > OPEN_FINGERS  # too low and too wide to grasp
+            flat = obj.height < SHAPE.flat_height and obj.width > HAND.open_fingers  # too low and too wide to grasp
             flat_onto_table = flat and target.kind == "region" and target.parent is None
             skill = "push" if flat_onto_table else "insert" if box is not None and box != target.name else "pick_place"
             steps.append(Step(skill, (obj.name, target.name), key))

@@ -5,6 +5,7 @@ kind of goal predicate (:func:`~tempovla.expert.planner.plan`), each skill in it
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,6 +21,18 @@ from tempovla.expert.skills.pick_place import PickPlaceSkill
 from tempovla.expert.skills.push import PushSkill
 
 
+@dataclass(frozen=True)
+class RunTuning:
+    """How :meth:`SkillExpert.run` goes through a plan."""
+
+    step_tries: int = 2  # a step that did not reach its predicate is tried once more
+    settle_steps: int = 60  # steps held still after the plan, while a released object settles
+
+
+#: How the skills' expert runs a plan.
+RUN = RunTuning()
+
+
 class SkillExpert(PickPlaceSkill, InsertSkill, PushSkill, KnobSkill, DoorSkill, DrawerSkill, ArticulationSkill, Expert):
     """The :class:`~tempovla.expert.primitives.Expert` with the skills of :func:`plan` (drawers, doors, knobs, pushes,
     shared targets). ``run`` plans from the goal predicates and runs the steps."""
@@ -27,25 +40,8 @@ class SkillExpert(PickPlaceSkill, InsertSkill, PushSkill, KnobSkill, DoorSkill, 
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         self.things = scene_things(self.env)
-        #: an orientation to hold instead of the top-down one (a horizontal grasp of a drawer handle)
-        self.orient: np.ndarray | None = None
-        #: a pitch applied to the top-down orientation (a grasp at the far, low edge of the workspace)
-        self.tilt: np.ndarray | None = None
-        self._slot = (0, 1)
-        #: the side of a rim-held object (a mug) to grip, a horizontal unit vector from its centre (None: the
-        #: side toward the robot): the insert skill grips the trailing side, so that the cup leads the hand
-        self.rim_side: np.ndarray | None = None
-        #: the last pick gave up with the hand stopped on an open drawer's front (:meth:`stopped_over`)
-        self._stopped_on_drawer = False
 
     # --------------------------------------------------------------------------------------------- plumbing
-    def commanded_orientation(self, target_r: np.ndarray) -> np.ndarray:
-        if self.orient is not None:
-            return self.orient
-        if self.tilt is not None:
-            return self.tilt @ target_r
-        return target_r
-
     def _tilt_toward(self, point: np.ndarray, angle: float) -> np.ndarray:
         """A world rotation that pitches the fingers ``angle`` rad away from the robot's base, toward ``point``: the
         wrist then trails the fingertips, which reach further and lower than an upright hand."""
@@ -64,23 +60,19 @@ class SkillExpert(PickPlaceSkill, InsertSkill, PushSkill, KnobSkill, DoorSkill, 
         """Plan the goal's steps and run them; a step that did not reach its predicate is tried once more."""
         steps = plan(goal, self.things)
         for step in steps:
-            for _ in range(2):
+            for _ in range(RUN.step_tries):
                 if self.env.check_success() or self.holds(step.predicate):
                     break
                 self.do(step)
         # a released object may still be settling: wait a moment (recording stops once the goal has held
         # SUCCESS_HOLD steps past its first success)
-        for _ in range(60):
+        for _ in range(RUN.settle_steps):
             self.hold(1)
 
     def do(self, step: Step) -> None:
         kind = self.things[step.args[0]].kind
         if step.skill == "pick_place":
-            self._slot = (step.slot, step.slots)
-            try:
-                self.pick_place(*step.args)
-            finally:
-                self._slot = (0, 1)
+            self.pick_place(*step.args, slot=(step.slot, step.slots))
         elif step.skill == "push":
             self.push(*step.args)
         elif step.skill == "insert":

@@ -9,8 +9,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tempovla.expert.geometry import rotvec_of, unit
+from tempovla.expert.geometry import R_DOWN, UPRIGHT, Grasp, rot_z, rotvec_of, unit
 from tempovla.expert.planner import HINGE, SLIDE, joint_types
+
+
+@dataclass(frozen=True)
+class ArticulationTuning:
+    """How the shared hand motions of the joint skills drive, turn in place and retreat (m, rad, steps)."""
+
+    drive_speed: float = 0.6  # speed scale of a drive toward a moving target
+    drive_steps: int = 150  # a drive's step budget
+    drive_stall: int = 15  # a drive stops after this many steps without motion: a person stops when it stops giving
+    drive_still: float = 0.0015  # a hand moving less than this in a step is not moving
+    drive_noise: float = 0.4  # command-noise scale of a drive
+    align_steps: int = 40  # step budget of a turn in place
+    align_tol: float = 0.12  # rad: a turn in place ends this near the orientation asked for
+    align_turn: float = 0.35  # the rotation command of a turn in place under the pace's dead band
+    align_hold_gain: float = 0.05  # m per unit of translation command holding the hand in place while it turns
+    align_hold_cap: float = 0.3  # the largest such translation command
+    retreat: float = 0.06  # how far a retreat goes along its direction
+    retreat_up: float = 0.05  # and up
+    retreat_tol: float = 0.015  # tolerance of a retreat
+    retreat_steps: int = 40  # its step budget
+
+
+#: How the joint skills' shared motions go.
+ARTICULATION = ArticulationTuning()
 
 
 @dataclass(frozen=True)
@@ -74,12 +98,14 @@ class ArticulationSkill:
         target: Callable[[], np.ndarray],
         done: Callable[[], bool],
         *,
-        scale: float = 0.6,
-        max_steps: int = 150,
-        stall: int = 15,
+        scale: float = ARTICULATION.drive_speed,
+        max_steps: int = ARTICULATION.drive_steps,
+        stall: int = ARTICULATION.drive_stall,
+        grasp: Grasp = UPRIGHT,
     ) -> None:
-        """Move toward a target that may move with the world (a door, a pushed object) until ``done`` holds, the
-        budget is spent or nothing has moved for ``stall`` steps: a person pushing stops when it stops giving."""
+        """Move toward a target that may move with the world (a door, a pushed object), the hand held as ``grasp``
+        turns it, until ``done`` holds, the budget is spent or nothing has moved for ``stall`` steps: a person
+        pushing stops when it stops giving."""
         last, still = None, 0
         for k in range(max_steps):
             if done():
@@ -87,7 +113,7 @@ class ArticulationSkill:
             pos, _ = self.env.eef_pose()
             err = target() - pos
             dist = float(np.linalg.norm(err))
-            if last is not None and float(np.linalg.norm(pos - last)) < 0.0015:
+            if last is not None and float(np.linalg.norm(pos - last)) < ARTICULATION.drive_still:
                 still += 1
                 if still > stall:
                     return
@@ -95,30 +121,44 @@ class ArticulationSkill:
                 still = 0
             last = pos
             mag = self.pace.speed(k, dist, scale=scale)
-            noise = self.pace.trans_noise(mag) * 0.4
-            rot = self._rot_cmd(self._down()) + self.pace.rot_noise(mag)
+            noise = self.pace.trans_noise(mag) * ARTICULATION.drive_noise
+            rot = self._rot_cmd(self._down(), grasp) + self.pace.rot_noise(mag)
             self._act(np.concatenate([err / max(dist, 1e-9) * mag + noise, rot, [self.gripper]]))
 
     def _down(self) -> np.ndarray:
-        from tempovla.expert.geometry import R_DOWN, rot_z
-
         return rot_z(self.yaw) @ R_DOWN
 
-    def _align(self, max_steps: int = 40, tol: float = 0.12) -> None:
-        """Turn the hand in place until its orientation is within ``tol`` rad of the one asked for."""
+    def _align(
+        self,
+        max_steps: int = ARTICULATION.align_steps,
+        tol: float = ARTICULATION.align_tol,
+        grasp: Grasp = UPRIGHT,
+    ) -> None:
+        """Turn the hand in place until its orientation is within ``tol`` rad of the one asked for, as ``grasp``
+        turns the top-down one."""
         hold_at, _ = self.env.eef_pose()
         for _ in range(max_steps):
             pos, r = self.env.eef_pose()
-            # what the commands turn to: checked against the untilted orientation, a top-down hand asked to lean
-            # counted as aligned and returned without a step
-            want = self.commanded_orientation(self._down())
+            # checked against what the commands turn to, not the untilted orientation: a top-down hand asked to lean
+            # would count as aligned and return without a step
+            want = grasp.orientation(self._down())
             if float(np.linalg.norm(rotvec_of(want @ r.T))) < tol:
                 return
-            rot = self._rot_cmd(self._down())
+            rot = self._rot_cmd(self._down(), grasp)
             if not rot.any():
-                rot = 0.35 * unit(rotvec_of(want @ r.T))
-            self._act(np.concatenate([np.clip((hold_at - pos) / 0.05, -0.3, 0.3), rot, [self.gripper]]))
+                rot = ARTICULATION.align_turn * unit(rotvec_of(want @ r.T))
+            cap = ARTICULATION.align_hold_cap
+            hold = np.clip((hold_at - pos) / ARTICULATION.align_hold_gain, -cap, cap)
+            self._act(np.concatenate([hold, rot, [self.gripper]]))
 
-    def _retreat(self, direction: np.ndarray, dist: float = 0.06, up: float = 0.05) -> None:
+    def _retreat(
+        self,
+        direction: np.ndarray,
+        dist: float = ARTICULATION.retreat,
+        up: float = ARTICULATION.retreat_up,
+        grasp: Grasp = UPRIGHT,
+    ) -> None:
+        """Move ``dist`` along ``direction`` and ``up`` upward from where the hand is, held as ``grasp`` turns it."""
         pos, _ = self.env.eef_pose()
-        self.move(pos + direction * dist + np.array([0.0, 0.0, up]), tol=0.015, max_steps=40)
+        away = pos + direction * dist + np.array([0.0, 0.0, up])
+        self.move(away, tol=ARTICULATION.retreat_tol, max_steps=ARTICULATION.retreat_steps, grasp=grasp)

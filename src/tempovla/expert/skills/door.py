@@ -2,9 +2,36 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from tempovla.expert.geometry import GRIP_CLOSE, GRIP_OPEN, unit
+
+
+@dataclass(frozen=True)
+class DoorTuning:
+    """How the door skill pushes a door along its arc with the closed fingers (m, rad, steps)."""
+
+    under_middle: float = 0.02  # the fingers push this far under the middle height of the door's geoms
+    radius: float = 0.8  # the push point's distance from the hinge, as a fraction of the door's length
+    behind: float = 0.06  # the push starts this far behind the door's surface, on the side it moves away from
+    close_steps: int = 4  # steps the fingers are held closing before the push
+    over: float = 0.05  # the hand comes in this far over the door's top
+    over_tol: float = 0.015  # tolerance of that move
+    start_tol: float = 0.012  # tolerance of the move down to the push's start
+    start_steps: int = 60  # its step budget
+    lead: float = 0.3  # rad: the push aims this far ahead of the door's free edge along the arc
+    done_tol: float = 0.003  # the door this near its goal position is there
+    push_speed: float = 0.6  # speed scale of the push
+    push_steps: int = 160  # its step budget
+    tangent_step: float = 0.05  # rad: the arc step that gives the door's direction of motion at the end
+    back_out: float = 0.05  # the hand backs away from the door this far
+    back_out_up: float = 0.08  # and rises this far
+
+
+#: How the door skill swings.
+DOOR = DoorTuning()
 
 
 class DoorSkill:
@@ -28,8 +55,8 @@ class DoorSkill:
         length = float(np.linalg.norm(radial(far)))
         zs = [float(d.geom_xpos[g][2]) for g in geoms]
         hi = self._body_box(art.body)[1]
-        z = float(np.mean(zs)) - 0.02
-        r = 0.8 * length
+        z = float(np.mean(zs)) - DOOR.under_middle
+        r = DOOR.radius * length
 
         def at(angle: float, behind: float) -> np.ndarray:
             u = np.array([np.cos(angle), np.sin(angle), 0.0])
@@ -45,17 +72,17 @@ class DoorSkill:
             return float(d.qpos[art.qpos_addr])
 
         self.yaw = 0.0
-        self.hold(4, gripper=GRIP_CLOSE)
-        start = at(angle_now(), 0.06)
-        self.move(np.array([start[0], start[1], hi[2] + 0.05]), tol=0.015, overshoot=True)
-        self.move(start, tol=0.012, precise=True, max_steps=60)
+        self.hold(DOOR.close_steps, gripper=GRIP_CLOSE)
+        start = at(angle_now(), DOOR.behind)
+        self.move(np.array([start[0], start[1], hi[2] + DOOR.over]), tol=DOOR.over_tol, overshoot=True)
+        self.move(start, tol=DOOR.start_tol, precise=True, max_steps=DOOR.start_steps)
         self.pause()
-        lead = 0.3 * turn
+        lead = DOOR.lead * turn
 
         def done() -> bool:
-            return abs(q_now() - q_goal) < 0.003 or self.holds(("open" if opening else "close", name))
+            return abs(q_now() - q_goal) < DOOR.done_tol or self.holds(("open" if opening else "close", name))
 
-        self._drive(lambda: at(angle_now() + lead, 0.0), done, scale=0.6, max_steps=160)
-        t = at(angle_now(), 0.0) - at(angle_now() - 0.05 * turn, 0.0)
-        self._retreat(-unit(t), 0.05, 0.08)
+        self._drive(lambda: at(angle_now() + lead, 0.0), done, scale=DOOR.push_speed, max_steps=DOOR.push_steps)
+        t = at(angle_now(), 0.0) - at(angle_now() - DOOR.tangent_step * turn, 0.0)
+        self._retreat(-unit(t), DOOR.back_out, DOOR.back_out_up)
         self.gripper = GRIP_OPEN

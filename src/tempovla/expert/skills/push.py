@@ -2,19 +2,35 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from tempovla.expert.geometry import GRIP_CLOSE, GRIP_OPEN, unit, yaw_for_axis
 
-#: A push (a slide): how far behind the object's centre (m) the closed fingertips press down on it, how hard (the
-#: downward action while sliding), at most how many slides, how near the region's centre (m) counts as there, and how
-#: far (m) the hand may drift from the object's centre before the slide has lost it.
-PUSH_BEHIND = 0.01
-PUSH_PRESS = 0.15
-PUSH_SLIDES = 3
-PUSH_ARRIVED = 0.012
-PUSH_LOST = 0.05
-PUSH_SLIDE_STEPS = 200
+
+@dataclass(frozen=True)
+class PushTuning:
+    """How the push slides a flat object, the closed fingertips pressed on it (m, steps, action units)."""
+
+    behind: float = 0.01  # the fingertips press down this far behind the object's centre
+    press: float = 0.15  # how hard they press: the downward action while sliding
+    slides: int = 3  # at most this many slides, each going down on the object again
+    arrived: float = 0.012  # the object's centre this near the region's centre is there
+    lost: float = 0.05  # a hand this far off the object's centre has lost it: the slide ends
+    slide_steps: int = 200  # a slide's step budget
+    close_steps: int = 4  # steps the fingers are held closing before the first slide
+    over: float = 0.05  # the hand comes in this far over the object's top
+    over_tol: float = 0.012  # tolerance of that move
+    down_tol: float = 0.006  # tolerance of the move down onto the object
+    down_steps: int = 50  # its step budget
+    lift: float = 0.05  # the hand rises this far after a slide
+    speed: float = 0.5  # speed scale of the slide
+    noise: float = 0.4  # command-noise scale of the slide
+
+
+#: How the push goes.
+PUSH = PushTuning()
 
 
 class PushSkill:
@@ -34,38 +50,41 @@ class PushSkill:
         toward the region. Pressed down, the fingertips drag the object by friction and, where they slip, meet the
         foot of its far rim, which they cannot ride up while they press.
 
-        Pushed from behind instead, the fingers rode up a plate's sloped rim and over it, wedged under it and tipped
-        it, or could not get down between it and the cabinet beside it (libero_goal task 5: testbed.md, *the plate
-        slid, not pushed*). A slide whose hand drifts off the object ends, and the next goes down on it again."""
+        Pushed from behind instead, the fingers ride up a plate's sloped rim and over it, wedge under it and tip it,
+        or cannot get down between it and the cabinet beside it (testbed.md, *the plate slid, not pushed*). A slide
+        whose hand drifts off the object ends, and the next goes down on it again."""
         goal = self.scene.site_pos(target)[:2]
-        self.hold(4, gripper=GRIP_CLOSE)
+        self.hold(PUSH.close_steps, gripper=GRIP_CLOSE)
         drop = self._finger_drop()
-        for _ in range(PUSH_SLIDES):
+        for _ in range(PUSH.slides):
             c = self._centre_xy(obj)
-            if float(np.linalg.norm(goal - c)) < PUSH_ARRIVED:
+            if float(np.linalg.norm(goal - c)) < PUSH.arrived:
                 break
             way = unit(goal - c)
             self.yaw = yaw_for_axis(np.array([-way[1], way[0]]))  # both fingertips side by side across the way
-            press = c - way * PUSH_BEHIND
+            press = c - way * PUSH.behind
             lo, hi = self.scene.box(obj)
-            self.move(np.array([press[0], press[1], hi[2] + drop + 0.05]), tol=0.012, overshoot=True)
+            self.move(np.array([press[0], press[1], hi[2] + drop + PUSH.over]), tol=PUSH.over_tol, overshoot=True)
             # down to the table's height: the fingertips stop on the object and the move ends there
-            self.move(np.array([press[0], press[1], lo[2] + drop]), tol=0.006, precise=True, max_steps=50)
+            down = np.array([press[0], press[1], lo[2] + drop])
+            self.move(down, tol=PUSH.down_tol, precise=True, max_steps=PUSH.down_steps)
             self._slide(obj, goal)
-            self._retreat(np.zeros(3), 0.0, 0.05)
+            self._retreat(np.zeros(3), 0.0, PUSH.lift)
         self.gripper = GRIP_OPEN
 
     def _slide(self, obj: str, goal: np.ndarray) -> None:
         """Move the pressing hand toward ``goal`` until the object's centre is there or the hand has drifted off it."""
-        for k in range(PUSH_SLIDE_STEPS):
+        for k in range(PUSH.slide_steps):
             c = self._centre_xy(obj)
             err = goal - c
             dist = float(np.linalg.norm(err))
             pos, _ = self.env.eef_pose()
-            if dist < PUSH_ARRIVED or float(np.linalg.norm(pos[:2] - c)) > PUSH_LOST:
+            if dist < PUSH.arrived or float(np.linalg.norm(pos[:2] - c)) > PUSH.lost:
                 return
-            mag = self.pace.speed(k, dist, scale=0.5)
-            move = np.concatenate([err / max(dist, 1e-9) * mag, [-PUSH_PRESS]]) + self.pace.trans_noise(mag) * 0.4
+            mag = self.pace.speed(k, dist, scale=PUSH.speed)
+            move = (
+                np.concatenate([err / max(dist, 1e-9) * mag, [-PUSH.press]]) + self.pace.trans_noise(mag) * PUSH.noise
+            )
             rot = self._rot_cmd(self._down()) + self.pace.rot_noise(mag)
             self._act(np.concatenate([move, rot, [self.gripper]]))
 
