@@ -245,3 +245,31 @@ def test_a_block_at_0_and_100_percent_plots(tmp_path):
     path.write_text(json.dumps({"results": aggregate(eps, ["text"], [1.0, 1.5], [])}))
     figure = study.plot_suites(tmp_path, ["libero_spatial"], "table2")
     assert figure == tmp_path / "table2.png" and figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_study_policys_train_and_eval_commands(tmp_path):
+    import argparse
+
+    args = argparse.Namespace(
+        preset="small", steps=2000, seed=1, tasks="0,1", episodes=10, controller="default", backend="process",
+        ray_address=None, phase=True,
+    )  # fmt: skip
+    run = tmp_path / "table2" / "text"
+    run.mkdir(parents=True)  # killed before its first checkpoint: removed, trained afresh
+    cmd = study.train_command(args, tmp_path / "data", run, "0.75,1,1.25", "text", "goal")
+    assert cmd[:8] == [
+        "train",
+        "--preset",
+        "small",
+        "--data",
+        str(tmp_path / "data"),
+        "--speeds",
+        "0.75,1,1.25",
+        "--conditioning",
+    ]
+    assert cmd[-2:] == ["--out", str(run)] and ["--state-keys", "goal"] == cmd[-4:-2] and not run.exists()
+    (run / "checkpoints" / "step_001000").mkdir(parents=True)
+    assert study.train_command(args, tmp_path / "data", run, "1", "text", "")[-2:] == ["--resume", str(run)]
+    cmd = study.eval_command(args, "libero_10", f"text={run}", "1,1.5", tmp_path / "text.json", 2, 330)
+    assert cmd[cmd.index("--workers") + 1] == "2" and cmd[-4:] == ["--scheduler", "phase", "--max-steps", "330"]
+    assert "--resume" in cmd and "--ray-address" not in cmd and cmd[cmd.index("--tasks") + 1] == "0,1"

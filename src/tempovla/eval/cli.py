@@ -214,6 +214,15 @@ def run_replay(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add the evaluation stage's commands to ``tempovla``, in help order."""
+    _register_demo(sub)
+    _register_eval(sub)
+    _register_replay(sub)
+    _register_compare(sub)
+    _register_study(sub)
+
+
+def _register_demo(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser(
         "demo",
         help="the method end to end: generate, train tempo + baseline, evaluate, report",
@@ -238,6 +247,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     d.set_defaults(func=_cmd_demo)
 
+
+def _register_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "eval",
         help="evaluate policies across commanded speeds and schedulers (paper Tables 2, 3, 6)",
@@ -335,6 +346,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--vlm-grammar", action="store_true", help="constrain answers with a llama.cpp grammar")
     p.set_defaults(func=_cmd_eval)
 
+
+def _register_replay(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser(
         "replay",
         help="re-time demonstrations and replay them open-loop (paper Table 1)",
@@ -356,9 +369,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--per-episode", action="store_true", help="with --json, include the per-episode rows")
     r.add_argument("--no-progress", action="store_true")
     r.set_defaults(func=run_replay)
-
-    _register_compare(sub)
-    _register_study(sub)
 
 
 # --------------------------------------------------------------------------- tempovla compare, tempovla study

@@ -127,24 +127,22 @@ def generate_command(args: argparse.Namespace, suite: str, data: Path) -> list[s
     return gen + (["--max-attempts", str(args.max_attempts)] if args.max_attempts else [])
 
 
-def run_suite(
-    args: argparse.Namespace, suite: str, blocks: list[str], out: Path, command: str = ""
-) -> dict[str, float]:
-    """One suite's study in ``out`` (generate, train, evaluate, its STUDY.md, which records ``command``); its
-    stages' wall seconds."""
-    t0 = time.perf_counter()
-    data = out / f"data_{suite}"
-    gen = generate_command(args, suite, data)
-    state_keys = state_keys_for(suite, args.state_keys)
+def selected_policies(args: argparse.Namespace, blocks: list[str]) -> dict[str, list[str]]:
+    """``{block: [policy names]}`` of ``--policies`` (default: every policy of the blocks), in the blocks' order; an
+    unknown name is a one-line error."""
     chosen = [name for b in blocks for name in BLOCKS[b]]
     wanted = [p.strip() for p in args.policies.split(",") if p.strip()] if args.policies else chosen
     for name in wanted:
         if name not in chosen:
             raise ValueError(f"unknown policy {name!r} for blocks {args.blocks!r}; expected one of {', '.join(chosen)}")
-    selected = {block: [n for n in BLOCKS[block] if n in wanted] for block in blocks}
-    jobs = [(b, name, *BLOCKS[b][name]) for b in blocks for name in selected[b]]
+    return {block: [n for n in BLOCKS[block] if n in wanted] for block in blocks}
+
+
+def refuse_other_runs(out: Path, data: Path, state_keys: str, runs: list[tuple[str, str]]) -> None:
+    """Refuse a run folder under ``out`` trained on other data or state keys: a folder of another suite's study (or
+    state) would otherwise be silently reused."""
     wanted_keys = list(expand_state_keys(state_keys.split(","))) if state_keys else []
-    for block, name, _, _ in jobs:  # a folder of another suite's study (or state) would be silently reused: refuse it
+    for block, name in runs:
         cfg = out / block / name / "config.json"
         if not cfg.is_file():
             continue
@@ -156,6 +154,58 @@ def run_suite(
                 f"{cfg.parent} was trained on state keys {saved.get('state_keys') or 'flat'}, not "
                 f"{state_keys or 'flat'}: choose another --out or --state-keys"
             )
+
+
+def train_command(
+    args: argparse.Namespace, data: Path, run: Path, speeds: str, conditioning: str, state_keys: str
+) -> list[str]:
+    """The ``tempovla train`` arguments of one study policy: resumed from its last checkpoint, or started afresh
+    (a folder killed before its first checkpoint is removed)."""
+    cmd = ["train", "--preset", args.preset, "--data", str(data), "--speeds", speeds, "--conditioning", conditioning]
+    cmd += ["--steps", str(args.steps), "--seed", str(args.seed), "--threads", "1", "--no-progress"]
+    cmd += ["--save-every", "1000"]
+    cmd += ["--state-keys", state_keys] if state_keys else []
+    saved = sorted((run / "checkpoints").glob("step_*")) if run.exists() else []
+    if run.exists() and not saved:  # killed before its first checkpoint: nothing to resume
+        shutil.rmtree(run)
+    cmd += ["--resume", str(run)] if saved else ["--out", str(run)]
+    return cmd
+
+
+def eval_command(
+    args: argparse.Namespace,
+    suite: str,
+    run: str,
+    speeds: str,
+    result: Path,
+    workers: int,
+    max_steps: int | None,
+) -> list[str]:
+    """The ``tempovla eval`` arguments of one study policy (``run``: ``name=folder``); an eval killed mid-sweep
+    continues from its episodes log (``<json stem>.episodes.jsonl``)."""
+    cmd = ["eval", "--run", run, "--suite", suite, "--speeds", speeds]
+    cmd += ["--tasks", args.tasks, "--episodes-per-task", str(args.episodes), "--seed", str(args.seed)]
+    cmd += ["--controller", args.controller, "--json", str(result)]
+    cmd += ["--resume", "--backend", args.backend]
+    cmd += ["--ray-address", args.ray_address] if args.ray_address else []
+    cmd += ["--workers", str(workers)]
+    cmd += ["--scheduler", "phase"] if args.phase else []
+    cmd += ["--max-steps", str(max_steps)] if max_steps else []
+    return cmd
+
+
+def run_suite(
+    args: argparse.Namespace, suite: str, blocks: list[str], out: Path, command: str = ""
+) -> dict[str, float]:
+    """One suite's study in ``out`` (generate, train, evaluate, its STUDY.md, which records ``command``); its
+    stages' wall seconds."""
+    t0 = time.perf_counter()
+    data = out / f"data_{suite}"
+    gen = generate_command(args, suite, data)
+    state_keys = state_keys_for(suite, args.state_keys)
+    selected = selected_policies(args, blocks)
+    jobs = [(b, name, *BLOCKS[b][name]) for b in blocks for name in selected[b]]
+    refuse_other_runs(out, data, state_keys, [(block, name) for block, name, _, _ in jobs])
     print(f"generating {args.demos} demos per task into {data}", flush=True)
     log = out / "logs" / "generate.log"
     wait_all({"generate": (run_cli(gen, log), log)})
@@ -183,14 +233,7 @@ def run_suite(
             run = out / block / name
             if trained(run, args.steps):
                 continue
-            cmd = ["train", "--preset", args.preset, "--data", str(data), "--speeds", speeds, "--conditioning", cond]
-            cmd += ["--steps", str(args.steps), "--seed", str(args.seed), "--threads", "1", "--no-progress"]
-            cmd += ["--save-every", "1000"]
-            cmd += ["--state-keys", state_keys] if state_keys else []
-            saved = sorted((run / "checkpoints").glob("step_*")) if run.exists() else []
-            if run.exists() and not saved:  # killed before its first checkpoint: nothing to resume
-                shutil.rmtree(run)
-            cmd += ["--resume", str(run)] if saved else ["--out", str(run)]
+            cmd = train_command(args, data, run, speeds, cond, state_keys)
             log = out / "logs" / f"train_{block}_{name}.log"
             print(f"training {block}/{name} on speeds {speeds} ({cond})", flush=True)
             key = f"train {block}/{name}"
@@ -207,16 +250,8 @@ def run_suite(
             result = out / block / f"{name}{suffix}.json"
             if result.is_file():
                 continue
-            cmd = ["eval", "--run", f"{name}={out / block / name}", "--suite", suite, "--speeds", speeds]
-            cmd += ["--tasks", args.tasks, "--episodes-per-task", str(args.episodes), "--seed", str(args.seed)]
-            cmd += ["--controller", args.controller, "--json", str(result)]
-            # an eval killed mid-sweep continues from its episodes log (<json stem>.episodes.jsonl)
-            cmd += ["--resume", "--backend", args.backend]
-            cmd += ["--ray-address", args.ray_address] if args.ray_address else []
             workers = max(1, args.parallel // len(batch))  # a lone eval gets every core
-            cmd += ["--workers", str(workers)]
-            cmd += ["--scheduler", "phase"] if args.phase else []
-            cmd += ["--max-steps", str(max_steps)] if max_steps else []
+            cmd = eval_command(args, suite, f"{name}={out / block / name}", speeds, result, workers, max_steps)
             log = out / "logs" / f"eval_{block}_{name}{suffix}.log"
             print(f"evaluating {block}/{name} at {speeds}", flush=True)
             key = f"eval {block}/{name}{suffix}"
