@@ -1,19 +1,22 @@
-"""Cost of LIBERO's two 128x128 cameras (agentview, robot0_eye_in_hand) per env step on CPU, three envs in one run.
+"""Cost of LIBERO's two 128x128 cameras (agentview, robot0_eye_in_hand) per env step on CPU, four envs in one run.
 
-    MUJOCO_GL=egl python benchmarks/bench_render.py [--suite libero_object] [--task 0] [--steps 50] [--json]
+    MUJOCO_GL=egl python benchmarks/bench_render.py [--suite libero_object] [--task 0] [--steps 50] [--chunk 5]
 
   state     ``make_env(images=False)``: no renderer at all, the baseline.
   default   ``make_env(images=True)``: robosuite's own offscreen context (640x480 buffer, 4x multisampling, 4096 shadow
             map, every visual mesh at full resolution).
   fast      the same env after ``tempovla.sim.render.fast_offscreen`` (no multisampling, buffer = camera size, no
             shadow map, meshes clustered in ``--cell`` metre cells, frustum culling).
+  request   the fast env rendering on request as a rollout asks it to: the cameras only on the last step of each
+            ``--chunk`` (what a chunked policy reads; ``tempovla eval`` executes 5 actions a chunk by default).
 
 The three envs start from the same fixed initial state and take the same fixed small action; the steps are split into
 ``--rounds`` rounds taken in turn by each env (rotating the order), so a change in the machine's load (the cores may be
 shared) weighs on all three alike. Prints ms per env step, the rendering's share (camera env minus state env), the
-ratios fast/state and default/fast, and the default and fast images compared pixel by pixel at the same states (the
-final MuJoCo states must be identical), with the orientation check: the fast image must be nearest the default one
-unflipped, not flipped on H, W or both. Target: fast - state <= 10 ms per step.
+ratios fast/state, request/state and default/fast, and the default and fast images compared pixel by pixel at the same
+states (the final MuJoCo states must be identical), with the orientation check: the fast image must be nearest the
+default one unflipped, not flipped on H, W or both; the request env's last images must equal the fast env's bit for
+bit. Targets: fast - state <= 10 ms per step; a rollout step with the cameras (request) <= 2x the state-only step.
 """
 
 from __future__ import annotations
@@ -76,6 +79,7 @@ def main() -> None:
     parser.add_argument("--task", type=int, default=0)
     parser.add_argument("--steps", type=int, default=50, help="env steps per env (after 10 settle steps)")
     parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds the steps are split into")
+    parser.add_argument("--chunk", type=int, default=5, help="actions a chunk of the request env (its render period)")
     parser.add_argument("--cell", type=float, default=None, help="clustering cell in metres (0: meshes unchanged)")
     parser.add_argument("--samples", type=int, default=0, help="multisampling of the fast env")
     parser.add_argument("--no-cull", action="store_true", help="no frustum culling in the fast env")
@@ -90,10 +94,12 @@ def main() -> None:
 
     cell = DEFAULT_CELL if args.cell is None else args.cell
     envs, build = {}, {}
-    for name in ("state", "default", "fast"):
+    if args.steps % args.chunk:
+        parser.error(f"--steps {args.steps} is no multiple of --chunk {args.chunk} (the last step must render)")
+    for name in ("state", "default", "fast", "request"):
         t0 = time.perf_counter()
-        envs[name] = make_env(args.suite, args.task, images=name != "state")
-        if name == "fast":
+        envs[name] = make_env(args.suite, args.task, images=name != "state", fast_render=False)
+        if name in ("fast", "request"):
             fast_offscreen(envs[name], cell=cell or None, cull=not args.no_cull, samples=args.samples)
         build[name] = time.perf_counter() - t0
     init = init_states(args.suite, args.task)[0]
@@ -102,20 +108,24 @@ def main() -> None:
         _bind(env)
         first[name] = env.reset(init, settle_steps=SETTLE_STEPS)
     in_render = dict.fromkeys(envs, 0.0)
-    for name in ("default", "fast"):
+    for name in ("default", "fast", "request"):
         _time_renders(envs[name], in_render, name)
     chunks = np.array_split(np.arange(args.steps), max(1, min(args.rounds, args.steps)))
+    n_envs = len(envs)
     seconds = dict.fromkeys(envs, 0.0)
     cpu = dict.fromkeys(envs, 0.0)  # CPU time of all the process's threads (llvmpipe's too): less load-dependent
     last = dict(first)
     order = list(envs)
     for r, chunk in enumerate(chunks):
-        for name in order[r % 3 :] + order[: r % 3]:
+        for name in order[r % n_envs :] + order[: r % n_envs]:
             env = envs[name]
             _bind(env)
             t0, c0 = time.perf_counter(), time.process_time()
-            for _ in chunk:
-                last[name] = env.step(ACTION)[0]
+            for i in chunk:
+                if name == "request":
+                    last[name] = env.step(ACTION, render=(i + 1) % args.chunk == 0)[0]
+                else:
+                    last[name] = env.step(ACTION)[0]
             seconds[name] += time.perf_counter() - t0
             cpu[name] += time.process_time() - c0
     ms = {name: 1e3 * s / args.steps for name, s in seconds.items()}
@@ -142,8 +152,11 @@ def main() -> None:
         "cpu_ms_per_step": cpu_ms,
         "load_average": os.getloadavg()[0],
         "fast_over_state": ms["fast"] / ms["state"],
+        "chunk": args.chunk,
+        "request_over_state": ms["request"] / ms["state"],
+        "request_images_equal_fast": all(np.array_equal(last["request"][c], last["fast"][c]) for c in CAMERAS),
         "default_over_fast": ms["default"] / ms["fast"],
-        "settings": {name: offscreen_settings(envs[name].sim.model) for name in ("default", "fast")},
+        "settings": {name: offscreen_settings(envs[name].sim.model) for name in ("default", "fast", "request")},
         "triangles_per_full_frame": list(getattr(ctx, "_tempovla_triangles", (None, None))),
         "same_final_state": same_state,
         "images": images,
@@ -167,8 +180,12 @@ def main() -> None:
         inside = f"{render_ms[name]:.1f}" if name in render_ms else ""
         settings = result["settings"].get(name, "")
         print(f"| {name} | {ms[name]:.1f} | {minus} | {inside} | {cpu_ms[name]:.1f} | {cpu_minus} | {settings} |")
-    print(f"fast/state {result['fast_over_state']:.2f}x, default/fast {result['default_over_fast']:.2f}x")
-    print(f"final MuJoCo states identical across the three envs: {same_state}")
+    print(
+        f"fast/state {result['fast_over_state']:.2f}x, request/state {result['request_over_state']:.2f}x "
+        f"(cameras on every {args.chunk}th step), default/fast {result['default_over_fast']:.2f}x"
+    )
+    print(f"final MuJoCo states identical across the four envs: {same_state}")
+    print(f"request env's last images equal the fast env's: {result['request_images_equal_fast']}")
     for when, cams in images.items():
         for cam, c in cams.items():
             flips = ", ".join(f"{k} {v:.1f}" for k, v in c["mad_by_flip"].items())

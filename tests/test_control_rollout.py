@@ -257,3 +257,48 @@ def test_the_safe_and_uncertainty_schedulers_run_a_rollout_and_report_time_per_s
     assert out["error"] is None and out["steps"] == 12 and out["chunk_speeds"] == [1.0, 1.0, 1.0]
     assert out["scheduler"]["fault_count"] == 3 and out["scheduler"]["faults"]["no_sampler"] == 3
     assert out["scheduler_errors"] == 0  # counted by the scheduler, not raised into the loop
+
+
+class CountingEnv:
+    """A point hand that moves by its actions, shows a 'camera' only on the steps that ask for one, and succeeds at a
+    given step: what the rollout asks of an env that renders on request."""
+
+    renders_on_request = True
+    language_instruction = "reach"
+
+    def __init__(self, succeed_at: int):
+        self.succeed_at, self.rendered, self.t = succeed_at, [], 0
+
+    def _obs(self, render: bool) -> dict:
+        obs = {"robot0_eef_pos": np.full(3, float(self.t)), "robot0_eef_quat": np.array([0.0, 0.0, 0.0, 1.0])}
+        return {**obs, "agentview_rgb": np.zeros((2, 2, 3), np.uint8)} if render else obs
+
+    def reset(self, init_state, *, settle_steps=0):
+        self.t = 0
+        return self._obs(True)
+
+    def step(self, action, *, render=True):
+        self.t += 1
+        if render:
+            self.rendered.append(self.t)
+        return self._obs(render), 0.0, False, {}
+
+    def check_success(self):
+        return self.t >= self.succeed_at
+
+
+class ImagePolicy(DownPolicy):
+    """A DownPolicy that fails on an observation without its camera."""
+
+    def __call__(self, obs, instruction, speed):
+        assert "agentview_rgb" in obs, "the policy was shown an observation without its image"
+        return super().__call__(obs, instruction, speed)
+
+
+def test_an_env_that_renders_on_request_renders_each_chunks_last_step_only():
+    env, policy = CountingEnv(succeed_at=13), ImagePolicy()
+    cfg = RolloutConfig(execute_steps=4, max_steps=40, settle_steps=0, record_path=False)
+    rec = rollout(env, policy, np.zeros(1), scheduler=FixedScheduler(1.0), config=cfg)
+    assert rec["success"] and rec["steps"] == 13 and rec["error"] is None
+    assert env.rendered == [4, 8, 12]  # the policy reads steps 4, 8 and 12; step 13 ends the episode unrendered
+    assert len(policy.calls) == 4

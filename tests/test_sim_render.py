@@ -178,3 +178,29 @@ def test_the_settings_survive_a_hard_reset() -> None:
         assert obs["agentview_image"].shape == (64, 64, 3) and obs["agentview_image"].std() > 10
     finally:
         env.close()
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_rendering_on_request_changes_no_image_and_no_state() -> None:
+    """Steps without the cameras leave physics and every later image exactly as rendering each step does."""
+    make_env, init = _libero()
+    rng = np.random.default_rng(0)
+    actions = np.clip(rng.normal(0.0, 0.5, size=(12, 7)), -1.0, 1.0)
+    asked = {3, 4, 11}  # the steps whose images are read
+    with make_env("libero_object", 0, images=True) as env:
+
+        def run(render) -> list[dict]:
+            env.reset(init, settle_steps=2)
+            return [{**env.step(a, render=render(t))[0], "sim": env.get_sim_state()} for t, a in enumerate(actions)]
+
+        full = run(lambda t: True)
+        part = run(lambda t: t in asked)
+    for t, (a, b) in enumerate(zip(full, part, strict=True)):
+        np.testing.assert_array_equal(b["sim"], a["sim"], err_msg=f"simulator state at step {t}")
+        np.testing.assert_array_equal(b["state"], a["state"])
+        for key in ("agentview_rgb", "eye_in_hand_rgb"):
+            if t in asked:
+                np.testing.assert_array_equal(b[key], a[key], err_msg=f"{key} at step {t}")
+            else:
+                assert key not in b

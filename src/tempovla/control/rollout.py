@@ -66,7 +66,9 @@ class RolloutEnv(Protocol):
         ...
 
     def step(self, action: np.ndarray) -> tuple[Mapping[str, Any], float, bool, Any]:
-        """Apply one ``(D,)`` action: ``(obs, reward, done, info)``."""
+        """Apply one ``(D,)`` action: ``(obs, reward, done, info)``. An env whose ``renders_on_request`` is True
+        also takes ``render=False`` (no camera images in that step's observation): the rollout renders only the
+        observation the policy and the scheduler read, a chunk's last."""
         ...
 
     def check_success(self) -> bool: ...
@@ -272,10 +274,13 @@ class _Episode:
         limit = env.action_limit() if hasattr(env, "action_limit") else 1.0
         absolute = getattr(env, "action_mode", "delta") == "absolute"
         start = self.step
-        for action in chunk[: self.config.execute_steps]:
+        executed = chunk[: self.config.execute_steps]
+        on_request = getattr(env, "renders_on_request", False) is True
+        for i, action in enumerate(executed):
             self.clipped += int(np.sum(np.abs(action[:6]) > limit))
             pos0, quat0 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)
-            obs, _, _, _ = env.step(action)
+            # only the chunk's last observation is read by the policy and the scheduler: the cameras render there
+            obs, _, _, _ = env.step(action, render=i == len(executed) - 1) if on_request else env.step(action)
             self.step += 1
             self.observe(obs)
             pos1, quat1 = np.asarray(obs["robot0_eef_pos"], float), np.asarray(obs["robot0_eef_quat"], float)

@@ -49,6 +49,9 @@ class _Filming:
     def __init__(self, env: Any, key: str = SCENE_VIEW) -> None:
         self.env, self.key, self.frames = env, key, []
 
+    #: the film needs every step's frame
+    renders_on_request = False
+
     def __getattr__(self, name: str) -> Any:
         return getattr(self.env, name)
 

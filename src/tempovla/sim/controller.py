@@ -149,6 +149,9 @@ class ControlledEnv:
         self.policy_steps = 0
         self.control_gap = {"pos": 0.0, "rot": 0.0, "n": 0}
 
+    #: every controller sub-step renders (the cameras' sampling clock follows robosuite's own step)
+    renders_on_request = False
+
     def __getattr__(self, name: str) -> Any:
         return getattr(self.env, name)
 

@@ -136,6 +136,8 @@ class EnvConfig:
         obs_names: the naming of the observation a policy reads (:mod:`tempovla.data.obs_names`): ``"tempovla"``
             (the flat ``state``, upright cameras), ``"libero"`` (the keys and camera orientation of LIBERO's released
             HDF5 files) or ``"lerobot"`` (``observation.state``, ``observation.images.image`` / ``image2``).
+        fast_render: the cameras render with :func:`tempovla.sim.render.fast_offscreen`'s cheap settings (False:
+            robosuite's own, the baseline of ``benchmarks/bench_render.py``).
     """
 
     suite: str
@@ -143,6 +145,7 @@ class EnvConfig:
     images: bool = False
     camera_size: int = 128
     obs_names: str = "tempovla"
+    fast_render: bool = True
 
     def __post_init__(self) -> None:
         from tempovla.data.obs_names import check_obs_names
@@ -202,7 +205,7 @@ class LiberoEnv:
         self.goal_entities = entities
         self._pin_fixtures()
         self._fast_physics()  # robosuite's repeated sub-step physics taken away; results bit for bit the same
-        if config.images:
+        if config.images and config.fast_render:
             from tempovla.sim.render import fast_offscreen
 
             # the cheap offscreen settings, for training data and rollouts alike (tempovla.sim.render)
@@ -276,10 +279,35 @@ class LiberoEnv:
         finally:
             np.random.set_state(state)  # noqa: NPY002 - leave the process's global RNG as it was
 
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
-        """Apply one 7-dim action (clipped to [-1, 1] by the controller)."""
-        obs, reward, done, info = self._env.step(np.asarray(action, dtype=np.float64))
+    #: ``step`` takes ``render``: a rollout asks for the cameras only where someone reads them (a chunk's last step)
+    renders_on_request = True
+
+    def step(
+        self, action: np.ndarray, *, render: bool = True
+    ) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
+        """Apply one 7-dim action (clipped to [-1, 1] by the controller).
+
+        ``render=False`` skips the cameras for this step: the observation then has no image keys, and physics and
+        every later image are exactly as with rendering (a camera's sampling clock stands still while it is off: it
+        runs a whole step's time per step, so it samples at the same sub-step of the next rendered step)."""
+        cameras = self._camera_observables() if self.config.images and not render else ()
+        # the flag itself, not set_enabled(): that also resets the observable's sampling clock, which would move the
+        # sub-step it samples at (robosuite's own phase samples late in the step) and change the next image
+        for observable in cameras:
+            observable._enabled = False
+        try:
+            obs, reward, done, info = self._env.step(np.asarray(action, dtype=np.float64))
+        finally:
+            for observable in cameras:
+                observable._enabled = True
         return self._obs(obs), float(reward), bool(done), info
+
+    def _camera_observables(self) -> list[Any]:
+        """robosuite's camera observables (``<camera>_image``), which render when enabled."""
+        from tempovla.data.obs_names import RAW_CAMERAS
+
+        observables = self.raw._observables
+        return [observables[k] for k in RAW_CAMERAS if k in observables]
 
     def check_success(self) -> bool:
         return bool(self._env.check_success())
@@ -362,7 +390,7 @@ class LiberoEnv:
             obs[GOAL_PROGRESS_KEY] = progress
 
         naming = self.config.obs_names
-        cams = {k: raw[k] for k in obs_names.RAW_CAMERAS} if self.config.images else {}
+        cams = {k: raw[k] for k in obs_names.RAW_CAMERAS if k in raw} if self.config.images else {}
         if naming == "libero":
             obs["robot0_joint_pos"] = np.asarray(raw["robot0_joint_pos"], np.float64)
             obs.update(obs_names.libero_obs({**obs, **cams}))
@@ -515,10 +543,16 @@ def ensure_gl_backend() -> str:
 
 
 def make_env(
-    suite: str, task_index: int, *, images: bool = False, camera_size: int = 128, obs_names: str = "tempovla"
+    suite: str,
+    task_index: int,
+    *,
+    images: bool = False,
+    camera_size: int = 128,
+    obs_names: str = "tempovla",
+    fast_render: bool = True,
 ) -> LiberoEnv:
     """Build a :class:`LiberoEnv` (imports LIBERO lazily; raises ``ImportError`` with an install hint)."""
-    config = EnvConfig(suite, task_index, images=images, camera_size=camera_size, obs_names=obs_names)
+    config = EnvConfig(suite, task_index, images, camera_size, obs_names, fast_render)
     configure_libero()
     try:
         import libero.libero  # noqa: F401
