@@ -12,11 +12,11 @@ Usage:  python tools/compare_demos.py OLD_DIR NEW_DIR [--attempts N] [--json OUT
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
+from tempovla.common import write_json_atomic
 from tempovla.eval.metrics import mcnemar_p, wilson_interval
 
 
@@ -109,9 +109,7 @@ def main() -> None:
         f"p = {t['mcnemar_p']:.3g}  identical {t['identical']}/{t['both']}"
     )
     if args.json is not None:
-        tmp = args.json.with_name(args.json.name + ".tmp")
-        tmp.write_text(json.dumps(result, indent=1))
-        tmp.replace(args.json)
+        write_json_atomic(args.json, result)
 
 
 if __name__ == "__main__":

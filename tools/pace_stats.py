@@ -1,6 +1,6 @@
 """Pace statistics of generated LIBERO demos beside robosuite's real teleop demos and the LIBERO targets.
 
-    python benchmarks/bench_sim_pace.py DATASET [DATASET ...] [--json]
+    python tools/pace_stats.py DATASET [DATASET ...] [--json]
 
 Prints a markdown table (the one in docs/testbed.md): segments per demo and mean segment length (tempovla.retime.segment
 with its defaults), episode length, per-step speed CV, idle fraction, pause length, per-dim action std and percentiles
