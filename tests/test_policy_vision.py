@@ -169,3 +169,21 @@ def test_the_generator_stores_camera_frames_only_compressed() -> None:
 
     assert is_camera(np.zeros((5, 128, 128, 3), np.uint8))
     assert not is_camera(np.zeros((5, 128, 128, 3), np.float32)) and not is_camera(np.zeros((5, 9), np.uint8))
+
+
+def test_training_refuses_a_camera_the_data_lacks_and_mixed_image_sizes(tmp_path, capsys) -> None:
+    from tempovla.data.episodes import write_episodes
+    from tempovla.policy.cli import train_main
+    from tempovla.policy.synthetic import reach_episodes
+
+    write_episodes(tmp_path / "d32.hdf5", reach_episodes(2, seed=0, image_size=32))
+    common = ["--preset", "tiny", "--steps", "1", "--no-progress", "--out", str(tmp_path / "run")]
+    assert train_main(["--data", str(tmp_path / "d32.hdf5"), "--image-keys", "wrist_rgb", *common]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: episode 'demo_0' has no obs/wrist_rgb; available keys: agentview_rgb, state"]
+    write_episodes(tmp_path / "mixed" / "d16.hdf5", reach_episodes(2, seed=1, image_size=16))
+    write_episodes(tmp_path / "mixed" / "d32.hdf5", reach_episodes(2, seed=0, image_size=32))
+    assert train_main(["--data", str(tmp_path / "mixed"), "--image-keys", "agentview_rgb", *common]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "camera images must all be square and of one size" in line and "16x16" in line and "32x32" in line
+    assert not (tmp_path / "run").exists()  # refused before a run folder was written
