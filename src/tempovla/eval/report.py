@@ -77,9 +77,15 @@ def markdown_table(results: dict) -> str:
             )
     for r in (r for r in results["results"] if r["speed"] == "dynamic"):
         lines.append("")
+        speedup = (
+            f"realised speed-up {_fmt(r['realised_speedup'])}x over its 1x row (paired, {r.get('n_pairs', 0)} "
+            "initial states)"
+            if r.get("realised_speedup") is not None
+            else "no realised speed-up (no 1x row of this policy in the run to pair with: tempovla compare pairs "
+            "it with another run's)"
+        )
         lines.append(
-            f"{r['policy']} with {r['condition']}: realised speed-up {_fmt(r.get('realised_speedup'))}x over "
-            f"its 1x row (paired, {r.get('n_pairs', 0)} initial states), mean commanded speed "
+            f"{r['policy']} with {r['condition']}: {speedup}, mean commanded speed "
             f"{_fmt(r['mean_commanded_speed'])}, scheduler faults {r.get('scheduler_faults', 0)}"
             + (
                 f" (the first: {r['scheduler_first_error']}; each chunk that failed ran at the fallback speed)."
