@@ -92,9 +92,9 @@ def test_model_ratio_is_steps_at_1x_over_steps_at_s_on_successes():
         in table
     )
     assert "realised speed-up 1.42x over its 1x row (paired, 1 initial states)" in table
-    # a scheduled row evaluated without a 1x row of its policy says so instead of printing an empty speed-up
+    # a scheduled row with nothing to pair with (no 1x row, or no state that succeeded in both) says so
     alone = markdown_table({"results": [{**dyn, "realised_speedup": None, "n_pairs": 0}]})
-    assert "a with phase: no realised speed-up (no 1x row of this policy in the run to pair with" in alone
+    assert "a with phase: no realised speed-up (no initial state succeeded both here and in a 1x row" in alone
 
 
 def test_rows_record_their_budget_and_overlap_with_the_training_data():

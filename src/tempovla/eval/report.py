@@ -81,8 +81,8 @@ def markdown_table(results: dict) -> str:
             f"realised speed-up {_fmt(r['realised_speedup'])}x over its 1x row (paired, {r.get('n_pairs', 0)} "
             "initial states)"
             if r.get("realised_speedup") is not None
-            else "no realised speed-up (no 1x row of this policy in the run to pair with: tempovla compare pairs "
-            "it with another run's)"
+            else "no realised speed-up (no initial state succeeded both here and in a 1x row of this policy in the "
+            "run; tempovla compare pairs it with another run's 1x row)"
         )
         lines.append(
             f"{r['policy']} with {r['condition']}: {speedup}, mean commanded speed "
