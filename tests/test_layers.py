@@ -269,18 +269,29 @@ def import_cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
     for node in sorted(graph):
         if node not in index:
             visit(node)
-    cycles = []
-    for group in groups:  # a path inside the group from its first member back to it
-        members, start = set(group), group[0]
-        path, seen = [start], {start}
-        while True:
-            nxt = next(m for m in graph[path[-1]] if m in members and (m == start or m not in seen))
-            if nxt == start:
-                break
-            path.append(nxt)
-            seen.add(nxt)
-        cycles.append([*path, start])
-    return cycles
+    return [shortest_circle(graph, group) for group in groups]
+
+
+def shortest_circle(graph: dict[str, dict[str, int]], group: list[str]) -> list[str]:
+    """The shortest path inside a strongly connected ``group`` from its first member back to it (breadth first: a
+    greedy walk can run into a member whose way back is already used)."""
+    members, start = set(group), group[0]
+    came_from: dict[str, str] = {}
+    frontier = [start]
+    while frontier:
+        following = []
+        for node in frontier:
+            for nxt in graph[node]:
+                if nxt == start:
+                    path = [node]
+                    while path[-1] != start:
+                        path.append(came_from[path[-1]])
+                    return [*reversed(path), start]
+                if nxt in members and nxt not in came_from:
+                    came_from[nxt] = node
+                    following.append(nxt)
+        frontier = following
+    raise AssertionError(f"{group} is not strongly connected")
 
 
 def describe_cycle(cycle: list[str], graph: dict[str, dict[str, int]]) -> str:
@@ -325,4 +336,7 @@ def nx_reach(graph: dict[str, dict[str, int]], start: str) -> set[str]:
 def test_the_circle_finder_on_a_small_graph() -> None:
     graph = {"a": {"b": 1}, "b": {"c": 2}, "c": {"a": 3, "d": 4}, "d": {}, "e": {"e": 5}}
     assert import_cycles(graph) == [["a", "b", "c", "a"]]  # a self-import is no circle between modules
+    # a greedy walk a -> b -> c would be stuck at c, whose only way on is back to b
+    tangled = {"a": {"b": 1}, "b": {"c": 2, "a": 3}, "c": {"b": 4}}
+    assert import_cycles(tangled) == [["a", "b", "a"]]
     assert describe_cycle(["a", "b", "c", "a"], graph) == "a (line 1) -> b (line 2) -> c (line 3) -> a"
