@@ -14,8 +14,9 @@ from tempovla.eval.jobs import EpisodeJob
 
 def _job(run: str, episodes=(0, 1)) -> EpisodeJob:
     return EpisodeJob(
-        policy="tempo", run=run, suite="libero_object", task=3, condition="fixed:1", episodes=episodes, budget=384
-    )
+        policy="tempo", run=run, suite="libero_object", task=3, condition="fixed:1", episodes=episodes, budget=384,
+        seed=0, execute_steps=5, settle_steps=10, num_inference_steps=1,
+    )  # fmt: skip
 
 
 def test_a_job_splits_into_episodes_and_chunks_and_pickles():

@@ -32,12 +32,13 @@ class EpisodeJob:
     condition: str  #: ``fixed:<speed>`` or a scheduler spec (:func:`~tempovla.control.schedulers.make_scheduler`)
     episodes: tuple[int, ...]  #: episode indices; episode ``e`` starts from the suite's fixed state ``e mod 50``
     budget: int  #: the episode's step cap, decided once by the evaluator's budget rule
-    seed: int = 0  #: the sweep's seed (with task and episode: the policy's noise seed, :func:`episode_seed`)
-    execute_steps: int | None = None  #: actions executed per chunk (None: the policy's own)
-    settle_steps: int = 10  #: no-op steps after the initial state is set (LIBERO's evaluation runs 10)
+    # the sweep's settings (:class:`~tempovla.eval.config.EvalConfig` holds their defaults)
+    seed: int  #: with task and episode, the policy's noise seed (:func:`episode_seed`)
+    execute_steps: int  #: actions executed per chunk
+    settle_steps: int  #: no-op steps after the initial state is set
+    num_inference_steps: int  #: flow-matching steps per chunk
     images: bool = False  #: render the cameras (an image policy or a VLM scheduler looks)
     camera_size: int | None = None  #: the policy's camera side (None: LIBERO's 128)
-    num_inference_steps: int | None = None  #: flow-matching steps per chunk (None: the run's own)
     out_of_range: str | None = None  #: the speed-range rule (:func:`speed_rule`; None: the run's own)
     object_keys: tuple[str, ...] = ()  #: the objects the phase scheduler watches
     vlm_options: dict[str, Any] = field(default_factory=dict)  #: options of a VLM scheduler
@@ -179,7 +180,7 @@ def build_jobs(
                             suite=config.suite,
                             task=task,
                             condition=cond,
-                            episodes=tuple(todo),
+                            episodes=todo,
                             budget=config.budget(cond),
                             seed=config.seed,
                             execute_steps=config.execute_steps,
@@ -188,7 +189,7 @@ def build_jobs(
                             camera_size=facts[name]["image_size"],
                             num_inference_steps=config.num_inference_steps,
                             out_of_range=out_of_range[name],
-                            object_keys=tuple(object_keys[task]),
+                            object_keys=object_keys[task],
                             vlm_options=dict(config.vlm_options),
                             controller=config.controller,
                             obs_names=config.obs_names or facts[name].get("obs_names", "tempovla"),

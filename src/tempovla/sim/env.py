@@ -552,7 +552,9 @@ def make_env(
     fast_render: bool = True,
 ) -> LiberoEnv:
     """Build a :class:`LiberoEnv` (imports LIBERO lazily; raises ``ImportError`` with an install hint)."""
-    config = EnvConfig(suite, task_index, images, camera_size, obs_names, fast_render)
+    config = EnvConfig(
+        suite, task_index, images=images, camera_size=camera_size, obs_names=obs_names, fast_render=fast_render
+    )
     configure_libero()
     try:
         import libero.libero  # noqa: F401
