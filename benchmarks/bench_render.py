@@ -94,6 +94,8 @@ def main() -> None:
 
     cell = DEFAULT_CELL if args.cell is None else args.cell
     envs, build = {}, {}
+    if args.chunk < 1:
+        parser.error(f"--chunk must be >= 1, got {args.chunk}")
     if args.steps % args.chunk:
         parser.error(f"--steps {args.steps} is no multiple of --chunk {args.chunk} (the last step must render)")
     for name in ("state", "default", "fast", "request"):
