@@ -212,6 +212,44 @@ def test_the_rollout_drives_any_env_of_the_protocol():
     assert out["success"] is True and out["steps"] == 2 and env.resets[-1] == 0
 
 
+def test_a_traced_rollout_keeps_every_step_with_the_objects_and_the_clock():
+    class ClockedEnv(PointEnv):  # a cube 10 cm below the start and a clock of four 25 ms sub-steps a step
+        def obs(self):
+            return {**super().obs(), "cube_pos": np.array([0.0, 0.0, -0.1]), "cube_to_eef_pos": np.zeros(3)}
+
+        def reset(self, init_state, *, settle_steps=0):
+            self.clock = 0.0
+            return super().reset(init_state, settle_steps=settle_steps)
+
+        def step(self, action):
+            self.clock += 0.1
+            return super().step(action)
+
+        def sim_time(self):
+            return self.clock
+
+    out = rollout(
+        ClockedEnv(), DownPolicy(), np.zeros(3), scheduler=FixedScheduler(1.0), config=RolloutConfig(4, 8, trace=True)
+    )
+    trace = out["trace"]
+    assert list(trace["objects"]) == ["cube_pos"]  # every object position, not the robot's, not a relative one
+    assert len(trace["eef"]) == len(trace["width"]) == len(trace["sim_time"]) == 9 and len(trace["command"]) == 8
+    assert trace["eef"] == out["path"] and trace["command"] == [-1.0] * 8 and trace["speed"] == [1.0] * 8
+    # the clock counts from the first policy step: the settle steps ran before it
+    assert trace["sim_time"] == pytest.approx([0.1 * i for i in range(9)])
+    assert trace["gap_pos"] == pytest.approx([0.0075] * 8)
+    kept = rollout(
+        ClockedEnv(),
+        DownPolicy(),
+        np.zeros(3),
+        scheduler=FixedScheduler(1.0),
+        config=RolloutConfig(4, 4, trace=True, trace_objects=("cube_pos",)),
+    )
+    assert list(kept["trace"]["objects"]) == ["cube_pos"] and "trace" not in rollout(
+        PointEnv(), DownPolicy(), np.zeros(3), scheduler=FixedScheduler(1.0), config=RolloutConfig(4, 4)
+    )
+
+
 def test_a_scheduler_is_bound_to_the_policy_and_shown_the_last_chunks_actions():
     env, policy, sched = PointEnv(), DownPolicy(), WatchingScheduler(1.0)
     out = rollout(env, policy, np.zeros(3), scheduler=sched, config=RolloutConfig(4, 10))

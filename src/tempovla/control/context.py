@@ -32,6 +32,11 @@ def fingers_moved(width: float, last: float | None, eps: float = GRIP_EPS) -> bo
     return last is not None and abs(width - last) > eps
 
 
+def object_position_keys(obs: Mapping[str, np.ndarray]) -> tuple[str, ...]:
+    """Every absolute object position an observation holds: the ``*_pos`` keys that are not the robot's."""
+    return tuple(k for k in obs if k.endswith("_pos") and not k.startswith("robot") and not k.endswith("_to_eef_pos"))
+
+
 @dataclass(frozen=True)
 class ChunkContext:
     """What a scheduler sees at a chunk boundary.

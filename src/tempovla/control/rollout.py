@@ -30,7 +30,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from tempovla.common import check_at_least
-from tempovla.control.context import ChunkContext, Scheduler
+from tempovla.control.context import ChunkContext, Scheduler, finger_width, object_position_keys
 from tempovla.control.schedulers import FixedScheduler
 from tempovla.retime.rotations import quat_to_matrix
 from tempovla.sim.controller import SETTLE_STEPS, step_gap, target_gap
@@ -106,6 +106,8 @@ class RolloutConfig:
         record_path: keep the end-effector path and per-step speeds (for plots and motion trails).
         settle_steps: no-op settle steps after the reset, before the first policy step (not counted); LIBERO's 10
             (:data:`~tempovla.sim.controller.SETTLE_STEPS`) by default.
+        trace: keep the record's per-step ``trace``, what :mod:`tempovla.eval.phases` splits into phases.
+        trace_objects: the object position keys the trace keeps; empty: every ``*_pos`` key that is not the robot's.
     """
 
     execute_steps: int = 5
@@ -113,6 +115,8 @@ class RolloutConfig:
     scale_budget: bool = True
     record_path: bool = True
     settle_steps: int = SETTLE_STEPS
+    trace: bool = False
+    trace_objects: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         check_at_least(self, execute_steps=1, max_steps=1, settle_steps=0)
@@ -204,6 +208,7 @@ class _Episode:
         self.goal_first_step: list[int | None] | None = None
         self.goal_final: tuple[bool, ...] | None = None
         self.goal_initial: tuple[bool, ...] | None = None
+        self.trace = _Trace(config.trace_objects) if config.trace else None
 
     def bind_scheduler(self) -> None:
         """Give a scheduler that reads the policy (``bind``) this episode's policy; a failure is a scheduler fault."""
@@ -225,6 +230,8 @@ class _Episode:
             self.policy.reset()
         self.observe(obs)
         self.record_pose(obs)
+        if self.trace is not None:
+            self.trace.start(self.env, obs)
         if hasattr(self.env, "goal_progress"):
             # what already holds before the first action (libero_10 task 8's stove starts on): not progress
             self.goal_initial = tuple(self.env.goal_progress())
@@ -294,6 +301,8 @@ class _Episode:
             self.gaps_rot.append(g_rot)
             self.step_speeds.append(speed)
             self.record_pose(obs)
+            if self.trace is not None:
+                self.trace.add(env, obs, action, g_pos)
             if env.check_success():
                 self.success = True
                 break
@@ -339,4 +348,59 @@ class _Episode:
         if self.config.record_path:
             out["path"] = self.path
             out["step_speeds"] = self.step_speeds
+        if self.trace is not None:
+            out["trace"] = self.trace.record(self.step_speeds)
+        return out
+
+
+class _Trace:
+    """What an episode did at every step, for the phase split of :mod:`tempovla.eval.phases`.
+
+    States (``eef``, ``width``, ``objects``, ``sim_time``) have one entry more than the steps: the first is the
+    state before the first action. ``sim_time`` is the simulator's clock since that state (s), so a policy step that
+    runs more controller sub-steps is counted by the time it takes; it is absent for an env without ``sim_time()``.
+    """
+
+    def __init__(self, objects: tuple[str, ...]) -> None:
+        self.objects = objects
+        self.eef: list[list[float]] = []
+        self.width: list[float] = []
+        self.positions: dict[str, list[list[float]]] = {}
+        self.command: list[float] = []
+        self.gap: list[float] = []
+        self.clock: list[float] | None = None
+        self.t0 = 0.0
+
+    def start(self, env: Any, obs: Mapping[str, Any]) -> None:
+        if not self.objects:
+            self.objects = object_position_keys(obs)
+        self.positions = {k: [] for k in self.objects}
+        if hasattr(env, "sim_time"):
+            self.t0, self.clock = float(env.sim_time()), []
+        self._state(env, obs)
+
+    def _state(self, env: Any, obs: Mapping[str, Any]) -> None:
+        self.eef.append(np.asarray(obs["robot0_eef_pos"], float).tolist())
+        self.width.append(finger_width(obs) if "robot0_gripper_qpos" in obs else float("nan"))
+        for k in self.objects:
+            self.positions[k].append(np.asarray(obs[k], float).tolist())
+        if self.clock is not None:
+            self.clock.append(float(env.sim_time()) - self.t0)
+
+    def add(self, env: Any, obs: Mapping[str, Any], action: np.ndarray, gap_pos: float) -> None:
+        self._state(env, obs)
+        self.command.append(float(action[-1]))
+        self.gap.append(float(gap_pos))
+
+    def record(self, step_speeds: list[float]) -> dict:
+        out = {
+            "eef": self.eef,
+            "width": self.width,
+            "objects": self.positions,
+            "command": self.command,
+            "gap_pos": self.gap,
+            "speed": list(step_speeds),
+        }
+        if self.clock is not None:
+            out["sim_time"] = self.clock
         return out

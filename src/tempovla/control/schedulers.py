@@ -39,6 +39,7 @@ from tempovla.control.context import (
     Scheduler,
     finger_width,
     fingers_moved,
+    object_position_keys,
 )
 
 SCHEDULER_KINDS = ("fixed", "piecewise", "phase", "safe", "uncertainty", "vlm")
@@ -165,9 +166,7 @@ class PhaseScheduler:
         grip = finger_width(obs)
         moving_grip = fingers_moved(grip, self._last_grip, self.grip_eps)
         self._last_grip = grip
-        keys = self.object_keys or tuple(
-            k for k in obs if k.endswith("_pos") and not k.startswith("robot") and not k.endswith("_to_eef_pos")
-        )
+        keys = self.object_keys or object_position_keys(obs)
         if not keys:
             return self.medium
         dists = [float(np.linalg.norm(np.asarray(obs[k], dtype=np.float64) - eef)) for k in keys]

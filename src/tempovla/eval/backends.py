@@ -117,6 +117,8 @@ class EpisodeWorker:
             max_steps=job.budget,
             scale_budget=False,  # the job carries its budget, decided once by the evaluator's rule
             settle_steps=job.settle_steps,
+            trace=job.trace,
+            trace_objects=job.object_keys,
         )
         out = []
         try:

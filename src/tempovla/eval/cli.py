@@ -33,7 +33,7 @@ def _policies(runs: list[str], served: list[str] | None = None) -> dict[str, str
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from tempovla.common import config_from_args, parse_speeds, write_json_atomic
-    from tempovla.eval.evaluate import EvalConfig, evaluate
+    from tempovla.eval.evaluate import EvalConfig, evaluate, without_per_step
     from tempovla.eval.report import (
         markdown_table,
         plot_dynamic_speeds,
@@ -62,12 +62,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         resume=args.resume,
         progress=not args.no_progress,
     )
-    slim = {
-        **results,
-        "per_episode": [
-            {k: v for k, v in e.items() if k not in ("path", "step_speeds")} for e in results["per_episode"]
-        ],
-    }
+    slim = without_per_step(results)
     write_json_atomic(out, slim)
     table = markdown_table(results)
     out.with_suffix(".md").write_text(table + "\n")
@@ -219,6 +214,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _register_eval(sub)
     _register_replay(sub)
     _register_compare(sub)
+    _register_phases(sub)
     _register_study(sub)
 
 
@@ -322,6 +318,11 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", default="default", help="execution-side controller preset (default %(default)s)")
     p.add_argument(
+        "--trace",
+        action="store_true",
+        help="keep each episode's per-step trace in the episodes log, for tempovla phases (time, failures per phase)",
+    )
+    p.add_argument(
         "--single-speed-everywhere",
         action="store_true",
         help="also run single-speed runs (baselines) at the other speeds; by default only at their training speed",
@@ -394,6 +395,41 @@ def _register_compare(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--condition", default="fixed:1", help="the arms' condition where they name none (* for all)")
     c.add_argument("--within", default="", help="also compare within these budgets (comma-separated steps)")
     c.set_defaults(func=_cmd_compare)
+
+
+def _cmd_phases(args: argparse.Namespace) -> int:
+    from tempovla.common import write_json_atomic
+    from tempovla.eval.phases import phase_report, phase_table, plot_phase_time, traced_episodes
+
+    report = phase_report(traced_episodes(args.episodes), reference=args.reference, policy=args.policy)
+    table = phase_table(report)
+    print(table)
+    if args.json:
+        write_json_atomic(Path(args.json), report)
+        Path(args.json).with_suffix(".md").write_text(table + "\n")
+    if args.plot:
+        try:
+            print(f"wrote {plot_phase_time(report, args.plot)}")
+        except ImportError:
+            print("note: no plot without matplotlib (pip install -e '.[plot]')", file=sys.stderr)
+    return 0
+
+
+def _register_phases(sub: argparse._SubParsersAction) -> None:
+    f = sub.add_parser(
+        "phases",
+        help="where the time and the failures go: traced episodes split into task phases, per speed",
+        description="Split each traced episode (tempovla eval --trace) into transit, approach, grasp, lift, carry, "
+        "place and release; print the simulated seconds per phase against the reference condition over the paired "
+        "successes, the fingers' and the controller's share, and the phase each failure departed from its "
+        "reference episode in.",
+    )
+    f.add_argument("episodes", help="a tempovla eval --json file (its episodes log is read) or an episodes log")
+    f.add_argument("--reference", default="fixed:1", help="the condition compared with (default %(default)s)")
+    f.add_argument("--policy", help="the policy to split (needed when the log holds several)")
+    f.add_argument("--json", help="write the report here (and the table beside it, as .md)")
+    f.add_argument("--plot", help="write the stacked time-per-phase bars here (png)")
+    f.set_defaults(func=_cmd_phases)
 
 
 def _cmd_study_run(args: argparse.Namespace) -> int:

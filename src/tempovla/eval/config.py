@@ -12,8 +12,9 @@ from tempovla.common import check_at_least, format_speed
 #: Written into every results JSON and episodes log, so a reader can tell the file and its layout version.
 RESULTS_FORMAT = "tempovla.eval"
 RESULTS_VERSION = 2
-#: Config fields that decide where episodes run, not what they give: a resume may change them.
-EXECUTION_FIELDS = ("workers", "backend", "ray_address")
+#: Config fields that decide where episodes run or how much of each is kept, not what they give: a resume may change
+#: them (the episodes already logged keep the trace they had or had not).
+EXECUTION_FIELDS = ("workers", "backend", "ray_address", "trace")
 #: Where episodes can run (:mod:`tempovla.eval.backends`).
 BACKENDS = ("process", "ray")
 
@@ -46,6 +47,8 @@ class EvalConfig:
         ray_address: an existing Ray cluster to join (``ray`` backend); None starts a local one.
         obs_names: the observation naming the simulator emits for every policy (``tempovla``, ``libero``,
             ``lerobot``: :mod:`tempovla.data.obs_names`); None: each policy's own, recorded by ``train`` from its data.
+        trace: keep every episode's per-step trace in the episodes log, with the task's objects of interest
+            (``tempovla phases`` splits it into phases).
     """
 
     suite: str = "libero_object"
@@ -66,6 +69,7 @@ class EvalConfig:
     backend: str = "process"
     ray_address: str | None = None
     obs_names: str | None = None
+    trace: bool = False
 
     def __post_init__(self) -> None:
         from tempovla.data.obs_names import check_obs_names

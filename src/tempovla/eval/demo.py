@@ -100,7 +100,7 @@ def wait_all(procs: dict[str, tuple[subprocess.Popen, Path]], poll_s: float = 0.
 def run_demo(cfg: DemoConfig) -> dict:
     from tempovla.common import write_json_atomic
     from tempovla.eval.episodes_log import log_header, read_log
-    from tempovla.eval.evaluate import EvalConfig, evaluate
+    from tempovla.eval.evaluate import EvalConfig, evaluate, without_per_step
     from tempovla.eval.report import (
         markdown_table,
         plot_dynamic_speeds,
@@ -169,12 +169,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     timings["eval_s"] = time.perf_counter() - t2
     timings["total_s"] = time.perf_counter() - t0
     results["demo"] = {"config": asdict(cfg), "timings": timings}
-    slim = {
-        **results,
-        "per_episode": [
-            {k: v for k, v in e.items() if k not in ("path", "step_speeds")} for e in results["per_episode"]
-        ],
-    }
+    slim = without_per_step(results)
     write_json_atomic(out / "eval.json", slim)
     table = markdown_table(results)
     (out / "eval.md").write_text(table + "\n")

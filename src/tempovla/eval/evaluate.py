@@ -95,6 +95,19 @@ def evaluate(
     }
 
 
+#: Per-step fields of an episode record: kept in the episodes log (the plots and :mod:`tempovla.eval.phases` read
+#: them there), left out of the results JSON.
+PER_STEP_FIELDS = ("path", "step_speeds", "trace")
+
+
+def without_per_step(results: dict) -> dict:
+    """``results`` with each episode record's :data:`PER_STEP_FIELDS` left out: what the results JSON holds."""
+    return {
+        **results,
+        "per_episode": [{k: v for k, v in e.items() if k not in PER_STEP_FIELDS} for e in results["per_episode"]],
+    }
+
+
 def check_request(
     policies: dict[str, str], config: EvalConfig, episodes_log: str | os.PathLike | None, resume: bool
 ) -> tuple[tuple[int, ...], dict[str, dict[str, Any]]]:

@@ -40,7 +40,8 @@ class EpisodeJob:
     images: bool = False  #: render the cameras (an image policy or a VLM scheduler looks)
     camera_size: int | None = None  #: the policy's camera side (None: LIBERO's 128)
     out_of_range: str | None = None  #: the speed-range rule (:func:`speed_rule`; None: the run's own)
-    object_keys: tuple[str, ...] = ()  #: the objects the phase scheduler watches
+    object_keys: tuple[str, ...] = ()  #: the objects the phase scheduler watches and the trace keeps
+    trace: bool = False  #: keep the per-step trace (:class:`~tempovla.control.rollout.RolloutConfig`)
     vlm_options: dict[str, Any] = field(default_factory=dict)  #: options of a VLM scheduler
     controller: str = "default"  #: the controller preset (:mod:`tempovla.sim.controller`)
     obs_names: str = "tempovla"  #: the observation naming the policy was trained on
@@ -163,7 +164,8 @@ def build_jobs(
     so that a worker keeps its simulator across the policies and conditions of one task."""
     done = done or {}
     facts = facts or {name: policy_facts(run) for name, run in policies.items()}
-    object_keys = {t: object_keys_of(config.suite, t) for t in tasks} if config.schedulers else {t: [] for t in tasks}
+    watched = config.schedulers or config.trace
+    object_keys = {t: object_keys_of(config.suite, t) if watched else [] for t in tasks}
     episodes = list(range(config.first_episode, config.first_episode + config.episodes_per_task))
     run_conditions = {name: policy_conditions(run, config, facts[name]) for name, run in policies.items()}
     out_of_range = {name: speed_rule(name, facts[name], config, run_conditions[name]) for name in policies}
@@ -190,6 +192,7 @@ def build_jobs(
                             num_inference_steps=config.num_inference_steps,
                             out_of_range=out_of_range[name],
                             object_keys=object_keys[task],
+                            trace=config.trace,
                             vlm_options=dict(config.vlm_options),
                             controller=config.controller,
                             obs_names=config.obs_names or facts[name].get("obs_names", "tempovla"),

@@ -321,6 +321,10 @@ class LiberoEnv:
         """The flattened MuJoCo state, ``(S,)`` float64, as LIBERO stores it in ``states``."""
         return np.asarray(self._env.get_sim_state(), dtype=np.float64)
 
+    def sim_time(self) -> float:
+        """The simulator's clock (s): every physics step advances it, whatever controller drives the arm."""
+        return float(self.raw.sim.data.time)
+
     def eef_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Current end-effector position ``(3,)`` and rotation matrix ``(3, 3)`` in the world frame."""
         robot = self.raw.robots[0]
