@@ -16,7 +16,10 @@ from tempovla import cli
 from tempovla.quiet import QUIET_ENV, ROBOSUITE_LOGGER, silence_third_party
 
 SRC = Path(cli.__file__).parent
-COMMANDS = ["stats", "export", "generate", "train", "demo", "eval", "replay", "compare", "phases", "study", "serve"]
+COMMANDS = [
+    *("stats", "export", "generate", "targets", "train", "demo"),
+    *("eval", "replay", "compare", "phases", "study", "serve"),
+]
 
 
 def run(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:

@@ -3,12 +3,14 @@
 import numpy as np
 import pytest
 
-from tempovla.retime.rotations import matrix_to_quat, quat_to_rotvec
+from tempovla.retime.rotations import matrix_to_quat, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
 from tempovla.sim.controller import (
     CONTROLLER_PRESETS,
     MAX_TARGET_DISTANCE,
     TRACKING_PRESETS,
+    ControllerPreset,
     target_gap,
+    target_rotvec,
     tracking_preset,
 )
 
@@ -20,7 +22,7 @@ def test_one_tracking_preset_per_speed_family():
     presets = [CONTROLLER_PRESETS[n] for n in TRACKING]
     assert all(p.absolute and p.substeps == 1 and not p.speed_matched for p in presets)
     assert [p.kp for p in presets] == sorted(p.kp for p in presets) and presets[0].kp > CONTROLLER_PRESETS["default"].kp
-    assert not any(p.absolute for n, p in CONTROLLER_PRESETS.items() if n not in TRACKING)
+    assert not any(p.absolute for n, p in CONTROLLER_PRESETS.items() if n not in (*TRACKING, "track_matched"))
     assert [tracking_preset(s).name for s in (0.5, 1.0, 1.25, 2.0, 2.5, 3.0, 4.0)] == [
         "track",
         "track",
@@ -30,6 +32,28 @@ def test_one_tracking_preset_per_speed_family():
         "track3",
         "track3",
     ]
+
+
+def test_track_matched_takes_each_speed_familys_gains():
+    matched = CONTROLLER_PRESETS["track_matched"]
+    for speed in (0.5, 1.0, 1.5, 2.0, 3.0, 4.0):
+        family = tracking_preset(speed)
+        n, kp, kd = matched.at_speed(speed)
+        assert (n, kp) == (1, family.kp) and kd == pytest.approx(2 * np.sqrt(family.kp) * family.damping_ratio)
+    with pytest.raises(ValueError, match="speed_family needs absolute targets"):
+        ControllerPreset("bad", speed_family=True)
+
+
+def test_a_quaternion_target_is_the_same_pose_as_its_axis_angle():
+    rv = np.array([2.2, 2.2, 0.1])  # near pi: a hand pointing down
+    q = rotvec_to_quat(rv)
+    for quat in (q, -q, 3.0 * q):  # either sign, any scale: one rotation
+        assert np.allclose(target_rotvec(np.r_[0.1, 0.2, 0.3, quat, 1.0]), rv, atol=1e-9)
+    assert target_gap(np.r_[0.1, 0.2, 0.3, -q, 1.0], np.array([0.1, 0.2, 0.3]), quat_to_matrix(q))[1] < 1e-7
+    with pytest.raises(ValueError, match=r"7 wide .* or 8 .* got 6"):
+        target_rotvec(np.zeros(6))
+    with pytest.raises(ValueError, match="must not be zero"):
+        target_rotvec(np.zeros(8))
 
 
 def test_target_gap_is_the_distance_left_to_the_target():

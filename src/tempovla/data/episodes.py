@@ -110,7 +110,7 @@ def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
             raise ValueError(f"{path}: missing group 'data' (expected robomimic layout data/demo_N/actions)")
         data = f["data"]
         file_attrs = {k: _attr_value(v) for k, v in data.attrs.items()}
-        extra_keys: tuple[str, ...] = ("rewards", "dones")
+        extra_keys: tuple[str, ...] = ("rewards", "dones", "delta_actions")  # delta_actions: tempovla targets
         if is_release_attrs(file_attrs):  # LIBERO's released layout (tempovla.data.libero_release)
             file_attrs = release_attrs(file_attrs, path)
             extra_keys += ("robot_states",)

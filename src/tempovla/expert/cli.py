@@ -1,4 +1,4 @@
-"""The ``tempovla generate`` subcommand. Only argparse / stdlib at import time."""
+"""The ``tempovla generate`` and ``tempovla targets`` subcommands. Only argparse / stdlib at import time."""
 
 from __future__ import annotations
 
@@ -50,6 +50,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=run_generate)
+    t = subparsers.add_parser(
+        "targets",
+        help="copy generated demonstrations with absolute end-effector targets as their actions",
+        description="Write a copy of tempovla generate's demonstrations whose actions are absolute targets: the "
+        "controller frame's pose at the next recorded state (position, quaternion x y z w) and the gripper "
+        "command (layout eef_absolute_quat; the delta actions are kept as delta_actions). Train on it with "
+        "--layout eef_absolute_quat and evaluate with a tracking controller (--controller track_matched). "
+        "Atomic per file and resumable.",
+    )
+    t.add_argument("data", help="a generated HDF5 file or a folder of them")
+    t.add_argument("--out", required=True, help="output folder (not the data's own)")
+    t.add_argument("--no-progress", action="store_true", help="no line per file")
+    t.set_defaults(func=run_targets)
+
+
+def run_targets(args: argparse.Namespace) -> int:
+    from tempovla.sim.targets import absolute_dataset
+
+    absolute_dataset(args.data, args.out, progress=not args.no_progress)
+    return 0
 
 
 def run_generate(args: argparse.Namespace) -> int:

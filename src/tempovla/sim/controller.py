@@ -66,6 +66,9 @@ class ControllerPreset:
         damping_ratio: OSC damping ratio (1 = critical).
         absolute: position-target OSC: the arm part of an action is the end-effector target (world-frame position,
             m, and axis-angle orientation, rad), held for every sub-step; ``action_range`` does not apply to it.
+        speed_family: take the gains of the tracking preset of the commanded speed's family
+            (:func:`tracking_preset`: ``track`` up to 1x, ``track2`` up to 2x, ``track3`` above), co-tuned with the
+            speed as SAIL does; ``kp`` and ``damping_ratio`` are then the 1x family's.
     """
 
     name: str
@@ -75,6 +78,7 @@ class ControllerPreset:
     kp: float = 150.0
     damping_ratio: float = 1.0
     absolute: bool = False
+    speed_family: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.substeps <= SIM_STEPS_PER_BASE_STEP:
@@ -83,9 +87,14 @@ class ControllerPreset:
             raise ValueError(f"action_range must be >= 1 (the default range), got {self.action_range}")
         if not self.kp > 0 or not self.damping_ratio > 0:
             raise ValueError(f"kp and damping_ratio must be > 0, got {self.kp}, {self.damping_ratio}")
+        if self.speed_family and not self.absolute:
+            raise ValueError(f"controller preset {self.name!r}: speed_family needs absolute targets")
 
     def at_speed(self, speed: float) -> tuple[int, float, float]:
         """(sub-steps, kp, kd) used at commanded ``speed``."""
+        if self.speed_family:
+            family = tracking_preset(speed)
+            return self.substeps, family.kp, 2.0 * np.sqrt(family.kp) * family.damping_ratio
         s = float(speed) if self.speed_matched else 1.0
         n = max(self.substeps, min(SIM_STEPS_PER_BASE_STEP, round(s))) if self.speed_matched else self.substeps
         kp = self.kp * s**2
@@ -108,6 +117,8 @@ CONTROLLER_PRESETS: dict[str, ControllerPreset] = {
         ControllerPreset("track", kp=1200.0, damping_ratio=1.3, absolute=True),
         ControllerPreset("track2", kp=2400.0, damping_ratio=1.3, absolute=True),
         ControllerPreset("track3", kp=3600.0, damping_ratio=1.4, absolute=True),
+        # the three, each at its speed family (a scheduled speed switches the gains at the chunk boundary)
+        ControllerPreset("track_matched", kp=1200.0, damping_ratio=1.3, absolute=True, speed_family=True),
     )
 }
 #: The tracking presets by the speed family they are tuned for.
@@ -199,6 +210,7 @@ class ControlledEnv:
         if not p.absolute:  # an increment is split over the sub-steps; an absolute target is held through them
             a[:6] = np.clip(a[:6], -n * p.action_range, n * p.action_range) / n
         else:
+            a = np.concatenate([a[:3], target_rotvec(a), a[-1:]])  # robosuite's absolute OSC takes axis-angle
             far = float(np.linalg.norm(a[:3] - self.env.eef_pose()[0]))
             if not far <= MAX_TARGET_DISTANCE:
                 raise ValueError(
@@ -269,13 +281,33 @@ def step_gap(
     return pos_gap, rot_gap
 
 
+def target_rotvec(action: np.ndarray) -> np.ndarray:
+    """The orientation of an absolute target as an axis-angle ``(3,)`` (world frame): the action's ``[3:6]`` when it
+    is 7 wide (position, axis-angle, gripper), its normalised quaternion ``[3:7]`` (x, y, z, w) turned into one when
+    it is 8 wide (the ``eef_absolute_quat`` layout, which a policy can learn: an axis-angle of a hand pointing down
+    lies near pi, where its sign flips)."""
+    a = np.asarray(action, dtype=np.float64)
+    if len(a) == 7:
+        return a[3:6]
+    if len(a) == 8:
+        q = a[3:7]
+        norm = float(np.linalg.norm(q))
+        if not norm > 1e-6:
+            raise ValueError(f"an absolute target's quaternion must not be zero, got {q.tolist()}")
+        return quat_to_rotvec(q / norm)
+    raise ValueError(
+        f"an absolute target is 7 wide (position, axis-angle, gripper) or 8 (position, quaternion x y z w, gripper), "
+        f"got {len(a)}"
+    )
+
+
 def target_gap(action: np.ndarray, pos1: np.ndarray, rot1: np.ndarray) -> tuple[float, float]:
     """Controller gap of one control step towards an absolute target: |target - reached| end-effector position (m)
-    and the angle (rad) between the target orientation (the action's axis-angle ``[3:6]``, world frame) and the
-    reached rotation ``(3, 3)``."""
+    and the angle (rad) between the target orientation (:func:`target_rotvec`, world frame) and the reached rotation
+    ``(3, 3)``."""
     a = np.asarray(action, dtype=np.float64)
     pos_gap = float(np.linalg.norm(a[:3] - np.asarray(pos1, dtype=np.float64)))
-    target = quat_to_matrix(rotvec_to_quat(a[3:6]))
+    target = quat_to_matrix(rotvec_to_quat(target_rotvec(a)))
     rot_gap = float(np.linalg.norm(quat_to_rotvec(matrix_to_quat(target @ np.asarray(rot1, dtype=np.float64).T))))
     return pos_gap, rot_gap
 
