@@ -140,10 +140,10 @@ def placement_seed(seed: int, task: int, attempt: int) -> int:
 
 # ------------------------------------------------------------------------------------------------------------ shards
 def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    # camera frames compress about 3x; a state-only shard stays an uncompressed npz, as before
-    save = np.savez_compressed if any(is_camera(a) for a in arrays.values()) else np.savez
+    # uncompressed: a shard lives until its task's file is assembled, and the HDF5 file compresses the frames once
+    # (compressing them here as well cost a camera demo about a fifth of its core-seconds)
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        save(f, **arrays)
+        np.savez(f, **arrays)
 
 
 def is_camera(array: np.ndarray) -> bool:
