@@ -90,8 +90,8 @@ def label_phases(trace: Mapping, rules: PhaseRules = PhaseRules()) -> list[str]:
     1. The fingers move (width change above ``finger_eps``) within ``far`` of an object: ``grasp`` when the command
        closes, ``release`` when it opens. Fingers moving in free space are not contact.
     2. The command closes, the fingers are wider than ``empty_width`` and the nearest object is within ``near``:
-       that object is held. ``lift`` while it is less than ``lift`` above its height when this hold began and not
-       going down; ``place`` while it goes down faster than ``descent`` a step; ``carry`` otherwise.
+       that object is held: ``place`` while it goes down faster than ``descent`` a step, ``lift`` while it is less
+       than ``lift`` above its height when this hold began, ``carry`` otherwise.
     3. An empty hand within ``far`` of an object: ``approach``; farther from every object: ``transit``.
 
     A trace without objects has no approach, hold or contact to read: every step is ``transit``.
@@ -122,7 +122,7 @@ def label_phases(trace: Mapping, rules: PhaseRules = PhaseRules()) -> list[str]:
             fall = (z[max(i - rules.window, 0)] - z[i]) / min(rules.window, i)
             if fall > rules.descent:
                 labels.append("place")
-            elif z[i] - held_from[1] < rules.lift and fall <= 0:
+            elif z[i] - held_from[1] < rules.lift:
                 labels.append("lift")
             else:
                 labels.append("carry")
