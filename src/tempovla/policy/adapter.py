@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from tempovla.policy.transforms import observation_inputs
+from tempovla.policy.transforms import add_action_origin, observation_inputs
 
 #: The environment variable a served policy's bearer token is read from (never from the command line).
 TOKEN_ENV = "TEMPOVLA_TOKEN"
@@ -87,9 +87,10 @@ class TorchChunkPolicy:
                     "observe(obs), the episode's first one included (tempovla's rollout does)"
                 )
             inputs["state"] = np.concatenate([inputs["state"], self.history[0]])
-        return self.model.sample_actions(
+        chunk = self.model.sample_actions(
             inputs, speed=speed, num_steps=self.num_steps, noise=noise, out_of_range=self.out_of_range
         )[0].numpy()
+        return add_action_origin(chunk, obs, getattr(c, "action_origin", ""))
 
 
 def _client(url: str, **kwargs: Any) -> Any:
@@ -146,7 +147,8 @@ class ServedChunkPolicy:
         # served model's `state_keys` and picks its cameras from the simulator's own keys), and it cannot import ours.
         chunk = self.client.infer(obs, instruction, speed, seed=self.seed, draw=self.draw, num_steps=self.num_steps)
         self.draw += 1
-        return chunk
+        # a policy of targets relative to the hand answers offsets; the hand's position is here, not on the server
+        return add_action_origin(chunk, obs, self.metadata.get("action_origin") or "")
 
     def close(self) -> None:
         self.client.close()

@@ -72,6 +72,14 @@ _OPTIONS: tuple[tuple[str, str, str, Any, str], ...] = (
         int,
         "observation history: the policy also sees the state of this many executed steps ago (default 0: none)",
     ),
+    (
+        "--action-origin",
+        "model",
+        "action_origin",
+        str,
+        "absolute targets relative to the hand's position at each chunk's start, this observation key "
+        "(robot0_eef_pos; layout eef_absolute_quat; default: world-frame targets)",
+    ),
 )
 #: Options that may change when a run is resumed; any other explicit option must match the saved run.
 _RESUMABLE = {"steps"}

@@ -95,6 +95,12 @@ class ModelConfig:
             steps ago, concatenated after the current one (:attr:`state_input_dim`); in training, the re-timed
             demonstration's state that many re-timed steps back, so that at speed s it lies about ``lag * s``
             source frames back, as it does when the policy runs at s. 0 = none (the current state only).
+        action_origin: an observation key of the hand's position (``robot0_eef_pos``) for a policy of absolute
+            targets: the first three action columns (the layout's ``abs_position``) are predicted relative to that
+            position at the chunk's first frame and put back in the world frame at run time
+            (:func:`tempovla.policy.transforms.add_action_origin`); a chunk's offsets span centimetres where the
+            world positions span the workspace, so the same regression error is a smaller error of the hand.
+            Empty = the actions as the layout gives them.
     """
 
     state_dim: int = 0
@@ -123,6 +129,7 @@ class ModelConfig:
     time_sampling: str = "beta"
     num_inference_steps: int = 10
     history_lag: int = 0
+    action_origin: str = ""
 
     def __post_init__(self) -> None:
         if self.conditioning not in CONDITIONINGS:

@@ -4,7 +4,8 @@ sampling).
 Sample ``i`` is a pure function of ``(seed, i)``: its own ``numpy`` generator picks the demonstration (weighted by
 length), the speed (uniform over the training set), the re-timing offsets, a valid output step ``j``, and the flow
 noise and time. The observation is the source frame ``r.source[j]`` (observations exist only at valid steps); the target
-is ``r.actions[j : j + H]``, padded past the episode end and masked there. Because nothing depends on which worker or
+is ``r.actions[j : j + H]``, padded past the episode end and masked there, and with an action origin its position
+columns are relative to the hand's observed position at that frame. Because nothing depends on which worker or
 process computes a sample, results do not change with ``num_workers`` or the number of DDP ranks, and resuming at step
 k only needs k.
 """
@@ -19,7 +20,7 @@ import numpy as np
 import torch
 
 from tempovla.policy.flow import T_EPS
-from tempovla.policy.transforms import STATE, compose_state, observation_inputs
+from tempovla.policy.transforms import ORIGIN_COLUMNS, STATE, compose_state, observation_inputs
 from tempovla.retime import ActionLayout, retime, segment
 from tempovla.retime.core import validate_actions
 
@@ -36,6 +37,7 @@ class Demo:
     images: dict[str, np.ndarray]  # key -> (T, H, W, 3) uint8
     state_keys: tuple[str, ...] = ()  # the obs keys the state was composed of; () = obs/state or the sim states
     obs_names: str = "tempovla"  # the naming of the episode's observations (tempovla.data.obs_names)
+    origins: np.ndarray | None = None  # (T, 3) the hand's position per frame, with an action origin
 
     def inputs(self, frame: int, past: int | None = None) -> dict[str, Any]:
         """The policy input of one frame: its state, cameras and instruction (:mod:`tempovla.policy.transforms`);
@@ -53,6 +55,7 @@ def prepare_demos(
     state_keys: Sequence[str] = (),
     image_keys: Sequence[str] = (),
     default_instruction: str = "perform the task",
+    action_origin: str = "",
 ) -> list[Demo]:
     """Validate and segment episodes (``tempovla.data.Episode`` or anything with the same attributes).
 
@@ -60,12 +63,16 @@ def prepare_demos(
     present; else, for an episode in LIBERO's or LeRobot's naming (its ``obs_names`` attribute), that naming's own
     state (:data:`~tempovla.data.obs_names.DEFAULT_STATE_KEYS`); else the simulator ``states``. A missing state key or
     camera (naming the key and the keys there are), a width that does not match the layout, a state width or a
-    naming that differs between episodes raises a one-line ``ValueError``.
+    naming that differs between episodes raises a one-line ``ValueError``. With ``action_origin`` (an observation
+    key of the hand's position, :attr:`~tempovla.policy.config.ModelConfig.action_origin`) each demo keeps that
+    position per frame; the layout must have its absolute position in the first three columns.
     """
     from tempovla.data.obs_names import DEFAULT_STATE_KEYS
 
     if not episodes:
         raise ValueError("no episodes to train on")
+    if action_origin:
+        check_origin_layout(layout)
     demos: list[Demo] = []
     for ep in episodes:
         actions = validate_actions(ep.actions, layout, f"episode {ep.name!r} actions")
@@ -110,9 +117,37 @@ def prepare_demos(
                 raise ValueError(f"episode {ep.name!r} has no obs/{key}; available keys: {', '.join(sorted(obs))}")
             images[key] = np.asarray(obs[key], dtype=np.uint8)
         instruction = str(attrs.get("language_instruction") or default_instruction)
-        demo = Demo(ep.name, actions, states, instruction, segment(actions, layout), images, keys, naming)
+        origins = None
+        if action_origin:
+            if action_origin not in obs:
+                raise ValueError(
+                    f"episode {ep.name!r} has no obs/{action_origin} for the action origin; "
+                    f"available keys: {', '.join(sorted(obs))}"
+                )
+            origins = np.asarray(obs[action_origin], dtype=np.float64).reshape(len(actions), -1)
+            if origins.shape[1] != 3:
+                raise ValueError(f"episode {ep.name!r}: obs/{action_origin} is {origins.shape[1]} wide, not a position")
+        demo = Demo(ep.name, actions, states, instruction, segment(actions, layout), images, keys, naming, origins)
         demos.append(demo)
     return demos
+
+
+def check_origin_layout(layout: ActionLayout) -> None:
+    """An action origin applies to an absolute position in the first three columns: refuse any other layout."""
+    pos = layout.parts_of("abs_position")
+    if len(pos) != 1 or pos[0].cols != ORIGIN_COLUMNS:
+        raise ValueError(
+            f"an action origin needs absolute positions in columns 0-2 (layout eef_absolute_quat), "
+            f"layout {layout.name!r} has none there"
+        )
+
+
+def origin_offsets(demo: Demo, span: int) -> np.ndarray:
+    """``(N, 3)`` what a chunk's position targets look like relative to its origin: the 1x targets of the next
+    ``span`` frames minus the hand's position at each frame (a chunk at speed ``s`` covers about ``H s`` of them)."""
+    pos = demo.actions[:, ORIGIN_COLUMNS]
+    t = len(pos)
+    return np.concatenate([pos[k:] - demo.origins[: t - k] for k in range(min(span, t))])
 
 
 def split_holdout(demos: Sequence[Demo], holdout: int) -> tuple[list[Demo], list[Demo]]:
@@ -131,16 +166,17 @@ def split_holdout(demos: Sequence[Demo], holdout: int) -> tuple[list[Demo], list
     return train, held
 
 
-def compute_stats(demos: Sequence[Demo]) -> dict[str, np.ndarray]:
-    """Mean and standard deviation of states and (source, 1x) actions, as float32 ``(width,)`` arrays."""
+def compute_stats(demos: Sequence[Demo], origin_span: int = 1) -> dict[str, np.ndarray]:
+    """Mean and standard deviation of states and (source, 1x) actions, as ``(width,)`` arrays. Demos with an
+    action origin take their position columns' statistics from :func:`origin_offsets` over ``origin_span`` frames
+    (the horizon times the fastest training speed), the targets the policy is trained on."""
     states = np.concatenate([d.states for d in demos]).astype(np.float64)
     actions = np.concatenate([d.actions for d in demos])
-    return {
-        "state.mean": states.mean(0),
-        "state.std": states.std(0),
-        "action.mean": actions.mean(0),
-        "action.std": actions.std(0),
-    }
+    mean, std = actions.mean(0), actions.std(0)
+    if demos[0].origins is not None:
+        offsets = np.concatenate([origin_offsets(d, origin_span) for d in demos])
+        mean[ORIGIN_COLUMNS], std[ORIGIN_COLUMNS] = offsets.mean(0), offsets.std(0)
+    return {"state.mean": states.mean(0), "state.std": states.std(0), "action.mean": mean, "action.std": std}
 
 
 def history_stats(stats: dict[str, np.ndarray], history_lag: int) -> dict[str, np.ndarray]:
@@ -230,6 +266,8 @@ class VSTADataset(torch.utils.data.Dataset):
         mask = np.zeros(self.horizon, dtype=bool)
         mask[:n] = True
         src = int(r.source[j])
+        if demo.origins is not None:
+            target[:, ORIGIN_COLUMNS] -= demo.origins[src]
         past = past_frame(r.time, j, self.history_lag, len(demo.actions)) if self.history_lag else None
         item = {
             **demo.inputs(src, past),

@@ -288,6 +288,7 @@ def prepare_data(train_cfg: TrainConfig, model_cfg: ModelConfig, episodes: list 
         state_keys=train_cfg.state_keys,
         image_keys=model_cfg.image_keys,
         default_instruction=train_cfg.instruction,
+        action_origin=model_cfg.action_origin,
     )
     train_demos, held = split_holdout(demos, train_cfg.holdout)
     return train_demos, held, layout
@@ -437,7 +438,9 @@ def _build_model(model_cfg: ModelConfig, train_cfg: TrainConfig, demos: Sequence
 
     torch.manual_seed(train_cfg.seed)
     model = TempoPolicy(model_cfg).to(device)
-    model.normalizer.set_stats(history_stats(compute_stats(demos), model_cfg.history_lag))
+    # with an action origin, a chunk's offsets reach about horizon x the fastest speed frames ahead
+    span = math.ceil(model_cfg.horizon * max(train_cfg.speeds))
+    model.normalizer.set_stats(history_stats(compute_stats(demos, origin_span=span), model_cfg.history_lag))
     optimizer = torch.optim.AdamW(
         param_groups(model, train_cfg.weight_decay), lr=train_cfg.lr, betas=(0.9, 0.95), eps=1e-8
     )

@@ -144,3 +144,30 @@ def stack_inputs(items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         if odd:
             raise ValueError(f"inputs of one batch differ in key {odd[0]!r}")
     return {k: [it[k] for it in items] if k == INSTRUCTION else np.stack([it[k] for it in items]) for k in keys}
+
+
+#: The action columns an action origin applies to: the position of the hand (a layout's ``abs_position`` part there).
+ORIGIN_COLUMNS = slice(0, 3)
+
+
+def add_action_origin(chunk: np.ndarray, obs: Mapping[str, Any], origin_key: str) -> np.ndarray:
+    """A chunk predicted relative to the hand's position (``ModelConfig.action_origin``) in the world frame: the
+    observation's ``origin_key`` (3,) added to the position columns of every action, a copy. An empty key returns
+    the chunk as it is.
+
+    Raises:
+        ValueError: the observation has no ``origin_key``, or it is not a 3-vector.
+    """
+    if not origin_key:
+        return chunk
+    if origin_key not in obs:
+        raise ValueError(
+            f"this policy predicts targets relative to obs[{origin_key!r}], which the observation lacks; "
+            f"keys: {', '.join(sorted(obs))}"
+        )
+    origin = np.asarray(obs[origin_key], dtype=np.float64).reshape(-1)
+    if origin.shape != (3,):
+        raise ValueError(f"obs[{origin_key!r}] must be a 3-vector (the hand's position), got shape {origin.shape}")
+    out = np.array(chunk, copy=True)
+    out[..., ORIGIN_COLUMNS] += origin.astype(out.dtype)
+    return out

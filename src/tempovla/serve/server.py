@@ -83,6 +83,8 @@ def model_metadata(
         "speed_range": [float(x) for x in model_cfg.speed_range],
         "out_of_range": model_cfg.out_of_range,
         "num_inference_steps": int(model_cfg.num_inference_steps),
+        # None: actions in the world frame; a key: position targets relative to obs[key], which the client adds
+        "action_origin": getattr(model_cfg, "action_origin", "") or None,
     }
 
 
