@@ -9,7 +9,9 @@ from tempovla.eval.metrics import aggregate
 from test_eval_aggregate import ep
 
 
-def results(fast_steps, phase_steps=160, phase_ok=True, seen=False):
+def results(fast_steps, phase_steps=160, phase_ok=True, seen=False, two_steps=None, safe_steps=None):
+    """Aggregated rows of a small evaluation: 1x succeeds in 3 of 4 (episodes 0, 1, 3 in 200 steps); a 2x row and
+    a safe row where their step counts are given (episodes 0, 1, 3 succeed)."""
     eps = [ep("tempo", "fixed:1", True, 200, episode=i, budget=280, seen=seen) for i in range(2)]
     eps += [ep("tempo", "fixed:1", False, 280, episode=2, budget=280)]
     eps += [ep("tempo", "fixed:1", True, 200, episode=3, budget=280)]
@@ -17,21 +19,45 @@ def results(fast_steps, phase_steps=160, phase_ok=True, seen=False):
     eps += [ep("tempo", "fixed:1.5", True, fast_steps, episode=i, budget=280) for i in range(2)]
     eps += [ep("tempo", "phase", phase_ok, phase_steps, speed=1.2, episode=i, budget=280) for i in range(3)]
     eps += [ep("baseline", "fixed:1", True, 210, budget=280)]
-    rows = aggregate(eps, ["tempo"], [0.5, 1.0, 1.5], ["phase"]) + aggregate(eps, ["baseline"], [1.0], [])
+    speeds, schedulers = [0.5, 1.0, 1.5], ["phase"]
+    for cond, steps in (("fixed:2", two_steps), ("safe", safe_steps)):
+        if steps is not None:
+            eps += [ep("tempo", cond, i != 2, steps if i != 2 else 280, episode=i, budget=280) for i in range(4)]
+            if cond == "fixed:2":
+                speeds = [*speeds, 2.0]
+            else:
+                schedulers = [*schedulers, "safe"]
+    rows = aggregate(eps, ["tempo"], speeds, schedulers) + aggregate(eps, ["baseline"], [1.0], [])
     return {"results": rows}
 
 
 def test_the_demo_targets_are_checked_against_the_issue_thresholds():
     cfg = DemoConfig(speeds=(0.5, 1.0, 1.5))
     good = dict(target_checks(results(fast_steps=140), cfg, total_s=900, budget_s=1200))
-    # held out, 1x success, 0.5x, 1.5x, phase success at the 1x budget, phase speed-up, wall time
-    assert all(good.values()) and len(good) == 7
+    # held out, 1x success, 0.5x, 1.5x, the fastest scheduled row, phase success at the 1x budget, phase speed-up,
+    # wall time
+    assert len(good) == 8 and [line for line, met in good.items() if not met] == [
+        "fastest scheduled row within 5 points of 1x: phase, realised speed-up 1.25x (target >= 2x)"
+    ]
     bad = target_checks(results(fast_steps=190, phase_steps=190), cfg, total_s=1300, budget_s=1200)
     failed = [line for line, met in bad if not met]
-    assert len(failed) == 3
+    assert len(failed) == 4
     assert failed[0].startswith("1.5x: paired Model Ratio 1.05 over 2 pairs")
-    assert failed[1].startswith("dynamic (phase): realised speed-up 1.05x paired over 2 initial states")
-    assert failed[2].startswith("wall time 21.7 min")
+    assert failed[2].startswith("dynamic (phase): realised speed-up 1.05x paired over 2 initial states")
+    assert failed[3].startswith("wall time 21.7 min")
+
+
+def test_the_2x_row_and_the_fastest_scheduled_row_that_keeps_its_success():
+    cfg = DemoConfig()
+    assert 2.0 in cfg.speeds and cfg.schedulers == ("phase", "safe")
+    checks = dict(target_checks(results(140, two_steps=100, safe_steps=95), cfg, 900, 1200))
+    # 2x: 200 / 100 on the three states both rows solved; safe: 200 / 95 at 1x's 75% success
+    tail = "(target >= 1.9), success 75% vs 1x 75% (target >= 1x minus 5 points)"
+    assert checks[f"2x: paired Model Ratio 2.00 over 3 pairs {tail}"]
+    assert checks["fastest scheduled row within 5 points of 1x: safe, realised speed-up 2.11x (target >= 2x)"]
+    slow = dict(target_checks(results(140, two_steps=120, phase_ok=False), cfg, 900, 1200))
+    assert not slow[f"2x: paired Model Ratio 1.67 over 3 pairs {tail}"]
+    assert not slow["fastest scheduled row within 5 points of 1x: none (every scheduled row lost more than 5 points)"]
 
 
 def test_a_dynamic_row_that_loses_success_or_a_leaky_evaluation_fails_its_check():
@@ -39,7 +65,8 @@ def test_a_dynamic_row_that_loses_success_or_a_leaky_evaluation_fails_its_check(
     failed = [line for line, met in target_checks(results(140, phase_ok=False), cfg, 900, 1200) if not met]
     assert any(line.startswith("dynamic (phase): success 0% vs 1x 75%") for line in failed)
     failed = [line for line, met in target_checks(results(140, seen=True), cfg, 900, 1200) if not met]
-    assert failed == ["evaluated on held-out initial states: 2 episodes overlap the training data"]
+    assert failed[0] == "evaluated on held-out initial states: 2 episodes overlap the training data"
+    assert failed[1:] == ["fastest scheduled row within 5 points of 1x: phase, realised speed-up 1.25x (target >= 2x)"]
 
 
 def test_summary_marks_met_and_unmet_targets():
@@ -112,6 +139,8 @@ def test_the_vision_demo_reads_cameras_and_proprioception_and_targets_70_percent
 
     cfg = DemoConfig(speeds=(0.5, 1.0, 1.5)).with_vision()
     assert cfg.vision and cfg.preset == "vision" and cfg.train_steps == 1500
+    assert DemoConfig().with_vision().speeds == (0.5, 0.75, 1.0, 1.25, 1.5)
+    assert DemoConfig().with_vision().schedulers == ("phase",)
     assert VISION_CAMERAS == ("agentview_rgb", "eye_in_hand_rgb") and all(
         k.startswith("robot0_") for k in VISION_STATE_KEYS
     )

@@ -28,6 +28,8 @@ VISION_CAMERAS = ("agentview_rgb", "eye_in_hand_rgb")
 VISION_STATE_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 #: Training steps of each vision demo policy.
 VISION_TRAIN_STEPS = 1500
+#: The vision demo's speeds (the state demo adds 2x).
+VISION_SPEEDS = (0.5, 0.75, 1.0, 1.25, 1.5)
 
 
 @dataclass(frozen=True)
@@ -42,7 +44,9 @@ class DemoConfig:
     conditioning: str = "text"
     train_steps: int = 4000
     batch_size: int = 64
-    speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
+    speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0)
+    #: the dynamic rows: the phase scheduler (reads object poses) and ``safe`` (the robot's own state only)
+    schedulers: tuple[str, ...] = ("phase", "safe")
     eval_episodes_per_task: int = 4
     workers: int = 2
     seed: int = 0
@@ -59,8 +63,16 @@ class DemoConfig:
             raise unknown_choice(self.budget, BUDGETS, "demo budget")
 
     def with_vision(self) -> DemoConfig:
-        """The vision demo's budgets (<= 30 minutes on 2 cores): the cameras cost every stage more."""
-        return replace(self, vision=True, preset="vision", train_steps=VISION_TRAIN_STEPS)
+        """The vision demo's budgets (<= 30 minutes on 2 cores): the cameras cost every stage more, so it keeps to
+        0.5-1.5x and the phase scheduler."""
+        return replace(
+            self,
+            vision=True,
+            preset="vision",
+            train_steps=VISION_TRAIN_STEPS,
+            speeds=VISION_SPEEDS,
+            schedulers=("phase",),
+        )
 
     def quick(self) -> DemoConfig:
         return replace(
@@ -147,11 +159,11 @@ def run_demo(cfg: DemoConfig) -> dict:
     t2 = time.perf_counter()
     max_steps = demo_budget(cfg, data)
     at = ", ".join(f"{format_speed(s)}x" for s in cfg.speeds)
-    print(f"[3/3] evaluating 'tempo' at {at} and with the phase scheduler, the single-speed 'baseline' at 1x")
+    print(f"[3/3] evaluating 'tempo' at {at} and with {', '.join(cfg.schedulers)}, the single-speed 'baseline' at 1x")
     ecfg = EvalConfig(
         suite=cfg.suite,
         speeds=cfg.speeds,
-        schedulers=("phase",),
+        schedulers=cfg.schedulers,
         episodes_per_task=cfg.eval_episodes_per_task,
         tasks=cfg.tasks,
         workers=cfg.workers,
@@ -245,7 +257,34 @@ def target_checks(results: dict, cfg: DemoConfig, total_s: float, budget_s: floa
                 abs(off) <= 0.15,
             )
         )
-    dyn = rows.get(("tempo", "dynamic"))
+    two = rows.get(("tempo", 2.0))
+    if two is not None and one is not None:
+        ratio = two["model_ratio_paired"]
+        checks.append(
+            (
+                f"2x: paired Model Ratio {'-' if ratio is None else f'{ratio:.2f}'} over {two['n_pairs']} pairs "
+                f"(target >= 1.9), success {100 * two['success_rate']:.0f}% vs 1x {100 * rate:.0f}% "
+                "(target >= 1x minus 5 points)",
+                ratio is not None and ratio >= 1.9 and two["success_rate"] >= rate - 0.05,
+            )
+        )
+    dynamic = {r["condition"]: r for r in results["results"] if r["policy"] == "tempo" and r["speed"] == "dynamic"}
+    kept = [r for r in dynamic.values() if one is not None and r["success_rate"] >= rate - 0.05]
+    fastest = max(kept, key=lambda r: r.get("realised_speedup") or 0.0, default=None)
+    if dynamic:
+        checks.append(
+            (
+                "fastest scheduled row within 5 points of 1x: "
+                + (
+                    f"{fastest['condition']}, realised speed-up {fastest.get('realised_speedup') or 0:.2f}x "
+                    f"(target >= 2x)"
+                    if fastest
+                    else "none (every scheduled row lost more than 5 points)"
+                ),
+                fastest is not None and (fastest.get("realised_speedup") or 0.0) >= 2.0,
+            )
+        )
+    dyn = dynamic.get("phase")
     if dyn is None:
         checks.append(("dynamic (phase) row missing", False))
     else:
