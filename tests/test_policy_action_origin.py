@@ -78,6 +78,9 @@ def test_bad_input_is_named():
         )
     with pytest.raises(ValueError, match="no obs/hand_pos"):
         prepare_demos([ep], ABSOLUTE, action_origin="hand_pos")
+    short = Episode("demo_s", ep.actions, obs={**ep.obs, "robot0_eef_pos": ep.obs["robot0_eef_pos"][:-1]})
+    with pytest.raises(ValueError, match=r"has shape \(39, 3\), expected \(40, 3\)"):
+        prepare_demos([short], ABSOLUTE, action_origin="robot0_eef_pos")
     with pytest.raises(ValueError, match="lacks"):
         add_action_origin(np.zeros((5, 8)), {"state": np.zeros(2)}, "robot0_eef_pos")
     with pytest.raises(ValueError, match="3-vector"):

@@ -268,21 +268,21 @@ def target_checks(results: dict, cfg: DemoConfig, total_s: float, budget_s: floa
                 ratio is not None and ratio >= 1.9 and two["success_rate"] >= rate - 0.05,
             )
         )
+
+    def speedup(row: dict) -> float:
+        return row.get("realised_speedup") or 0.0
+
     dynamic = {r["condition"]: r for r in results["results"] if r["policy"] == "tempo" and r["speed"] == "dynamic"}
     kept = [r for r in dynamic.values() if one is not None and r["success_rate"] >= rate - 0.05]
-    fastest = max(kept, key=lambda r: r.get("realised_speedup") or 0.0, default=None)
+    fastest = max(kept, key=speedup, default=None)
     if dynamic:
+        found = (
+            f"{fastest['condition']}, realised speed-up {speedup(fastest):.2f}x (target >= 2x)"
+            if fastest
+            else "none (every scheduled row lost more than 5 points)"
+        )
         checks.append(
-            (
-                "fastest scheduled row within 5 points of 1x: "
-                + (
-                    f"{fastest['condition']}, realised speed-up {fastest.get('realised_speedup') or 0:.2f}x "
-                    f"(target >= 2x)"
-                    if fastest
-                    else "none (every scheduled row lost more than 5 points)"
-                ),
-                fastest is not None and (fastest.get("realised_speedup") or 0.0) >= 2.0,
-            )
+            (f"fastest scheduled row within 5 points of 1x: {found}", fastest is not None and speedup(fastest) >= 2.0)
         )
     dyn = dynamic.get("phase")
     if dyn is None:

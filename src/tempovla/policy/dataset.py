@@ -124,9 +124,12 @@ def prepare_demos(
                     f"episode {ep.name!r} has no obs/{action_origin} for the action origin; "
                     f"available keys: {', '.join(sorted(obs))}"
                 )
-            origins = np.asarray(obs[action_origin], dtype=np.float64).reshape(len(actions), -1)
-            if origins.shape[1] != 3:
-                raise ValueError(f"episode {ep.name!r}: obs/{action_origin} is {origins.shape[1]} wide, not a position")
+            origins = np.asarray(obs[action_origin], dtype=np.float64)
+            if origins.shape != (len(actions), 3):
+                raise ValueError(
+                    f"episode {ep.name!r}: obs/{action_origin} has shape {origins.shape}, expected "
+                    f"({len(actions)}, 3): one hand position per action"
+                )
         demo = Demo(ep.name, actions, states, instruction, segment(actions, layout), images, keys, naming, origins)
         demos.append(demo)
     return demos
