@@ -6,9 +6,11 @@ import pytest
 from tempovla.retime.rotations import matrix_to_quat, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
 from tempovla.sim.controller import (
     CONTROLLER_PRESETS,
+    MAX_LEAD,
     MAX_TARGET_DISTANCE,
     TRACKING_PRESETS,
     ControllerPreset,
+    lead_target,
     target_gap,
     target_rotvec,
     tracking_preset,
@@ -22,7 +24,9 @@ def test_one_tracking_preset_per_speed_family():
     presets = [CONTROLLER_PRESETS[n] for n in TRACKING]
     assert all(p.absolute and p.substeps == 1 and not p.speed_matched for p in presets)
     assert [p.kp for p in presets] == sorted(p.kp for p in presets) and presets[0].kp > CONTROLLER_PRESETS["default"].kp
-    assert not any(p.absolute for n, p in CONTROLLER_PRESETS.items() if n not in (*TRACKING, "track_matched"))
+    assert not any(
+        p.absolute for n, p in CONTROLLER_PRESETS.items() if n not in (*TRACKING, "track_matched", "track_ff")
+    )
     assert [tracking_preset(s).name for s in (0.5, 1.0, 1.25, 2.0, 2.5, 3.0, 4.0)] == [
         "track",
         "track",
@@ -42,6 +46,22 @@ def test_track_matched_takes_each_speed_familys_gains():
         assert (n, kp) == (1, family.kp) and kd == pytest.approx(2 * np.sqrt(family.kp) * family.damping_ratio)
     with pytest.raises(ValueError, match="speed_family needs absolute targets"):
         ControllerPreset("bad", speed_family=True)
+    ff = CONTROLLER_PRESETS["track_ff"]
+    assert ff.feedforward and all(ff.at_speed(s) == matched.at_speed(s) for s in (0.5, 1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match="feedforward needs absolute targets"):
+        ControllerPreset("bad", feedforward=True)
+
+
+def test_lead_target_moves_a_target_on_along_its_own_motion():
+    last = np.r_[0.10, 0.20, 0.30, 0.0, 0.0, 0.1, -1.0]
+    now = np.r_[0.104, 0.197, 0.30, 0.0, 0.0, 0.15, 1.0]
+    led = lead_target(now, last, 1.5)
+    assert np.allclose(led[:3], now[:3] + 1.5 * (now[:3] - last[:3]), atol=1e-12)
+    assert np.allclose(led[3:6], [0.0, 0.0, 0.15 + 1.5 * 0.05], atol=1e-9)  # about z: angles add
+    assert led[6] == 1.0 and np.array_equal(lead_target(now, None, 1.5), now)  # the gripper kept; no lead at start
+    jump = lead_target(np.r_[0.2, 0.2, 0.3, 0.0, 0.0, 1.0, 1.0], last, 1.5)  # a re-planned chunk 10 cm away
+    assert np.linalg.norm(jump[:3] - [0.2, 0.2, 0.3]) == pytest.approx(MAX_LEAD[0], rel=1e-9)
+    assert jump[5] == pytest.approx(1.0 + MAX_LEAD[1], rel=1e-9)
 
 
 def test_a_quaternion_target_is_the_same_pose_as_its_axis_angle():
@@ -134,6 +154,25 @@ def test_a_target_moving_at_the_familys_pace_is_followed_about_one_1x_step_behin
         lags.append(float(goal[0] - ce.eef_pose()[0][0]))
     lag_1x_steps = np.mean(lags[-4:]) / 0.006  # along the path, in 1x steps
     assert 0 < lag_1x_steps < 1.25, (name, lag_1x_steps)
+
+
+@pytest.mark.sim
+def test_feedforward_follows_a_moving_target_on_the_path(libero_object_env):
+    from tempovla.sim.controller import ControlledEnv
+
+    env, init = libero_object_env
+    lag = {}
+    for name in ("track_matched", "track_ff"):
+        ce = ControlledEnv(env, name)
+        ce.reset(init, settle_steps=10)
+        p0, r0 = ce.eef_pose()
+        lags = []
+        for t in range(25):  # 6 mm per step, the 1x transit pace
+            goal = p0 + np.array([0.006 * (t + 1), 0.0, 0.0])
+            ce.step(target(goal, r0))
+            lags.append(float(goal[0] - ce.eef_pose()[0][0]))
+        lag[name] = np.mean(lags[-5:]) / 0.006  # in steps of the path
+    assert lag["track_ff"] < 0.35 < 0.8 < lag["track_matched"], lag
 
 
 @pytest.mark.sim

@@ -69,6 +69,10 @@ class ControllerPreset:
         speed_family: take the gains of the tracking preset of the commanded speed's family
             (:func:`tracking_preset`: ``track`` up to 1x, ``track2`` up to 2x, ``track3`` above), co-tuned with the
             speed as SAIL does; ``kp`` and ``damping_ratio`` are then the 1x family's.
+        feedforward: velocity feed-forward for absolute targets: the target's own motion since the last policy step,
+            times the PD loop's time constant ``kd / kp``, is added to the target sent (:func:`lead_target`). A PD
+            loop follows a target moving at ``v`` ``v kd / kp`` behind; with the lead it follows on the path, so a
+            policy that names the next pose and re-plans from where the hand is does not lose that lag per chunk.
     """
 
     name: str
@@ -79,6 +83,7 @@ class ControllerPreset:
     damping_ratio: float = 1.0
     absolute: bool = False
     speed_family: bool = False
+    feedforward: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.substeps <= SIM_STEPS_PER_BASE_STEP:
@@ -89,6 +94,8 @@ class ControllerPreset:
             raise ValueError(f"kp and damping_ratio must be > 0, got {self.kp}, {self.damping_ratio}")
         if self.speed_family and not self.absolute:
             raise ValueError(f"controller preset {self.name!r}: speed_family needs absolute targets")
+        if self.feedforward and not self.absolute:
+            raise ValueError(f"controller preset {self.name!r}: feedforward needs absolute targets")
 
     def at_speed(self, speed: float) -> tuple[int, float, float]:
         """(sub-steps, kp, kd) used at commanded ``speed``."""
@@ -119,6 +126,8 @@ CONTROLLER_PRESETS: dict[str, ControllerPreset] = {
         ControllerPreset("track3", kp=3600.0, damping_ratio=1.4, absolute=True),
         # the three, each at its speed family (a scheduled speed switches the gains at the chunk boundary)
         ControllerPreset("track_matched", kp=1200.0, damping_ratio=1.3, absolute=True, speed_family=True),
+        # the same with velocity feed-forward: no tracking lag on a steadily moving target
+        ControllerPreset("track_ff", kp=1200.0, damping_ratio=1.3, absolute=True, speed_family=True, feedforward=True),
     )
 }
 #: The tracking presets by the speed family they are tuned for.
@@ -159,6 +168,7 @@ class ControlledEnv:
         self.sim_steps = 0
         self.policy_steps = 0
         self.control_gap = {"pos": 0.0, "rot": 0.0, "n": 0}
+        self._last_target: np.ndarray | None = None
 
     #: every controller sub-step renders (the cameras' sampling clock follows robosuite's own step)
     renders_on_request = False
@@ -200,6 +210,7 @@ class ControlledEnv:
         # the settle steps run on LIBERO's own controller (robosuite rebuilds it at reset), as in LIBERO's protocol
         obs = self.env.reset(init_state, settle_steps=settle_steps)
         self.control_gap = {"pos": 0.0, "rot": 0.0, "n": 0}
+        self._last_target = None
         self._apply()
         return obs
 
@@ -218,6 +229,11 @@ class ControlledEnv:
                     f"hand (more than {MAX_TARGET_DISTANCE} m): a delta action? Run delta-action policies on a delta "
                     "preset (default, wide, stiff, substep, matched)"
                 )
+        sent = a
+        if p.absolute and p.feedforward:
+            _, kp, kd = p.at_speed(self.speed)
+            sent = lead_target(a, self._last_target, (kd / kp) * BASE_FREQ)
+            self._last_target = a[:6].copy()
         raw = self.env.raw
         self.policy_steps += 1
         # Split the 25 simulation steps of a policy step as evenly as possible over the n controller steps.
@@ -228,7 +244,7 @@ class ControlledEnv:
             # nanosecond keeps the division from rounding down, without putting the clock measurably off.
             raw.control_timestep = k * raw.model_timestep + 1e-9
             pos0, rot0 = self.env.eef_pose()
-            out = self.env.step(a)
+            out = self.env.step(sent)
             pos1, rot1 = self.env.eef_pose()
             self._gap(a, pos0, rot0, pos1, rot1)
             self.sim_steps += int(k)
@@ -299,6 +315,32 @@ def target_rotvec(action: np.ndarray) -> np.ndarray:
         f"an absolute target is 7 wide (position, axis-angle, gripper) or 8 (position, quaternion x y z w, gripper), "
         f"got {len(a)}"
     )
+
+
+#: The largest lead (m, rad) velocity feed-forward adds to a target: a re-planned chunk may start a few millimetres
+#: off the last one, and that jump is not a velocity to extrapolate.
+MAX_LEAD = (0.02, 0.2)
+
+
+def lead_target(target: np.ndarray, last: np.ndarray | None, lead_steps: float) -> np.ndarray:
+    """An absolute target ``(7,)`` (position, axis-angle, gripper) moved on along its own motion: ``lead_steps``
+    times its change since ``last`` (the previous policy step's target, ``None`` at an episode's start: no lead), the
+    position's lead at most ``MAX_LEAD[0]`` m and the rotation's at most ``MAX_LEAD[1]`` rad. The gripper is kept."""
+    out = np.asarray(target, dtype=np.float64).copy()
+    if last is None:
+        return out
+    dpos = lead_steps * (out[:3] - last[:3])
+    norm = float(np.linalg.norm(dpos))
+    if norm > MAX_LEAD[0]:
+        dpos *= MAX_LEAD[0] / norm
+    rot, rot_last = quat_to_matrix(rotvec_to_quat(out[3:6])), quat_to_matrix(rotvec_to_quat(last[3:6]))
+    drot = lead_steps * quat_to_rotvec(matrix_to_quat(rot @ rot_last.T))
+    angle = float(np.linalg.norm(drot))
+    if angle > MAX_LEAD[1]:
+        drot *= MAX_LEAD[1] / angle
+    out[:3] += dpos
+    out[3:6] = quat_to_rotvec(matrix_to_quat(quat_to_matrix(rotvec_to_quat(drot)) @ rot))
+    return out
 
 
 def target_gap(action: np.ndarray, pos1: np.ndarray, rot1: np.ndarray) -> tuple[float, float]:
