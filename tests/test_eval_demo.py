@@ -152,3 +152,15 @@ def test_the_vision_demo_reads_cameras_and_proprioception_and_targets_70_percent
     text = summary_markdown(three, cfg, {"total_s": 900, "generate_s": 1, "train_s": 2, "eval_s": 3})
     assert "`tempovla demo --vision`" in text and "two cameras and the robot's hand pose and gripper only" in text
     assert "wall time 15.0 min (target <= 30 min)" in text
+
+
+def test_the_absolute_demo_trains_on_targets_to_3x_and_tracks_them():
+    cfg = DemoConfig().with_absolute()
+    assert cfg.targets == "absolute" and cfg.controller == "track_ff" and DemoConfig().controller == "default"
+    assert cfg.speeds == (0.5, 1.0, 1.5, 2.0, 3.0) and cfg.train_speeds == (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+    assert cfg.quick().train_speeds == cfg.train_speeds  # --quick evaluates fewer speeds of the same policy
+    with pytest.raises(ValueError, match="'relative'"):
+        DemoConfig(targets="relative")
+    text = summary_markdown(results(140), cfg, {"total_s": 600, "generate_s": 1, "train_s": 2, "eval_s": 3})
+    assert "`tempovla demo --targets absolute`" in text and "executed by `--controller track_ff`" in text
+    assert "wall time 10.0 min (target <= 20 min)" in text

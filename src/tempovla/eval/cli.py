@@ -160,8 +160,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     out = args.out or ("runs/demo_quick" if args.quick else "runs/demo")
     if args.out is None and args.vision:
         out = out.replace("runs/demo", "runs/demo_vision")
+    if args.out is None and args.targets == "absolute":
+        out = out.replace("runs/demo", "runs/demo_absolute")
     cfg = DemoConfig(out=out, workers=args.workers, seed=args.seed)
     cfg = cfg.with_vision() if args.vision else cfg
+    cfg = cfg.with_absolute() if args.targets == "absolute" else cfg
     cfg = cfg.quick() if args.quick else cfg
     run_demo(replace(cfg, budget=args.budget) if args.budget else cfg)
     return 0
@@ -232,6 +235,13 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:
         "--vision",
         action="store_true",
         help="policies on the two cameras and proprioception only (about 30 minutes; default: the state policy)",
+    )
+    d.add_argument(
+        "--targets",
+        choices=("delta", "absolute"),
+        default="delta",
+        help="what the policies predict: the demos' delta commands (default) or the poses the hand should reach, "
+        "trained on 0.5-3x and executed by the track_ff controller (evaluated up to 3x)",
     )
     d.add_argument("--workers", type=int, default=2, help="processes for generation and evaluation (default 2)")
     d.add_argument("--seed", type=int, default=0)

@@ -30,6 +30,13 @@ VISION_STATE_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 VISION_TRAIN_STEPS = 1500
 #: The vision demo's speeds (the state demo adds 2x).
 VISION_SPEEDS = (0.5, 0.75, 1.0, 1.25, 1.5)
+#: What a demo policy's actions are (:attr:`DemoConfig.targets`).
+TARGETS = ("delta", "absolute")
+#: The speeds of a demo on absolute targets: trained on 0.5-3x, evaluated at these.
+ABSOLUTE_SPEEDS = (0.5, 1.0, 1.5, 2.0, 3.0)
+ABSOLUTE_TRAIN_SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+#: The controller that executes absolute targets: position-target OSC per speed family with velocity feed-forward.
+ABSOLUTE_CONTROLLER = "track_ff"
 
 
 @dataclass(frozen=True)
@@ -57,10 +64,25 @@ class DemoConfig:
     #: a policy on the two cameras and proprioception (:data:`VISION_STATE_KEYS`), the ``vision`` preset, instead of
     #: the state policy that reads the simulator's object poses
     vision: bool = False
+    #: ``"delta"``: the demonstrations' delta commands under LIBERO's controller; ``"absolute"``: the poses the hand
+    #: should reach (``tempovla targets``) executed by :data:`ABSOLUTE_CONTROLLER` (:meth:`with_absolute`)
+    targets: str = "delta"
+    #: speeds the policy trains on (default: ``speeds``)
+    train_speeds: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if self.budget not in BUDGETS:
             raise unknown_choice(self.budget, BUDGETS, "demo budget")
+        if self.targets not in TARGETS:
+            raise unknown_choice(self.targets, TARGETS, "demo targets")
+
+    @property
+    def controller(self) -> str:
+        return ABSOLUTE_CONTROLLER if self.targets == "absolute" else "default"
+
+    def with_absolute(self) -> DemoConfig:
+        """Both policies on absolute targets, trained on 0.5-3x, evaluated up to 3x under the tracking controller."""
+        return replace(self, targets="absolute", speeds=ABSOLUTE_SPEEDS, train_speeds=ABSOLUTE_TRAIN_SPEEDS)
 
     def with_vision(self) -> DemoConfig:
         """The vision demo's budgets (<= 30 minutes on 2 cores): the cameras cost every stage more, so it keeps to
@@ -132,11 +154,19 @@ def run_demo(cfg: DemoConfig) -> dict:
     gen += ["--images"] if cfg.vision else []
     log = out / "logs" / "generate.log"
     wait_all({"generate": (run_cli(gen, log), log)})
+    if cfg.targets == "absolute":
+        absolute = out / "data_absolute"
+        print(f"      absolute targets of the demos into {absolute}")
+        log = out / "logs" / "targets.log"
+        wait_all({"targets": (run_cli(["targets", str(data), "--out", str(absolute), "--no-progress"], log), log)})
+        train_data = absolute
+    else:
+        train_data = data
     timings["generate_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
     runs = {"tempo": out / "tempo", "baseline": out / "baseline"}
-    speed_sets = {"tempo": ",".join(f"{s:g}" for s in cfg.speeds), "baseline": "1"}
+    speed_sets = {"tempo": ",".join(f"{s:g}" for s in cfg.train_speeds or cfg.speeds), "baseline": "1"}
     print(
         f"[2/3] training 'tempo' on speeds {speed_sets['tempo']} and the single-speed 'baseline' "
         f"({cfg.train_steps} steps each, in parallel)"
@@ -146,7 +176,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         if (run / "config.json").is_file() and any((run / "checkpoints").glob(f"step_{cfg.train_steps:06d}")):
             print(f"      {name}: reusing {run}")
             continue
-        cmd = ["train", "--preset", cfg.preset, "--data", str(data), "--speeds", speed_sets[name]]
+        cmd = ["train", "--preset", cfg.preset, "--data", str(train_data), "--speeds", speed_sets[name]]
+        cmd += ["--layout", "eef_absolute_quat"] if cfg.targets == "absolute" else []
         cmd += ["--conditioning", cfg.conditioning, "--threads", "1", "--no-progress", "--steps", str(cfg.train_steps)]
         cmd += ["--batch-size", str(cfg.batch_size), "--seed", str(cfg.seed), "--out", str(run)]
         if cfg.vision:
@@ -169,6 +200,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         workers=cfg.workers,
         seed=cfg.seed,
         max_steps=max_steps,
+        controller=cfg.controller,
     )
     policies = {k: str(v) for k, v in runs.items()}
     log = out / "eval.episodes.jsonl"
@@ -328,6 +360,7 @@ def summary_markdown(results: dict, cfg: DemoConfig, timings: dict) -> str:
     from tempovla.eval.report import markdown_table
 
     full = DemoConfig().with_vision() if cfg.vision else DemoConfig()
+    full = full.with_absolute() if cfg.targets == "absolute" else full
     quick = cfg.train_steps < full.train_steps
     budget_s = (600.0 if quick else 1800.0) if cfg.vision else (300.0 if quick else 1200.0)
     checks = target_checks(results, cfg, timings["total_s"], budget_s)
@@ -342,7 +375,13 @@ def summary_markdown(results: dict, cfg: DemoConfig, timings: dict) -> str:
         f"0-{cfg.eval_episodes_per_task - 1} (the demos start from fresh placements; 10 settle steps first). "
         f"Wall time {timings['total_s']:.0f} s (generate {timings['generate_s']:.0f} s, "
         f"train {timings['train_s']:.0f} s, eval {timings['eval_s']:.0f} s). "
-        f"Command: `tempovla demo{' --vision' if cfg.vision else ''}{' --quick' if quick else ''}`. "
+        f"Command: `tempovla demo{' --vision' if cfg.vision else ''}{' --quick' if quick else ''}"
+        f"{' --targets absolute' if cfg.targets == 'absolute' else ''}`. "
+        + (
+            f"Actions are absolute targets (`tempovla targets`), executed by `--controller {cfg.controller}`. "
+            if cfg.targets == "absolute"
+            else ""
+        )
         + (
             "The policies read the two cameras and the robot's hand pose and gripper only."
             if cfg.vision
