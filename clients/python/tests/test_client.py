@@ -60,6 +60,21 @@ def test_the_state_is_composed_from_the_served_state_keys_when_the_observation_h
         c.wire_obs({**obs, "grip": [1, 2, 3]})
 
 
+def test_targets_relative_to_the_hand_come_back_in_the_world_frame():
+    c = PolicyClient("ws://127.0.0.1:9")  # never connected: to_world only reads the metadata
+    chunk = np.array([[0.01, -0.02, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]] * 2, np.float32)
+    obs = {"robot0_eef_pos": np.array([0.5, 0.25, 1.0])}
+    np.testing.assert_array_equal(c.to_world(chunk, obs), chunk)  # no origin in the metadata: as served
+    c.metadata = {"action_origin": "robot0_eef_pos"}
+    world = c.to_world(chunk, obs)
+    assert world.dtype == np.float32 and np.array_equal(chunk[:, 3:], world[:, 3:])
+    np.testing.assert_allclose(world[:, :3], [[0.51, 0.23, 1.0]] * 2, rtol=0, atol=1e-7)
+    with pytest.raises(ValueError, match=r"relative to obs\['robot0_eef_pos'\], absent from the obs"):
+        c.to_world(chunk, {})
+    with pytest.raises(ValueError, match="must be a 3-vector"):
+        c.to_world(chunk, {"robot0_eef_pos": np.zeros(4)})
+
+
 def test_the_client_imports_no_tempovla_torch_or_simulator():
     code = (
         "import sys, tempovla_client; print(','.join(m for m in ('tempovla', 'torch', 'mujoco') if m in sys.modules))"

@@ -235,7 +235,8 @@ class PolicyClient:
         num_steps: int | None = None,
         draw: int | None = None,
     ) -> dict[str, Any]:
-        """The whole ``actions`` answer: ``actions`` (H, D) float32, ``speed`` (served), ``requested_speed``,
+        """The whole ``actions`` answer, as the server sent it (offsets for an ``action_origin`` policy; :meth:`infer`
+        adds the origin): ``actions`` (H, D) float32, ``speed`` (served), ``requested_speed``,
         ``clamped``, ``timing``. ``draw`` (with ``seed``) picks the seed's (draw+1)-th noise draw (docs/serve.md)."""
         if not self.metadata:
             self.connect()
@@ -261,7 +262,28 @@ class PolicyClient:
             ConnectionError: the server stayed unreachable for ``retry_for`` seconds.
             TimeoutError: no answer within ``timeout`` seconds.
         """
-        return self.infer_full(obs, instruction, speed, seed=seed, num_steps=num_steps, draw=draw)["actions"]
+        answer = self.infer_full(obs, instruction, speed, seed=seed, num_steps=num_steps, draw=draw)
+        return self.to_world(answer["actions"], obs)
+
+    def to_world(self, actions: np.ndarray, obs: Mapping[str, Any]) -> np.ndarray:
+        """A served chunk as the robot executes it. A policy that predicts targets relative to the hand (its
+        metadata names ``action_origin``, docs/serve.md) answers offsets: ``obs[action_origin]`` (the hand's position
+        the chunk was asked at) is added to the first three columns. Any other chunk is returned as it is.
+
+        Raises:
+            ValueError: the observation lacks ``action_origin`` or it is not a 3-vector.
+        """
+        key = self.metadata.get("action_origin")
+        if not key:
+            return actions
+        if key not in obs:
+            raise ValueError(f"the served policy predicts targets relative to obs[{key!r}], absent from the obs")
+        origin = np.asarray(obs[key], dtype=np.float64).reshape(-1)
+        if origin.shape != (3,):
+            raise ValueError(f"obs[{key!r}] must be a 3-vector (the hand's position), got shape {origin.shape}")
+        out = np.array(actions, copy=True)
+        out[..., :3] += origin.astype(out.dtype)
+        return out
 
     def __call__(self, obs: Mapping[str, Any], instruction: str, speed: float) -> np.ndarray:
         """A chunk policy for :func:`tempovla.control.rollout.rollout`."""
