@@ -326,7 +326,12 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:
         "run's own, recorded by tempovla train from its data",
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--controller", default="default", help="execution-side controller preset (default %(default)s)")
+    p.add_argument(
+        "--controller",
+        default="default",
+        help="execution-side controller preset (default %(default)s; a policy of absolute targets: track_matched or "
+        "track_ff, docs/control.md)",
+    )
     p.add_argument(
         "--trace",
         action="store_true",
@@ -374,7 +379,8 @@ def _register_replay(sub: argparse._SubParsersAction) -> None:
     r.add_argument(
         "--controller",
         default="default",
-        help="execution-side controller preset: default, wide, stiff, substep, matched (see docs)",
+        help="execution-side controller preset: default, wide, stiff, substep, matched; for absolute targets "
+        "track, track2, track3, track_matched, track_ff (docs/control.md)",
     )
     r.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     r.add_argument("--per-episode", action="store_true", help="with --json, include the per-episode rows")

@@ -56,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Write a copy of tempovla generate's demonstrations whose actions are absolute targets: the "
         "controller frame's pose at the next recorded state (position, quaternion x y z w) and the gripper "
         "command (layout eef_absolute_quat; the delta actions are kept as delta_actions). Train on it with "
-        "--layout eef_absolute_quat and evaluate with a tracking controller (--controller track_matched). "
+        "--layout eef_absolute_quat and evaluate with a tracking controller (--controller track_matched or track_ff). "
         "Atomic per file and resumable.",
     )
     t.add_argument("data", help="a generated HDF5 file or a folder of them")
