@@ -145,10 +145,10 @@ class ServedChunkPolicy:
             speed = resolve_speed(speed, self.metadata["speed_range"], self.out_of_range)
         # The raw observation goes to the client: tempovla_client owns the wire-side convention (it composes the
         # served model's `state_keys` and picks its cameras from the simulator's own keys), and it cannot import ours.
+        # a policy of targets relative to the hand answers offsets: the client adds the hand's position (obs holds it)
         chunk = self.client.infer(obs, instruction, speed, seed=self.seed, draw=self.draw, num_steps=self.num_steps)
         self.draw += 1
-        # a policy of targets relative to the hand answers offsets; the hand's position is here, not on the server
-        return add_action_origin(chunk, obs, self.metadata.get("action_origin") or "")
+        return chunk
 
     def close(self) -> None:
         self.client.close()
