@@ -10,6 +10,7 @@ from tempovla.sim.controller import (
     MAX_TARGET_DISTANCE,
     TRACKING_PRESETS,
     ControllerPreset,
+    lead_along,
     lead_target,
     target_gap,
     target_rotvec,
@@ -24,9 +25,8 @@ def test_one_tracking_preset_per_speed_family():
     presets = [CONTROLLER_PRESETS[n] for n in TRACKING]
     assert all(p.absolute and p.substeps == 1 and not p.speed_matched for p in presets)
     assert [p.kp for p in presets] == sorted(p.kp for p in presets) and presets[0].kp > CONTROLLER_PRESETS["default"].kp
-    assert not any(
-        p.absolute for n, p in CONTROLLER_PRESETS.items() if n not in (*TRACKING, "track_matched", "track_ff")
-    )
+    families = (*TRACKING, "track_matched", "track_ff", "track_ahead")
+    assert not any(p.absolute for n, p in CONTROLLER_PRESETS.items() if n not in families)
     assert [tracking_preset(s).name for s in (0.5, 1.0, 1.25, 2.0, 2.5, 3.0, 4.0)] == [
         "track",
         "track",
@@ -50,6 +50,11 @@ def test_track_matched_takes_each_speed_familys_gains():
     assert ff.feedforward and all(ff.at_speed(s) == matched.at_speed(s) for s in (0.5, 1.0, 2.0, 3.0))
     with pytest.raises(ValueError, match="feedforward needs absolute targets"):
         ControllerPreset("bad", feedforward=True)
+    ahead = CONTROLLER_PRESETS["track_ahead"]
+    assert ahead.lookahead and ahead.feedforward and not ff.lookahead
+    assert all(ahead.at_speed(s) == matched.at_speed(s) for s in (0.5, 1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match="lookahead needs feedforward"):
+        ControllerPreset("bad", absolute=True, lookahead=True)
 
 
 def test_lead_target_moves_a_target_on_along_its_own_motion():
@@ -62,6 +67,17 @@ def test_lead_target_moves_a_target_on_along_its_own_motion():
     jump = lead_target(np.r_[0.2, 0.2, 0.3, 0.0, 0.0, 1.0, 1.0], last, 1.5)  # a re-planned chunk 10 cm away
     assert np.linalg.norm(jump[:3] - [0.2, 0.2, 0.3]) == pytest.approx(MAX_LEAD[0], rel=1e-9)
     assert jump[5] == pytest.approx(1.0 + MAX_LEAD[1], rel=1e-9)
+
+
+def test_lead_along_leads_by_the_motion_between_two_other_poses():
+    now = np.r_[0.10, 0.20, 0.30, 0.0, 0.0, 0.1, -1.0]
+    nxt = np.r_[0.106, 0.20, 0.298, 0.0, 0.0, 0.14, -1.0]
+    led = lead_along(now, now, nxt, 1.5)  # ahead: the step the chunk names next
+    assert np.allclose(led[:3], now[:3] + 1.5 * (nxt[:3] - now[:3]), atol=1e-12)
+    assert np.allclose(led[3:6], [0.0, 0.0, 0.1 + 1.5 * 0.04], atol=1e-9) and led[6] == -1.0
+    assert np.array_equal(lead_along(now, now, now, 1.5), now)  # a chunk that stops here: no lead
+    last = np.r_[0.09, 0.21, 0.31, 0.1, -0.2, 0.3, 1.0]
+    assert np.allclose(lead_target(now, last, 0.9), lead_along(now, last, now, 0.9), atol=1e-12)
 
 
 def test_a_quaternion_target_is_the_same_pose_as_its_axis_angle():
@@ -173,6 +189,34 @@ def test_feedforward_follows_a_moving_target_on_the_path(libero_object_env):
             lags.append(float(goal[0] - ce.eef_pose()[0][0]))
         lag[name] = np.mean(lags[-5:]) / 0.006  # in steps of the path
     assert lag["track_ff"] < 0.35 < 0.8 < lag["track_matched"], lag
+
+
+@pytest.mark.sim
+def test_lookahead_stops_on_the_target_where_the_chunk_stops(libero_object_env):
+    """A chunk that moves 8 steps at 2x the transit pace and then holds: the look-ahead lead ends where the chunk
+    stops, so the hand overshoots the stop less than under the lead of the last step; without a plan it is track_ff."""
+    from tempovla.sim.controller import ControlledEnv
+
+    env, init = libero_object_env
+    overshoot, lag = {}, {}
+    for name, planned in (("track_ff", False), ("track_ahead", True), ("track_ahead", False)):
+        ce = ControlledEnv(env, name)
+        ce.reset(init, settle_steps=10)
+        p0, r0 = ce.eef_pose()
+        path = [p0 + np.array([0.012 * min(t + 1, 8), 0.0, 0.0]) for t in range(16)]
+        chunk = np.array([target(p, r0) for p in path])
+        if planned:
+            ce.plan_targets(chunk)
+        reached = []
+        for a in chunk:
+            ce.step(a)
+            reached.append(float(ce.eef_pose()[0][0] - p0[0]))
+        overshoot[name, planned] = max(reached) - 0.096
+        lag[name, planned] = 0.012 * 6 - reached[5]  # off the ramp before the stop
+    assert overshoot["track_ahead", False] == pytest.approx(overshoot["track_ff", False], abs=1e-9)
+    assert overshoot["track_ahead", True] < overshoot["track_ff", False] - 0.001, overshoot
+    # on the ramp both leads are the motion of one step: the hand is where track_ff puts it
+    assert abs(lag["track_ahead", True] - lag["track_ff", False]) < 0.002, lag
 
 
 @pytest.mark.sim

@@ -278,6 +278,8 @@ class _Episode:
         env: Any = self.env
         if hasattr(env, "set_speed"):  # a speed-matched controller preset follows the commanded speed
             env.set_speed(speed)
+        if hasattr(env, "plan_targets"):  # a look-ahead tracking preset leads each target along the chunk
+            env.plan_targets(chunk)
         limit = env.action_limit() if hasattr(env, "action_limit") else 1.0
         absolute = getattr(env, "action_mode", "delta") == "absolute"
         start = self.step

@@ -329,8 +329,8 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--controller",
         default="default",
-        help="execution-side controller preset (default %(default)s; a policy of absolute targets: track_matched or "
-        "track_ff, docs/control.md)",
+        help="execution-side controller preset (default %(default)s; a policy of absolute targets: track_matched, "
+        "track_ff or track_ahead, docs/control.md)",
     )
     p.add_argument(
         "--trace",
@@ -380,7 +380,7 @@ def _register_replay(sub: argparse._SubParsersAction) -> None:
         "--controller",
         default="default",
         help="execution-side controller preset: default, wide, stiff, substep, matched; for absolute targets "
-        "track, track2, track3, track_matched, track_ff (docs/control.md)",
+        "track, track2, track3, track_matched, track_ff, track_ahead (docs/control.md)",
     )
     r.add_argument("--json", action="store_true", help="print one JSON object on stdout instead of a table")
     r.add_argument("--per-episode", action="store_true", help="with --json, include the per-episode rows")

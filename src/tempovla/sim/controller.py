@@ -73,6 +73,11 @@ class ControllerPreset:
             times the PD loop's time constant ``kd / kp``, is added to the target sent (:func:`lead_target`). A PD
             loop follows a target moving at ``v`` ``v kd / kp`` behind; with the lead it follows on the path, so a
             policy that names the next pose and re-plans from where the hand is does not lose that lag per chunk.
+        lookahead: take the feed-forward's motion from the policy's own chunk instead (needs ``feedforward``): the
+            step from this target to the chunk's next one (:meth:`ControlledEnv.plan_targets`), so the lead
+            anticipates a slow-down the chunk already names and a re-planned chunk's jump from the last one is never
+            read as a velocity. Without a plan (or at a chunk's last row) it falls back to the step since the last
+            target.
     """
 
     name: str
@@ -84,6 +89,7 @@ class ControllerPreset:
     absolute: bool = False
     speed_family: bool = False
     feedforward: bool = False
+    lookahead: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.substeps <= SIM_STEPS_PER_BASE_STEP:
@@ -96,6 +102,8 @@ class ControllerPreset:
             raise ValueError(f"controller preset {self.name!r}: speed_family needs absolute targets")
         if self.feedforward and not self.absolute:
             raise ValueError(f"controller preset {self.name!r}: feedforward needs absolute targets")
+        if self.lookahead and not self.feedforward:
+            raise ValueError(f"controller preset {self.name!r}: lookahead needs feedforward")
 
     def at_speed(self, speed: float) -> tuple[int, float, float]:
         """(sub-steps, kp, kd) used at commanded ``speed``."""
@@ -128,6 +136,16 @@ CONTROLLER_PRESETS: dict[str, ControllerPreset] = {
         ControllerPreset("track_matched", kp=1200.0, damping_ratio=1.3, absolute=True, speed_family=True),
         # the same with velocity feed-forward: no tracking lag on a steadily moving target
         ControllerPreset("track_ff", kp=1200.0, damping_ratio=1.3, absolute=True, speed_family=True, feedforward=True),
+        # the same with the feed-forward read ahead along the policy's chunk
+        ControllerPreset(
+            "track_ahead",
+            kp=1200.0,
+            damping_ratio=1.3,
+            absolute=True,
+            speed_family=True,
+            feedforward=True,
+            lookahead=True,
+        ),
     )
 }
 #: The tracking presets by the speed family they are tuned for.
@@ -169,6 +187,8 @@ class ControlledEnv:
         self.policy_steps = 0
         self.control_gap = {"pos": 0.0, "rot": 0.0, "n": 0}
         self._last_target: np.ndarray | None = None
+        self._plan: list[np.ndarray] = []
+        self._plan_index = 0
 
     #: every controller sub-step renders (the cameras' sampling clock follows robosuite's own step)
     renders_on_request = False
@@ -211,8 +231,22 @@ class ControlledEnv:
         obs = self.env.reset(init_state, settle_steps=settle_steps)
         self.control_gap = {"pos": 0.0, "rot": 0.0, "n": 0}
         self._last_target = None
+        self._plan, self._plan_index = [], 0
         self._apply()
         return obs
+
+    def plan_targets(self, chunk: np.ndarray) -> None:
+        """The policy's chunk about to be executed from its first row (absolute targets, the policy's layout):
+        a ``lookahead`` preset leads each step's target along the step to the chunk's next row. Other presets
+        ignore it."""
+        if not self.preset.lookahead:
+            return
+        self._plan = [self._as_rotvec_target(np.asarray(a, dtype=np.float64)) for a in chunk]
+        self._plan_index = 0
+
+    @staticmethod
+    def _as_rotvec_target(a: np.ndarray) -> np.ndarray:
+        return np.concatenate([a[:3], target_rotvec(a), a[-1:]])  # robosuite's absolute OSC takes axis-angle
 
     def step(self, action: np.ndarray):
         p = self.preset
@@ -221,7 +255,7 @@ class ControlledEnv:
         if not p.absolute:  # an increment is split over the sub-steps; an absolute target is held through them
             a[:6] = np.clip(a[:6], -n * p.action_range, n * p.action_range) / n
         else:
-            a = np.concatenate([a[:3], target_rotvec(a), a[-1:]])  # robosuite's absolute OSC takes axis-angle
+            a = self._as_rotvec_target(a)
             far = float(np.linalg.norm(a[:3] - self.env.eef_pose()[0]))
             if not far <= MAX_TARGET_DISTANCE:
                 raise ValueError(
@@ -232,7 +266,13 @@ class ControlledEnv:
         sent = a
         if p.absolute and p.feedforward:
             _, kp, kd = p.at_speed(self.speed)
-            sent = lead_target(a, self._last_target, (kd / kp) * BASE_FREQ)
+            lead_steps = (kd / kp) * BASE_FREQ
+            i = self._plan_index
+            if p.lookahead and i + 1 < len(self._plan) and np.allclose(self._plan[i], a):
+                sent = lead_along(a, a, self._plan[i + 1], lead_steps)
+            else:
+                sent = lead_target(a, self._last_target, lead_steps)
+            self._plan_index += 1
             self._last_target = a[:6].copy()
         raw = self.env.raw
         self.policy_steps += 1
@@ -326,15 +366,24 @@ def lead_target(target: np.ndarray, last: np.ndarray | None, lead_steps: float) 
     """An absolute target ``(7,)`` (position, axis-angle, gripper) moved on along its own motion: ``lead_steps``
     times its change since ``last`` (the previous policy step's target, ``None`` at an episode's start: no lead), the
     position's lead at most ``MAX_LEAD[0]`` m and the rotation's at most ``MAX_LEAD[1]`` rad. The gripper is kept."""
-    out = np.asarray(target, dtype=np.float64).copy()
     if last is None:
-        return out
-    dpos = lead_steps * (out[:3] - last[:3])
+        return np.asarray(target, dtype=np.float64).copy()
+    return lead_along(target, last, target, lead_steps)
+
+
+def lead_along(target: np.ndarray, start: np.ndarray, end: np.ndarray, lead_steps: float) -> np.ndarray:
+    """``target`` ``(7,)`` (position, axis-angle, gripper) moved by ``lead_steps`` times the motion from pose
+    ``start`` to pose ``end`` (translation, and the rotation composed on the left: a world-frame turn), the lead at
+    most ``MAX_LEAD`` (m, rad). The gripper is kept. :func:`lead_target` is the motion since the last target."""
+    out = np.asarray(target, dtype=np.float64).copy()
+    start, end = np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
+    dpos = lead_steps * (end[:3] - start[:3])
     norm = float(np.linalg.norm(dpos))
     if norm > MAX_LEAD[0]:
         dpos *= MAX_LEAD[0] / norm
-    rot, rot_last = quat_to_matrix(rotvec_to_quat(out[3:6])), quat_to_matrix(rotvec_to_quat(last[3:6]))
-    drot = lead_steps * quat_to_rotvec(matrix_to_quat(rot @ rot_last.T))
+    rot_start, rot_end = quat_to_matrix(rotvec_to_quat(start[3:6])), quat_to_matrix(rotvec_to_quat(end[3:6]))
+    rot = quat_to_matrix(rotvec_to_quat(out[3:6]))
+    drot = lead_steps * quat_to_rotvec(matrix_to_quat(rot_end @ rot_start.T))
     angle = float(np.linalg.norm(drot))
     if angle > MAX_LEAD[1]:
         drot *= MAX_LEAD[1] / angle
