@@ -178,3 +178,18 @@ def test_phases_command_reads_the_log_beside_a_results_json(tmp_path, capsys):
     assert out["conditions"]["fixed:2"]["pairs"] == 1
     assert "transit" in capsys.readouterr().out
     assert main(["phases", str(tmp_path / "none.json")]) != 0
+
+
+def test_phases_command_reads_several_logs_together(tmp_path):
+    from tempovla.cli import main
+
+    slow, _ = pick_place(pace=0.01)
+    fast, _ = pick_place(pace=0.02)
+    header = json.dumps({"format": "tempovla.eval.episodes"})
+    (tmp_path / "one.episodes.jsonl").write_text(header + "\n" + json.dumps(_record("fixed:1", 0, True, slow)) + "\n")
+    (tmp_path / "two.episodes.jsonl").write_text(header + "\n" + json.dumps(_record("fixed:2", 0, True, fast)) + "\n")
+    both = f"{tmp_path / 'one.json'},{tmp_path / 'two.episodes.jsonl'}"
+    assert main(["phases", both, "--json", str(tmp_path / "phases.json")]) == 0
+    assert json.loads((tmp_path / "phases.json").read_text())["conditions"]["fixed:2"]["pairs"] == 1
+    with pytest.raises(ValueError, match=r"is in both .*one\.episodes\.jsonl and .*one\.episodes\.jsonl"):
+        traced_episodes(tmp_path / "one.json", tmp_path / "one.episodes.jsonl")

@@ -417,7 +417,7 @@ def _cmd_phases(args: argparse.Namespace) -> int:
     from tempovla.common import write_json_atomic
     from tempovla.eval.phases import phase_report, phase_table, plot_phase_time, traced_episodes
 
-    report = phase_report(traced_episodes(args.episodes), reference=args.reference, policy=args.policy)
+    report = phase_report(traced_episodes(*args.episodes.split(",")), reference=args.reference, policy=args.policy)
     table = phase_table(report)
     print(table)
     if args.json:
@@ -440,7 +440,10 @@ def _register_phases(sub: argparse._SubParsersAction) -> None:
         "successes, the fingers' and the controller's share, and the phase each failure departed from its "
         "reference episode in.",
     )
-    f.add_argument("episodes", help="a tempovla eval --json file (its episodes log is read) or an episodes log")
+    f.add_argument(
+        "episodes",
+        help="FILE[,FILE...]: tempovla eval --json files (their episodes logs are read) or episodes logs, together",
+    )
     f.add_argument("--reference", default="fixed:1", help="the condition compared with (default %(default)s)")
     f.add_argument("--policy", help="the policy to split (needed when the log holds several)")
     f.add_argument("--json", help="write the report here (and the table beside it, as .md)")

@@ -343,14 +343,23 @@ def plot_phase_time(report: Mapping, path: str | Path) -> Path:
     return path
 
 
-def traced_episodes(path: str | Path) -> list[dict]:
-    """The episode records of an episodes log (``*.episodes.jsonl``), or of the log beside a results JSON (the JSON
-    itself leaves the traces out)."""
+def traced_episodes(*paths: str | Path) -> list[dict]:
+    """The episode records of episodes logs (``*.episodes.jsonl``), or of the logs beside results JSONs (the JSON
+    itself leaves the traces out), together: a 1x row of one ``tempovla eval`` and the fast rows of another. The same
+    episode (policy, condition, task, initial state) in two of them is a one-line ``ValueError``."""
     from tempovla.eval.episodes_log import read_records
 
-    path = Path(path)
-    if path.suffix == ".json":
-        path = path.with_name(path.stem + ".episodes.jsonl")
-    if not path.is_file():
-        raise ValueError(f"no episodes log at {path}: tempovla eval --trace writes one beside its --json")
-    return read_records(path)
+    records: list[dict] = []
+    seen: dict[tuple, Path] = {}
+    for path in map(Path, paths):
+        if path.suffix == ".json":
+            path = path.with_name(path.stem + ".episodes.jsonl")
+        if not path.is_file():
+            raise ValueError(f"no episodes log at {path}: tempovla eval --trace writes one beside its --json")
+        for record in read_records(path):
+            key = tuple(record.get(k) for k in ("policy", "condition", "suite", "task", "init_state_index"))
+            if key in seen:
+                raise ValueError(f"episode {key} is in both {seen[key]} and {path}: give each episode once")
+            seen[key] = path
+            records.append(record)
+    return records
