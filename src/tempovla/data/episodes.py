@@ -30,6 +30,7 @@ import numpy as np
 
 from tempovla.common import atomic_path
 from tempovla.data.episode import Episode
+from tempovla.data.frame_cache import FrameCache, is_frames
 from tempovla.data.libero_release import is_release_attrs, release_attrs
 
 EPISODE_SUFFIXES = (".hdf5", ".h5", ".npz")
@@ -49,13 +50,17 @@ def _attr_value(v: Any) -> Any:
     return v
 
 
-def read_episodes(path: str | os.PathLike, *, load_obs: bool = True) -> list[Episode]:
+def read_episodes(
+    path: str | os.PathLike, *, load_obs: bool = True, frame_cache: str | os.PathLike | None = None
+) -> list[Episode]:
     """Read every episode of a robomimic/LIBERO HDF5 file, an npz file, a directory of such files, or a LeRobot v3
     dataset directory (one with ``meta/info.json``; see :mod:`tempovla.data.lerobot`, needs the ``lerobot`` extra).
 
     Args:
         path: the file or directory.
         load_obs: also read ``obs/*`` (images can be large; statistics need actions only).
+        frame_cache: a directory: the camera frames of HDF5 files are decoded once into it and read memory-mapped
+            (:mod:`tempovla.data.frame_cache`; npz and LeRobot datasets are read as without it).
 
     Raises:
         ValueError: one line naming the file and what is missing or malformed.
@@ -75,7 +80,7 @@ def read_episodes(path: str | os.PathLike, *, load_obs: bool = True) -> list[Epi
         out: list[Episode] = []
         for f in files:
             try:
-                file_episodes = read_episodes(f, load_obs=load_obs)
+                file_episodes = read_episodes(f, load_obs=load_obs, frame_cache=frame_cache)
             except EmptyEpisodeFile as exc:
                 # a task that kept no demo leaves an empty file: the rest of the folder is still a dataset
                 print(f"warning: skipping {exc}", file=sys.stderr)
@@ -90,7 +95,7 @@ def read_episodes(path: str | os.PathLike, *, load_obs: bool = True) -> list[Epi
     if p.suffix == ".npz":
         return _read_npz(p, load_obs)
     if p.suffix in (".hdf5", ".h5"):
-        return _read_hdf5(p, load_obs)
+        return _read_hdf5(p, load_obs, FrameCache(frame_cache, p) if frame_cache is not None else None)
     raise ValueError(f"{p}: unsupported file type {p.suffix!r}; expected one of {', '.join(EPISODE_SUFFIXES)}")
 
 
@@ -98,7 +103,7 @@ class EmptyEpisodeFile(ValueError):
     """An episode file with no demonstrations (``tempovla generate`` writes one for a task that kept nothing)."""
 
 
-def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
+def _read_hdf5(path: Path, load_obs: bool, cache: FrameCache | None = None) -> list[Episode]:
     import h5py
 
     try:
@@ -127,7 +132,7 @@ def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
                 states = np.asarray(grp["states"][()]) if "states" in grp else None
                 obs = {}
                 if load_obs and "obs" in grp:
-                    obs = _datasets(grp["obs"])
+                    obs = _datasets(grp["obs"], cache=cache, where=f"{name}/obs/")
                 extras = {k: np.asarray(grp[k][()]) for k in extra_keys if k in grp}
             except (OSError, KeyError) as exc:
                 raise ValueError(f"{path}: data/{name} is truncated or corrupt ({exc})") from None
@@ -137,13 +142,18 @@ def _read_hdf5(path: Path, load_obs: bool) -> list[Episode]:
     return episodes
 
 
-def _datasets(group: Any, prefix: str = "") -> dict[str, np.ndarray]:
+def _datasets(
+    group: Any, prefix: str = "", *, cache: FrameCache | None = None, where: str = ""
+) -> dict[str, np.ndarray]:
     """Every dataset under an HDF5 group, by its path below it (``view/agentview``: a key with a slash is a
-    nested group in HDF5)."""
+    nested group in HDF5); with ``cache``, camera frames memory-mapped from it (``where``: the group's path in the
+    file, naming the entries)."""
     out: dict[str, np.ndarray] = {}
     for key, item in group.items():
         if hasattr(item, "keys"):
-            out.update(_datasets(item, f"{prefix}{key}/"))
+            out.update(_datasets(item, f"{prefix}{key}/", cache=cache, where=where))
+        elif cache is not None and is_frames(item):
+            out[prefix + key] = cache.frames(item, where + prefix + key)
         else:
             out[prefix + key] = np.asarray(item[()])
     return out

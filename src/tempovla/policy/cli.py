@@ -100,6 +100,13 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="torch CPU threads (default: torch's choice; 1 is faster on a machine busy with other work)",
     )
+    parser.add_argument(
+        "--frame-cache",
+        metavar="DIR",
+        default=None,
+        help="decode the camera frames once into DIR (uncompressed: 5.9 GB for 200 libero_object demos) and read "
+        "them memory-mapped: the same batches, and two trainings of one dataset share one copy of its frames",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--dump-grads", default=None, help=argparse.SUPPRESS)
 
@@ -167,6 +174,7 @@ def run_train(args: argparse.Namespace) -> int:
             device=args.device,
             progress=not args.no_progress,
             dump_grads=args.dump_grads,
+            frame_cache=args.frame_cache,
         )
         return 0
     if not args.out:
@@ -179,6 +187,7 @@ def run_train(args: argparse.Namespace) -> int:
         device=args.device,
         progress=not args.no_progress,
         dump_grads=args.dump_grads,
+        frame_cache=args.frame_cache,
     )
     return 0
 

@@ -43,7 +43,8 @@ class Demo:
         """The policy input of one frame: its state, cameras and instruction (:mod:`tempovla.policy.transforms`);
         with ``past``, that frame's state follows the current one (the observation history)."""
         state = self.states[frame] if past is None else np.concatenate([self.states[frame], self.states[past]])
-        obs = {STATE: state, **{key: frames[frame] for key, frames in self.images.items()}}
+        # a copy of each frame: frames memory-mapped read-only (tempovla.data.frame_cache) stay untouched by the batch
+        obs = {STATE: state, **{key: np.array(frames[frame]) for key, frames in self.images.items()}}
         return observation_inputs(tuple(self.images), self.instruction)(obs)
 
 

@@ -248,8 +248,9 @@ def _dist_info() -> tuple[int, int, int]:
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
 
 
-def read_training_episodes(train_cfg: TrainConfig) -> list:
-    """The demonstrations of ``train_cfg.data``, observations included."""
+def read_training_episodes(train_cfg: TrainConfig, frame_cache: str | os.PathLike | None = None) -> list:
+    """The demonstrations of ``train_cfg.data``, observations included (camera frames memory-mapped from
+    ``frame_cache`` when given: :mod:`tempovla.data.frame_cache`)."""
     from tempovla.data.episodes import read_episodes
 
     if not train_cfg.data:
@@ -257,7 +258,7 @@ def read_training_episodes(train_cfg: TrainConfig) -> list:
     from tempovla.sim.goal_episodes import with_goal_progress, with_goal_slots
     from tempovla.sim.goal_state import GOAL_PROGRESS_KEY, GOAL_STATE_KEYS, ROBOT_KEYS
 
-    episodes = read_episodes(train_cfg.data)
+    episodes = read_episodes(train_cfg.data, frame_cache=frame_cache)
     if set(train_cfg.state_keys) & (set(GOAL_STATE_KEYS) - set(ROBOT_KEYS)):
         # files generated before the simulator emitted the goal state get it from their stored object poses
         episodes = with_goal_slots(episodes)
@@ -304,6 +305,7 @@ def train(
     device: str = "cpu",
     progress: bool = True,
     dump_grads: str | None = None,
+    frame_cache: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Train (or continue) a run.
 
@@ -318,6 +320,8 @@ def train(
         progress: show a tqdm bar (rank 0).
         dump_grads: write the (synchronised) gradients of the first step of this call to this safetensors file,
             before clipping (used by the DDP test).
+        frame_cache: a directory to decode the camera frames into once and read them from memory-mapped (the same
+            batches; two trainings of one dataset then share one copy of its frames).
 
     Returns:
         ``{"step", "loss", "samples_per_s", "run"}`` of the final step.
@@ -328,7 +332,7 @@ def train(
     start_step, ckpt = 0, None
     if resume:
         start_step, ckpt, model_cfg, train_cfg = _resume_point(run, train_cfg)
-    episodes = read_training_episodes(train_cfg)
+    episodes = read_training_episodes(train_cfg, frame_cache)
     train_demos, _, layout = prepare_data(train_cfg, model_cfg, episodes)
     model_cfg = _with_data_dims(model_cfg, train_cfg, train_demos)
     if rank == 0 and not resume:
