@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import time
 
 import numpy as np
 import pytest
@@ -34,7 +36,7 @@ def test_cached_frames_are_the_same_bytes_memory_mapped_and_the_rest_as_read(cam
         assert np.array_equal(a.actions, b.actions)
     (entry,) = (tmp_path / "cache").iterdir()
     assert entry.name.startswith("cams-")
-    assert sorted(p.name for p in entry.iterdir()) == sorted(
+    assert sorted(p.name for p in entry.glob("*.npy")) == sorted(
         f"demo_{i}%2Fobs%2F{k}.npy" for i in range(3) for k in ("agentview_rgb", "view%2Fwrist")
     )
 
@@ -63,6 +65,37 @@ def test_an_entry_of_the_wrong_shape_is_rewritten_and_no_temporary_file_is_left(
     cached = read_episodes(camera_file, frame_cache=cache)
     assert np.array_equal(cached[0].obs["agentview_rgb"], plain[0].obs["agentview_rgb"])
     assert not [p for p in entry.parent.iterdir() if p.suffix == ".tmp"]
+
+
+def _read_after(barrier, path, cache):
+    barrier.wait()
+    read_episodes(path, frame_cache=cache)
+
+
+def test_processes_filling_one_cache_at_once_decode_each_dataset_once(camera_file, tmp_path, monkeypatch):
+    record = tmp_path / "writes.txt"
+    write = fc.FrameCache._write
+
+    def counted(self, dataset, path, shape):
+        with open(record, "a") as f:
+            f.write(path.name + "\n")
+        time.sleep(0.05)  # a slow decode: the window in which another reader finds the entry missing
+        write(self, dataset, path, shape)
+
+    monkeypatch.setattr(fc.FrameCache, "_write", counted)  # inherited by the forked readers
+    ctx = multiprocessing.get_context("fork")
+    barrier = ctx.Barrier(3)
+    procs = [ctx.Process(target=_read_after, args=(barrier, camera_file, tmp_path / "cache")) for _ in range(3)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert [p.exitcode for p in procs] == [0, 0, 0]
+    writes = record.read_text().split()
+    assert len(writes) == len(set(writes)) == 6  # 3 demos x 2 cameras, each decoded by one reader only
+    plain, cached = read_episodes(camera_file), read_episodes(camera_file, frame_cache=tmp_path / "cache")
+    for a, b in zip(plain, cached, strict=True):
+        assert np.array_equal(a.obs["view/wrist"], b.obs["view/wrist"])
 
 
 def test_a_cache_path_that_is_a_file_is_a_one_line_error(camera_file, tmp_path):

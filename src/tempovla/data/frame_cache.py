@@ -9,12 +9,13 @@ instead of killing a process. Batches are the same bytes as without the cache.
 
 The digest covers the source file's resolved path, size and modification time: a regenerated file gets a fresh
 entry (an old one is left for the user to delete). Each ``.npy`` is written under a temporary name and renamed, so a
-killed writer leaves no half-written entry, and two processes filling the same entry at once both end up reading a
-complete one.
+killed writer leaves no half-written entry; processes that fill one cache at once take turns, so two trainings
+started together decode each frame once.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 from pathlib import Path
@@ -55,19 +56,36 @@ class FrameCache:
 
     def frames(self, dataset: Any, name: str) -> np.ndarray:
         """``dataset`` (an h5py dataset of frames, :func:`is_frames`) as a read-only memory map, decoded into its entry
-        first when the entry is missing or does not match the dataset's shape."""
-        path = self.path(name)
+        first when the entry is missing or does not match the dataset's shape. Processes filling one cache at once
+        take turns (a lock file in the entry's folder), so each frame is decoded once."""
         shape = tuple(dataset.shape)
         if not shape[0]:
             return np.asarray(dataset[()])  # nothing to map (an empty file cannot be)
-        if path.is_file():
-            cached = np.load(path, mmap_mode="r")
-            if cached.shape == shape and cached.dtype == np.uint8:
-                return cached
+        path = self.path(name)
+        cached = self._mapped(path, shape)
+        if cached is not None:
+            return cached
         try:
             self.dir.mkdir(parents=True, exist_ok=True)
+            lock = open(self.dir / ".lock", "a")  # held across the write below
         except OSError as exc:
             raise ValueError(f"frame cache {self.dir}: cannot create it ({exc.strerror or exc})") from None
+        with lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            cached = self._mapped(path, shape)  # another process may have written it while this one waited
+            if cached is None:
+                self._write(dataset, path, shape)
+                cached = self._mapped(path, shape)
+        return cached
+
+    @staticmethod
+    def _mapped(path: Path, shape: tuple[int, ...]) -> np.ndarray | None:
+        if not path.is_file():
+            return None
+        cached = np.load(path, mmap_mode="r")
+        return cached if cached.shape == shape and cached.dtype == np.uint8 else None
+
+    def _write(self, dataset: Any, path: Path, shape: tuple[int, ...]) -> None:
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         try:
             out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=shape)
@@ -81,4 +99,3 @@ class FrameCache:
             raise ValueError(f"frame cache {self.dir}: cannot write {path.name} ({exc.strerror or exc})") from None
         finally:
             tmp.unlink(missing_ok=True)
-        return np.load(path, mmap_mode="r")
