@@ -7,7 +7,7 @@ may have gone for the wrong one, or reached the right one and failed to pick it 
 and finds the one the hand's path came nearest to in the table's plane. The instructed object is the first
 object of the task's first goal predicate (``On akita_black_bowl_1 plate_1``).
 
-Usage:  MUJOCO_GL=egl python tools/reached_objects.py EVAL.episodes.jsonl [--match black_bowl] [--policy NAME]
+Usage:  MUJOCO_GL=egl python tools/reached_objects.py EVAL.episodes.jsonl|EVAL.json [--match black_bowl] [--policy NAME]
 
 Prints per failed episode the task, the state and each look-alike's closest approach in metres, then the count of
 successes and failures that went nearest the instructed object and another one.
@@ -17,22 +17,24 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 
 import numpy as np
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("log", help="a tempovla eval episodes log (*.episodes.jsonl)")
+    ap.add_argument("log", help="a tempovla eval episodes log (*.episodes.jsonl) or its --json results file")
     ap.add_argument("--match", default="black_bowl", help="part of the look-alike objects' names")
     ap.add_argument("--policy", default=None, help="only this policy's episodes (default: all)")
     args = ap.parse_args()
+    from tempovla.eval.episodes_log import read_records
     from tempovla.sim.env import init_states, make_env
 
-    with open(args.log) as f:
-        lines = [json.loads(line) for line in f if line.strip()]
-    episodes = [e for e in lines if "success" in e and (args.policy is None or e.get("policy") == args.policy)]
+    try:
+        records = read_records(args.log)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+    episodes = [e for e in records if args.policy is None or e.get("policy") == args.policy]
     if not episodes:
         raise SystemExit(f"{args.log}: no episodes{f' of policy {args.policy!r}' if args.policy else ''}")
     by_task = collections.defaultdict(list)
