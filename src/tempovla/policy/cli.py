@@ -104,7 +104,7 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
         "--frame-cache",
         metavar="DIR",
         default=None,
-        help="decode the camera frames once into DIR (uncompressed: 5.9 GB for 200 libero_object demos) and read "
+        help="decode the camera frames once into DIR (uncompressed: 5.1 GB for 200 libero_object demos) and read "
         "them memory-mapped: the same batches, and two trainings of one dataset share one copy of its frames",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
