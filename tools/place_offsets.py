@@ -1,0 +1,53 @@
+"""How far from the place's centre the demonstrations set the object down: the margin a policy imitating them has.
+
+LIBERO's ``On A B`` holds when A touches B, is not below it, and their centres lie within 3 cm in the table's
+plane. For each HDF5 file of a dataset (LIBERO's layout, as ``tempovla generate`` writes it), this reads the last
+step's positions of ``--object`` and ``--place`` from every demo and prints the distance between them in that plane:
+per file the median and the largest, then over all demos the median, the 90th percentile and the largest.
+
+Usage:  python tools/place_offsets.py DATA_DIR [--object akita_black_bowl_1] [--place plate_1]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+
+def final_offsets(path: Path, obj: str, place: str) -> list[float]:
+    """The in-plane distance between ``obj`` and ``place`` at the last step of each demo of one HDF5 file."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        offsets = []
+        for name, demo in f["data"].items():
+            obs = demo["obs"]
+            for key in (f"{obj}_pos", f"{place}_pos"):
+                if key not in obs:
+                    raise SystemExit(f"{path.name} {name}: no {key} (it holds {', '.join(sorted(obs)[:8])}, ...)")
+            offsets.append(float(np.linalg.norm(obs[f"{obj}_pos"][-1][:2] - obs[f"{place}_pos"][-1][:2])))
+    return offsets
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data", type=Path, help="a folder of HDF5 demonstrations, or one file")
+    ap.add_argument("--object", default="akita_black_bowl_1", help="the object set down")
+    ap.add_argument("--place", default="plate_1", help="what it is set on")
+    args = ap.parse_args()
+    files = sorted(args.data.glob("*.hdf5")) if args.data.is_dir() else [args.data]
+    if not files or not all(f.is_file() for f in files):
+        raise SystemExit(f"{args.data}: no HDF5 demonstrations")
+    every: list[float] = []
+    for path in files:
+        offsets = final_offsets(path, args.object, args.place)
+        every += offsets
+        print(f"{path.name[:60]}: {len(offsets)} demos, median {np.median(offsets):.3f} m, largest {max(offsets):.3f}")
+    q = np.percentile(every, [50, 90])
+    print(f"all {len(every)} demos: median {q[0]:.3f} m, 90th percentile {q[1]:.3f}, largest {max(every):.3f}")
+
+
+if __name__ == "__main__":
+    main()
