@@ -13,6 +13,8 @@ plate_1``), this reads the moved object's path from each failed episode of the l
 * **dropped away from the place**: let go farther than ``--near`` from it.
 
 The instructed object and the place come from the task's goal (the simulator is built once per task, not stepped).
+Last, the mean and spread of the object's last position relative to the place's, in x and y, over the successes and
+over the failures set down near the place: a bias in the placements has a direction.
 
 Usage:  MUJOCO_GL=egl python tools/failure_outcomes.py EVAL.episodes.jsonl|EVAL.json [--policy NAME]
 """
@@ -52,13 +54,17 @@ def main() -> None:
         records = traced_episodes(args.log)
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
-    failures = [e for e in records if not e["success"] and (args.policy is None or e.get("policy") == args.policy)]
+    episodes = [e for e in records if args.policy is None or e.get("policy") == args.policy]
+    failures = [e for e in episodes if not e["success"]]
     untraced = [e for e in failures if "trace" not in e]
     if untraced:
         raise SystemExit(f"{args.log}: {len(untraced)} failed episodes have no trace (run tempovla eval --trace)")
     goals: dict[tuple, tuple[str, str]] = {}
     counts: collections.Counter = collections.Counter()
-    for e in sorted(failures, key=lambda e: (e["task"], e["init_state_index"])):
+    last_offsets: dict[str, list[np.ndarray]] = collections.defaultdict(list)
+    for e in sorted(episodes, key=lambda e: (e["task"], e["init_state_index"])):
+        if "trace" not in e:
+            continue
         key = (e["suite"], e["task"])
         if key not in goals:
             with make_env(*key) as env:
@@ -71,9 +77,14 @@ def main() -> None:
         if f"{target}_pos" not in objects or f"{place}_pos" not in objects:
             raise SystemExit(f"task {e['task']}: the trace keeps {sorted(objects)}, not {target} and {place}")
         obj, where = np.asarray(objects[f"{target}_pos"]), np.asarray(objects[f"{place}_pos"])
+        if e["success"]:
+            last_offsets["successes"].append(obj[-1, :2] - where[-1, :2])
+            continue
         labels = label_phases(e["trace"])
         kind = outcome(obj, where, labels[-1], args.lift, args.near)
         counts[kind] += 1
+        if kind == "set down near the place":
+            last_offsets["set down near the place"].append(obj[-1, :2] - where[-1, :2])
         runs = " ".join(f"{p}:{n}" for p, n in phase_runs(labels, min_run=3))
         print(
             f"task {e['task']} state {e['init_state_index']}: {kind}; rose {obj[:, 2].max() - obj[0, 2]:.3f}, "
@@ -81,6 +92,13 @@ def main() -> None:
             f"{obj[-1, 2] - where[-1, 2]:+.3f} above it; phases {runs}"
         )
     print(f"{len(failures)} failures: " + ", ".join(f"{k} {counts[k]}" for k in OUTCOMES))
+    for group, offsets in last_offsets.items():
+        xy = np.asarray(offsets)
+        mean, std = xy.mean(axis=0), xy.std(axis=0)
+        print(
+            f"{group} ({len(xy)}): the object's last position minus the place's, x {mean[0]:+.3f} y {mean[1]:+.3f} m "
+            f"(std {std[0]:.3f}, {std[1]:.3f})"
+        )
 
 
 if __name__ == "__main__":

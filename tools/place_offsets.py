@@ -3,7 +3,8 @@
 LIBERO's ``On A B`` holds when A touches B, is not below it, and their centres lie within 3 cm in the table's
 plane. For each HDF5 file of a dataset (LIBERO's layout, as ``tempovla generate`` writes it), this reads the last
 step's positions of ``--object`` and ``--place`` from every demo and prints the distance between them in that plane:
-per file the median and the largest, then over all demos the median, the 90th percentile and the largest.
+per file the median and the largest, then over all demos the median, the 90th percentile and the largest, and the
+mean offset in x and y (a bias has a direction).
 
 Usage:  python tools/place_offsets.py DATA_DIR [--object akita_black_bowl_1] [--place plate_1]
 """
@@ -16,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 
-def final_offsets(path: Path, obj: str, place: str) -> list[float]:
-    """The in-plane distance between ``obj`` and ``place`` at the last step of each demo of one HDF5 file."""
+def final_offsets(path: Path, obj: str, place: str) -> list[np.ndarray]:
+    """``obj``'s position minus ``place``'s in the table's plane (x, y) at the last step of each demo of one file."""
     import h5py
 
     with h5py.File(path, "r") as f:
@@ -27,7 +28,7 @@ def final_offsets(path: Path, obj: str, place: str) -> list[float]:
             for key in (f"{obj}_pos", f"{place}_pos"):
                 if key not in obs:
                     raise SystemExit(f"{path.name} {name}: no {key} (it holds {', '.join(sorted(obs)[:8])}, ...)")
-            offsets.append(float(np.linalg.norm(obs[f"{obj}_pos"][-1][:2] - obs[f"{place}_pos"][-1][:2])))
+            offsets.append(np.asarray(obs[f"{obj}_pos"][-1][:2] - obs[f"{place}_pos"][-1][:2], dtype=np.float64))
     return offsets
 
 
@@ -40,13 +41,18 @@ def main() -> None:
     files = sorted(args.data.glob("*.hdf5")) if args.data.is_dir() else [args.data]
     if not files or not all(f.is_file() for f in files):
         raise SystemExit(f"{args.data}: no HDF5 demonstrations")
-    every: list[float] = []
+    every: list[np.ndarray] = []
     for path in files:
         offsets = final_offsets(path, args.object, args.place)
         every += offsets
-        print(f"{path.name[:60]}: {len(offsets)} demos, median {np.median(offsets):.3f} m, largest {max(offsets):.3f}")
-    q = np.percentile(every, [50, 90])
-    print(f"all {len(every)} demos: median {q[0]:.3f} m, 90th percentile {q[1]:.3f}, largest {max(every):.3f}")
+        dist = np.linalg.norm(offsets, axis=1)
+        print(f"{path.name[:60]}: {len(offsets)} demos, median {np.median(dist):.3f} m, largest {dist.max():.3f}")
+    xy = np.asarray(every)
+    dist = np.linalg.norm(xy, axis=1)
+    q = np.percentile(dist, [50, 90])
+    print(f"all {len(every)} demos: median {q[0]:.3f} m, 90th percentile {q[1]:.3f}, largest {dist.max():.3f}")
+    mean, std = xy.mean(axis=0), xy.std(axis=0)
+    print(f"mean offset x {mean[0]:+.3f} y {mean[1]:+.3f} m (std {std[0]:.3f}, {std[1]:.3f})")
 
 
 if __name__ == "__main__":
