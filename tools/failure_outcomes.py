@@ -43,18 +43,22 @@ def outcome(obj: np.ndarray, place: np.ndarray, last_phase: str, lift: float, ne
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("log", help="a tempovla eval --trace episodes log (*.episodes.jsonl) or its --json results file")
-    ap.add_argument("--policy", default=None, help="only this policy's episodes (default: all)")
+    ap.add_argument(
+        "--policy", default=None, help="the policy whose episodes to read (needed when the log holds several)"
+    )
     ap.add_argument("--lift", type=float, default=0.03, help="metres of rise that count as lifted")
     ap.add_argument("--near", type=float, default=0.06, help="metres from the place's centre that count as on it")
     args = ap.parse_args()
-    from tempovla.eval.phases import label_phases, phase_runs, traced_episodes
+    for name in ("lift", "near"):
+        if not getattr(args, name) > 0:
+            raise SystemExit(f"--{name} must be > 0 metres, got {getattr(args, name)}")
+    from tempovla.eval.phases import label_phases, phase_runs, policy_episodes, traced_episodes
     from tempovla.sim.env import make_env
 
     try:
-        records = traced_episodes(args.log)
+        _, episodes = policy_episodes(traced_episodes(args.log), args.policy)
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
-    episodes = [e for e in records if args.policy is None or e.get("policy") == args.policy]
     failures = [e for e in episodes if not e["success"]]
     untraced = [e for e in failures if "trace" not in e]
     if untraced:
@@ -68,27 +72,28 @@ def main() -> None:
         key = (e["suite"], e["task"])
         if key not in goals:
             with make_env(*key) as env:
-                goal = env.raw.parsed_problem["goal_state"][0]
+                goal = env.goal_predicates[0]
             if len(goal) < 3:
                 raise SystemExit(f"task {e['task']}: goal {goal} does not move one object onto another")
-            goals[key] = (str(goal[1]), str(goal[2]))
+            goals[key] = (goal[1], goal[2])
         target, place = goals[key]
         objects = e["trace"]["objects"]
         if f"{target}_pos" not in objects or f"{place}_pos" not in objects:
             raise SystemExit(f"task {e['task']}: the trace keeps {sorted(objects)}, not {target} and {place}")
         obj, where = np.asarray(objects[f"{target}_pos"]), np.asarray(objects[f"{place}_pos"])
+        last = obj[-1, :2] - where[-1, :2]
         if e["success"]:
-            last_offsets["successes"].append(obj[-1, :2] - where[-1, :2])
+            last_offsets["successes"].append(last)
             continue
         labels = label_phases(e["trace"])
         kind = outcome(obj, where, labels[-1], args.lift, args.near)
         counts[kind] += 1
         if kind == "set down near the place":
-            last_offsets["set down near the place"].append(obj[-1, :2] - where[-1, :2])
+            last_offsets[kind].append(last)
         runs = " ".join(f"{p}:{n}" for p, n in phase_runs(labels, min_run=3))
         print(
             f"task {e['task']} state {e['init_state_index']}: {kind}; rose {obj[:, 2].max() - obj[0, 2]:.3f}, "
-            f"ends {np.linalg.norm(obj[-1, :2] - where[-1, :2]):.3f} from {place} and "
+            f"ends {np.linalg.norm(last):.3f} from {place} and "
             f"{obj[-1, 2] - where[-1, 2]:+.3f} above it; phases {runs}"
         )
     print(f"{len(failures)} failures: " + ", ".join(f"{k} {counts[k]}" for k in OUTCOMES))

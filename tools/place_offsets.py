@@ -29,6 +29,8 @@ def final_offsets(path: Path, obj: str, place: str) -> list[np.ndarray]:
                 if key not in obs:
                     raise SystemExit(f"{path.name} {name}: no {key} (it holds {', '.join(sorted(obs)[:8])}, ...)")
             offsets.append(np.asarray(obs[f"{obj}_pos"][-1][:2] - obs[f"{place}_pos"][-1][:2], dtype=np.float64))
+    if not offsets:
+        raise SystemExit(f"{path}: no demos under data/")
     return offsets
 
 

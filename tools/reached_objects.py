@@ -25,18 +25,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("log", help="a tempovla eval episodes log (*.episodes.jsonl) or its --json results file")
     ap.add_argument("--match", default="black_bowl", help="part of the look-alike objects' names")
-    ap.add_argument("--policy", default=None, help="only this policy's episodes (default: all)")
+    ap.add_argument(
+        "--policy", default=None, help="the policy whose episodes to read (needed when the log holds several)"
+    )
     args = ap.parse_args()
     from tempovla.eval.episodes_log import read_records
+    from tempovla.eval.phases import policy_episodes
     from tempovla.sim.env import init_states, make_env
 
     try:
-        records = read_records(args.log)
+        _, episodes = policy_episodes(read_records(args.log), args.policy)
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
-    episodes = [e for e in records if args.policy is None or e.get("policy") == args.policy]
-    if not episodes:
-        raise SystemExit(f"{args.log}: no episodes{f' of policy {args.policy!r}' if args.policy else ''}")
     by_task = collections.defaultdict(list)
     for e in episodes:
         by_task[(e["suite"], e["task"])].append(e)
@@ -44,7 +44,7 @@ def main() -> None:
     for (suite, task), eps in sorted(by_task.items()):
         env = make_env(suite, task)
         try:
-            target = str(env.raw.parsed_problem["goal_state"][0][1])
+            target = env.goal_predicates[0][1]
             states = init_states(suite, task)
             for e in eps:
                 obs = env.reset(states[e["init_state_index"]])

@@ -199,6 +199,23 @@ def _pair_key(record: Mapping) -> tuple:
     return record["suite"], int(record["task"]), int(record["init_state_index"])
 
 
+def policy_episodes(episodes: Iterable[Mapping], policy: str | None = None) -> tuple[str, list]:
+    """``(policy, its episodes)``: those of ``policy``, or of the only policy the episodes hold when it is None.
+
+    Raises:
+        ValueError: several policies and none chosen, or none of ``policy``'s (naming the ones there are).
+    """
+    episodes = list(episodes)
+    names = sorted({e["policy"] for e in episodes})
+    if policy is None:
+        if len(names) != 1:
+            raise ValueError(f"the episodes hold {len(names)} policies ({', '.join(names)}): choose one with --policy")
+        policy = names[0]
+    elif policy not in names:
+        raise ValueError(f"no episodes of policy {policy!r}; the episodes hold {', '.join(names) or 'none'}")
+    return policy, [e for e in episodes if e["policy"] == policy]
+
+
 def phase_report(
     episodes: Iterable[Mapping],
     *,
@@ -218,15 +235,7 @@ def phase_report(
     Raises:
         ValueError: no traced episode of the policy, several policies and none chosen, or no reference episodes.
     """
-    episodes = list(episodes)
-    names = sorted({e["policy"] for e in episodes})
-    if policy is None:
-        if len(names) != 1:
-            raise ValueError(f"the episodes hold {len(names)} policies ({', '.join(names)}): choose one with --policy")
-        policy = names[0]
-    elif policy not in names:
-        raise ValueError(f"no episodes of policy {policy!r}; the episodes hold {', '.join(names) or 'none'}")
-    mine = [e for e in episodes if e["policy"] == policy]
+    policy, mine = policy_episodes(episodes, policy)
     traced = [e for e in mine if e.get("trace")]
     if not traced:
         raise ValueError(f"no episode of {policy!r} has a trace: evaluate with tempovla eval --trace")
